@@ -10,7 +10,8 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1 \
     VIRTUAL_ENV=/opt/venv \
-    PATH=/opt/venv/bin:$PATH
+    PATH=/opt/venv/bin:$PATH \
+    NUMBA_CACHE_DIR=/var/cache/pcsa-link/numba
 
 RUN python3 -m venv /opt/venv \
     && useradd --uid 10001 --home-dir /app --no-create-home --shell /usr/sbin/nologin pcsa \
@@ -28,7 +29,11 @@ COPY pcsa_link pcsa_link
 COPY services services
 COPY protocols protocols
 COPY scenarios scenarios
-RUN pip install --quiet --no-deps -e . && pcsa-link --help > /dev/null
+# The filter kernels compiled once here, into a cache the services' user can read and extend.
+RUN pip install --quiet --no-deps -e . && pcsa-link --help > /dev/null \
+    && mkdir -p "$NUMBA_CACHE_DIR" \
+    && python -c "from pcsa_link.kernels import compile_all; compile_all()" \
+    && chown -R pcsa:pcsa "$NUMBA_CACHE_DIR"
 
 USER pcsa
 # Each service sets PCSA_HEALTHCHECK (http://… or tcp://…); without it, alive is healthy.

@@ -36,11 +36,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from pcsa_link import kernels
 from pcsa_link.geometry import PoseSpace, circular_mean, wrap_angle
 from pcsa_link.moves import MoveContext, MoveStage, MoveStep
 from pcsa_link.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
 from pcsa_link.validation import parse_enum, require_at_least, require_positive
-from pcsa_link.vehicle import inverse_observation, observation_jacobians
+from pcsa_link.vehicle import observation_jacobians
 from pcsa_link.weights import ess_of_weights, normalise
 
 __all__ = [
@@ -164,61 +165,24 @@ def _inv2(m: FloatArray) -> FloatArray:
     return inv
 
 
-def _inv_cholesky2(s: FloatArray) -> FloatArray:
-    """L⁻¹ for S = L·Lᵀ, stacked SPD 2×2 matrices (…, 2, 2), in closed form."""
-    l00 = np.sqrt(s[..., 0, 0])
-    l10 = s[..., 1, 0] / l00
-    l11 = np.sqrt(s[..., 1, 1] - l10 * l10)
-    inv = np.zeros_like(s)
-    inv[..., 0, 0] = 1.0 / l00
-    inv[..., 1, 0] = -l10 / (l00 * l11)
-    inv[..., 1, 1] = 1.0 / l11
-    return inv
-
-
 def _symmetric(m: FloatArray) -> FloatArray:
     result: FloatArray = 0.5 * (m + np.swapaxes(m, -1, -2))
     return result
 
 
 class _ScanLikelihood:
-    """log p(z | x, map) of one scan for candidate poses, the map gathered once.
-
-    All re-observed features at once, in closed form: for h = (range, bearing),
-    Hf = [[dx/d, dy/d], [−dy/d², dx/d²]] and S = Hf·Pf·Hfᵀ + R written out elementwise.
-    """
+    """log p(z | x, map) of one scan for candidate poses, against the map as it is now
+    (``kernels.scan_log_likelihood``: every re-observed feature, S in closed form)."""
 
     def __init__(self, slam: FastSLAM, z: FloatArray, slots: IntArray, matched: BoolArray):
-        rows = slam._rows[:, None]
-        safe = np.maximum(slots, 0)
-        self.use = matched  # (N, k)
-        self.mx = slam.landmark_means[rows, safe, 0]  # (N, k)
-        self.my = slam.landmark_means[rows, safe, 1]
-        cov = slam.landmark_covariances[rows, safe]  # (N, k, 2, 2)
-        self.p00, self.p01, self.p11 = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-        self.z = z  # (k, 2)
-        r = slam._r
-        self.r00, self.r01, self.r11 = float(r[0, 0]), float(r[0, 1]), float(r[1, 1])
+        self.args = (z, slots, matched, slam.landmark_means, slam.landmark_covariances, slam._r)
+        self.any = bool(matched.any())
 
     def __call__(self, poses: FloatArray) -> FloatArray:
-        if not self.use.any():
+        if not self.any:
             return np.zeros(poses.shape[0])
-        dx = self.mx - poses[:, 0:1]
-        dy = self.my - poses[:, 1:2]
-        d2 = np.maximum(dx * dx + dy * dy, 1e-18)
-        d = np.sqrt(d2)
-        v0 = self.z[:, 0] - d
-        v1 = wrap_angle(self.z[:, 1] - (np.arctan2(dy, dx) - poses[:, 2:3]))
-        a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2
-        p00, p01, p11 = self.p00, self.p01, self.p11
-        s00 = a * a * p00 + 2 * a * b * p01 + b * b * p11 + self.r00
-        s01 = a * c * p00 + (a * e + b * c) * p01 + b * e * p11 + self.r01
-        s11 = c * c * p00 + 2 * c * e * p01 + e * e * p11 + self.r11
-        det = s00 * s11 - s01 * s01
-        maha = (v0 * v0 * s11 - 2 * v0 * v1 * s01 + v1 * v1 * s00) / det
-        terms = -0.5 * (maha + np.log(det)) - _LOG_2PI
-        total: FloatArray = np.where(self.use, terms, 0.0).sum(axis=1)
-        return total
+        result: FloatArray = kernels.scan_log_likelihood(poses, *self.args)
+        return result
 
 
 class _PoseGaussian:
@@ -226,16 +190,24 @@ class _PoseGaussian:
 
     def __init__(self, mean: FloatArray, cov: FloatArray) -> None:
         self.mean = mean
-        chol = _safe_cholesky(cov)
-        self.precision = np.linalg.inv(chol @ np.swapaxes(chol, 1, 2))
-        log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        self.log_norm = -0.5 * (log_det + 3.0 * _LOG_2PI)
+        self.chol = _cholesky3(cov)
 
     def log_pdf(self, poses: FloatArray) -> FloatArray:
-        delta = POSE_SPACE.difference(poses, self.mean)
-        maha = np.einsum("ni,nij,nj->n", delta, self.precision, delta)
-        result: FloatArray = self.log_norm - 0.5 * maha
+        result: FloatArray = kernels.gaussian_log_pdf(poses, self.mean, self.chol)
         return result
+
+
+def _cholesky3(covariances: FloatArray) -> FloatArray:
+    """Lower Cholesky factors of stacked 3×3 covariances, jittered one by one where round-off
+    broke them (``kernels.cholesky3``)."""
+    chol, failed = kernels.cholesky3(covariances)
+    if failed >= 0:
+        raise np.linalg.LinAlgError(
+            f"pose covariance of particle {failed} is not positive definite: "
+            f"{covariances[failed].tolist()}"
+        )
+    result: FloatArray = chol
+    return result
 
 
 def _safe_cholesky(covariance: FloatArray) -> FloatArray:
@@ -285,8 +257,6 @@ class FastSLAM:
         self._r = np.asarray(config.observation_covariance, dtype=np.float64)
         self._q = np.asarray(config.control_covariance, dtype=np.float64)
         self._q_chol = _safe_cholesky(self._q + np.eye(2) * 1e-300)
-        self._q_diagonal = bool(self._q[0, 1] == 0.0 and self._q[1, 0] == 0.0)
-        self._q_sd = (math.sqrt(self._q[0, 0]), math.sqrt(self._q[1, 1]))
         self._log_new = -0.5 * (config.new_landmark + math.log(np.linalg.det(2 * np.pi * self._r)))
 
     @property
@@ -302,92 +272,39 @@ class FastSLAM:
             return
         wb = self.config.wheelbase
         poses = self.poses
-        moved = np.empty_like(poses)
-        travel: FloatArray | float
-        turn: FloatArray | float
-        if self.config.proposal is Proposal.FASTSLAM1:
-            noise = self.rng.standard_normal((self.n_particles, 2)) @ self._q_chol.T
-            travel = (speed + noise[:, 0]) * dt
-            steers = steer + noise[:, 1]
-            angle = steers + poses[:, 2]
-            turn = travel * np.sin(steers) / wb
-        else:
+        if self.config.proposal is Proposal.FASTSLAM2:
             # one control for every particle; the heading is wrapped when the pending
             # covariance steps are applied (at the next scan, or after 256 steps)
             self._pending.append((speed, steer, dt, poses[:, 2]))
-            travel = speed * dt
-            angle = poses[:, 2] + steer
-            turn = travel * math.sin(steer) / wb
+            self.poses = kernels.move_poses(poses, speed * dt, steer, wb)
+            if len(self._pending) >= 256:  # bound the memory of a long silence
+                self._flush_covariance()
+            return
+        noise = self.rng.standard_normal((self.n_particles, 2)) @ self._q_chol.T
+        travel = (speed + noise[:, 0]) * dt
+        steers = steer + noise[:, 1]
+        angle = steers + poses[:, 2]
+        moved = np.empty_like(poses)
         moved[:, 0] = poses[:, 0] + travel * np.cos(angle)
         moved[:, 1] = poses[:, 1] + travel * np.sin(angle)
-        moved[:, 2] = poses[:, 2] + turn
+        moved[:, 2] = wrap_angle(poses[:, 2] + travel * np.sin(steers) / wb)
         self.poses = moved
-        if self.config.proposal is Proposal.FASTSLAM1:
-            self.poses[:, 2] = wrap_angle(moved[:, 2])
-        elif len(self._pending) >= 256:  # bound the memory of a long silence
-            self._flush_covariance()
 
     def _flush_covariance(self) -> None:
-        """Apply the pending control steps to the pose covariances, all at once.
-
-        Pv ← Gv·Pv·Gvᵀ + Gu·Q·Guᵀ per step, with Gv = I + e·e₃ᵀ (e = ∂(x, y)/∂φ, e₃ᵀe = 0),
-        so a product of Gv's is I + (Σ e)·e₃ᵀ and after K steps
-        Pv = Φ₀·Pv₀·Φ₀ᵀ + Σ_k (Φ_k·Gu_k·L)(Φ_k·Gu_k·L)ᵀ, Φ_k = I + (Σ_{i>k} e_i)·e₃ᵀ, Q = L·Lᵀ.
-        Exactly the per-step recursion (``tests/test_fastslam.py`` checks it), in one batch.
-        """
+        """Apply the pending control steps to the pose covariances, all at once:
+        Pv ← Gv·Pv·Gvᵀ + Gu·Q·Guᵀ per step (``kernels.propagate_covariances``), the headings
+        wrapped."""
         if not self._pending:
             return
-        speeds = np.array([p[0] for p in self._pending])[:, None]  # (K, 1)
-        steers = np.array([p[1] for p in self._pending])[:, None]
-        dts = np.array([p[2] for p in self._pending])[:, None]
-        headings = np.stack([p[3] for p in self._pending])  # (K, N)
+        speeds = np.array([p[0] for p in self._pending])
+        steers = np.array([p[1] for p in self._pending])
+        dts = np.array([p[2] for p in self._pending])
+        headings = np.stack([p[3] for p in self._pending])  # (K, N), before each step
         self._pending.clear()
         self.poses[:, 2] = wrap_angle(self.poses[:, 2])
-        angle = steers + headings
-        s, c = np.sin(angle), np.cos(angle)
-        vdt = speeds * dts
-        ex, ey = -vdt * s, vdt * c  # e = ∂(x, y)/∂φ per step and particle, (K, N)
-        after_x = np.cumsum(ex[::-1], axis=0)[::-1] - ex  # Σ_{i>k} e_i
-        after_y = np.cumsum(ey[::-1], axis=0)[::-1] - ey
-        total = np.stack([after_x[0] + ex[0], after_y[0] + ey[0]], axis=1)  # Σ e_i, (N, 2)
-        wb = self.config.wheelbase
-        k, n = headings.shape
-        if self._q_diagonal:
-            # Φ_k·Gu_k·L column by column, L = diag(σV, σG): only x and y pick up after·(φ row)
-            sd_v, sd_g = self._q_sd
-            phi_v = sd_v * dts * np.sin(steers) / wb  # (K, 1), the same for every particle
-            phi_g = sd_g * vdt * np.cos(steers) / wb
-            x_v = sd_v * dts * c + after_x * phi_v
-            y_v = sd_v * dts * s + after_y * phi_v
-            x_g = sd_g * ex + after_x * phi_g
-            y_g = sd_g * ey + after_y * phi_g
-            noise = np.empty((n, 3, 3))
-            noise[:, 0, 0] = (x_v * x_v + x_g * x_g).sum(axis=0)
-            noise[:, 1, 1] = (y_v * y_v + y_g * y_g).sum(axis=0)
-            noise[:, 0, 1] = noise[:, 1, 0] = (x_v * y_v + x_g * y_g).sum(axis=0)
-            noise[:, 0, 2] = noise[:, 2, 0] = (x_v * phi_v + x_g * phi_g).sum(axis=0)
-            noise[:, 1, 2] = noise[:, 2, 1] = (y_v * phi_v + y_g * phi_g).sum(axis=0)
-            noise[:, 2, 2] = float((phi_v * phi_v + phi_g * phi_g).sum())
-        else:
-            gu = np.empty((k, n, 3, 2))
-            gu[..., 0, 0] = dts * c
-            gu[..., 1, 0] = dts * s
-            gu[..., 2, 0] = np.broadcast_to(dts * np.sin(steers) / wb, (k, n))
-            gu[..., 0, 1] = ex
-            gu[..., 1, 1] = ey
-            gu[..., 2, 1] = np.broadcast_to(vdt * np.cos(steers) / wb, (k, n))
-            columns = gu @ self._q_chol  # (K, N, 3, 2): Gu·L
-            columns[..., 0, :] += after_x[..., None] * columns[..., 2, :]  # Φ_k·Gu·L
-            columns[..., 1, :] += after_y[..., None] * columns[..., 2, :]
-            stacked = columns.transpose(1, 2, 0, 3).reshape(n, 3, 2 * k)  # (N, 3, 2K)
-            noise = stacked @ np.swapaxes(stacked, 1, 2)
-        p = self.pose_covariances
-        p3 = p[:, 2, :]  # Φ₀·P·Φ₀ᵀ with Φ₀ = I + t·e₃ᵀ: P + t·p₃ᵀ + p₃·tᵀ + P₃₃·t·tᵀ
-        t = np.zeros((n, 3))
-        t[:, :2] = total
-        propagated = p + t[:, :, None] * p3[:, None, :] + p3[:, :, None] * t[:, None, :]
-        propagated += p[:, 2, 2, None, None] * (t[:, :, None] * t[:, None, :])
-        self.pose_covariances = _symmetric(propagated + noise)
+        self.pose_covariances = kernels.propagate_covariances(
+            self.pose_covariances, speeds, steers, dts, headings, self._q, self.config.wheelbase
+        )
 
     # -- update ---------------------------------------------------------------------------
     def update(
@@ -506,8 +423,7 @@ class FastSLAM:
     def _sample_gaussian(mean: FloatArray, cov: FloatArray, rng: np.random.Generator) -> FloatArray:
         """One pose from N(mean_i, cov_i) for each row, heading wrapped."""
         eps = rng.standard_normal(mean.shape)
-        sample: FloatArray = mean + np.einsum("nij,nj->ni", _safe_cholesky(cov), eps)
-        sample[:, 2] = wrap_angle(sample[:, 2])
+        sample: FloatArray = kernels.sample_gaussian(mean, _cholesky3(cov), eps)
         return sample
 
     # -- association ----------------------------------------------------------------------
@@ -589,10 +505,6 @@ class FastSLAM:
         )
 
     # -- the pieces of an update ----------------------------------------------------------
-    def _gather(self, slots: IntArray) -> tuple[FloatArray, FloatArray]:
-        safe = np.maximum(slots, 0)
-        return self.landmark_means[self._rows, safe], self.landmark_covariances[self._rows, safe]
-
     def _refine_proposal(
         self,
         z: FloatArray,
@@ -601,65 +513,29 @@ class FastSLAM:
         mean: FloatArray,
         cov: FloatArray,
     ) -> tuple[FloatArray, FloatArray]:
-        """Bailey's sample_proposal: sequential EKF refinement of each particle's pose."""
-        for j in range(z.shape[0]):
-            use = matched[:, j]
-            if not use.any():
-                continue
-            lm, lm_cov = self._gather(slots[:, j])
-            zp, hv, hf = observation_jacobians(mean, lm)
-            sf = hf @ lm_cov @ np.swapaxes(hf, 1, 2) + self._r
-            v = z[j] - zp
-            v[:, 1] = wrap_angle(v[:, 1])
-            # (Hvᵀ·Sf⁻¹·Hv + Pv⁻¹)⁻¹ = Pv − K·Hv·Pv with K = Pv·Hvᵀ·(Sf + Hv·Pv·Hvᵀ)⁻¹
-            # (matrix inversion lemma): 2×2 inverses only, Pv itself is never inverted
-            pht = cov @ np.swapaxes(hv, 1, 2)  # (N, 3, 2)
-            innovation = _symmetric(hv @ pht) + sf
-            gain = pht @ _inv2(innovation)  # (N, 3, 2)
-            refined_cov = _symmetric(cov - gain @ np.swapaxes(pht, 1, 2))
-            refined = mean + np.einsum("nij,nj->ni", gain, v)
-            refined[:, 2] = wrap_angle(refined[:, 2])
-            if use.all():
-                mean, cov = refined, refined_cov
-            else:
-                mean = np.where(use[:, None], refined, mean)
-                cov = np.where(use[:, None, None], refined_cov, cov)
-        return mean, cov
+        """Bailey's sample_proposal: sequential EKF refinement of each particle's pose
+        (``kernels.refine_proposal``); the inputs are left as they are."""
+        refined: tuple[FloatArray, FloatArray] = kernels.refine_proposal(
+            mean, cov, z, slots, matched, self.landmark_means, self.landmark_covariances, self._r
+        )
+        return refined
 
     def _update_landmarks(
         self, z: FloatArray, slots: IntArray, matched: BoolArray, new: BoolArray
     ) -> None:
-        """EKF update of re-observed landmarks and initialisation of new ones.
-
-        The update is Bailey's KF_cholesky_update: S = H·P·Hᵀ + R = L·Lᵀ, W₁ = P·Hᵀ·L⁻ᵀ,
-        m ← m + W₁·L⁻¹·ν, P ← P − W₁·W₁ᵀ, with the 2×2 Cholesky factor in closed form.
-        """
-        rows = self._rows
-        for j in range(z.shape[0]):
-            use = matched[:, j]
-            if use.any():
-                lm, lm_cov = self._gather(slots[:, j])
-                zp, _, hf = observation_jacobians(self.poses, lm)
-                v = z[j] - zp
-                v[:, 1] = wrap_angle(v[:, 1])
-                pht = lm_cov @ np.swapaxes(hf, 1, 2)
-                s = _symmetric(hf @ pht + self._r)
-                l_inv = _inv_cholesky2(s)  # L⁻¹, lower triangular
-                w1 = pht @ np.swapaxes(l_inv, 1, 2)
-                updated = lm + np.einsum("nij,nj->ni", w1 @ l_inv, v)
-                updated_cov = _symmetric(lm_cov - w1 @ np.swapaxes(w1, 1, 2))
-                target = rows[use]
-                self.landmark_means[target, slots[use, j]] = updated[use]
-                self.landmark_covariances[target, slots[use, j]] = updated_cov[use]
-            fresh = new[:, j]
-            if fresh.any():
-                target = rows[fresh]
-                means, covs = inverse_observation(
-                    self.poses[fresh], np.broadcast_to(z[j], (target.size, 2)), self._r
-                )
-                self.landmark_means[target, slots[fresh, j]] = means
-                self.landmark_covariances[target, slots[fresh, j]] = covs
-                self.landmark_valid[target, slots[fresh, j]] = True
+        """EKF update of re-observed landmarks (Bailey's KF_cholesky_update) and
+        initialisation of new ones at the final poses (``kernels.update_landmarks``)."""
+        kernels.update_landmarks(
+            self.poses,
+            z,
+            slots,
+            matched,
+            new,
+            self.landmark_means,
+            self.landmark_covariances,
+            self.landmark_valid,
+            self._r,
+        )
         if self.config.association is Association.UNKNOWN:
             self.landmark_count = self.landmark_count + new.sum(axis=1)
 
@@ -697,12 +573,8 @@ class FastSLAM:
 
     def pose_mean(self) -> FloatArray:
         """The estimated pose (3,), cheaply: Σ w·p for x, y (eq. 5), circular mean heading."""
-        w = np.exp(self.log_weights)  # log-weights are kept normalised
-        heading = self.poses[:, 2]
-        mean = np.empty(3)
-        mean[:2] = w @ self.poses[:, :2]
-        mean[2] = math.atan2(float(w @ np.sin(heading)), float(w @ np.cos(heading)))
-        return mean
+        mean: FloatArray = kernels.weighted_pose_mean(self.poses, self.log_weights)
+        return mean  # log-weights are kept normalised
 
     def position_diversity(self) -> float:
         """Fraction of distinct particle positions (1: all differ; 1/N: one survivor)."""

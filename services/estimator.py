@@ -49,6 +49,7 @@ from prometheus_client.registry import Collector
 from pydantic import BaseModel, Field
 from pydantic_settings import SettingsConfigDict
 
+from pcsa_link import kernels
 from pcsa_link.bench_slam import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import Association, FastSLAM
 from pcsa_link.io import load_scenario
@@ -620,6 +621,9 @@ def main(settings: EstimatorSettings) -> int:
     from services.shell import Publishers, serve_http, stop_event
 
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
+    started = time.monotonic()
+    kernels.compile_all()  # seconds on a first start, then loaded from numba's disk cache
+    log.info("estimator: filter kernels ready in %.1f s", time.monotonic() - started)
     with settings.open_session() as session:
         publishers = Publishers(session)
         service = EstimatorService(EstimatorCore(settings, publish=publishers.put))

@@ -205,16 +205,6 @@ def test_known_association_requires_ids():
 
 def test_cholesky_landmark_update_equals_the_kalman_update():
     """Bailey's KF_cholesky_update gives the textbook EKF posterior, covariance still SPD."""
-    from pcsa_link.fastslam import _inv_cholesky2
-
-    rng = np.random.default_rng(12)
-    a = rng.normal(size=(50, 2, 2))
-    s = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(2)
-    l_inv = _inv_cholesky2(s)
-    np.testing.assert_allclose(
-        l_inv @ s @ l_inv.transpose(0, 2, 1), np.broadcast_to(np.eye(2), s.shape), atol=1e-9
-    )
-
     slam = planted_filter("fastslam2", 30)
     slam.landmark_covariances[:, 0] = np.diag([0.5, 0.2])
     slam._flush_covariance()
