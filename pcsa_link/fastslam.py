@@ -275,7 +275,7 @@ class FastSLAM:
         if self.config.proposal is Proposal.FASTSLAM2:
             # one control for every particle; the heading is wrapped when the pending
             # covariance steps are applied (at the next scan, or after 256 steps)
-            self._pending.append((speed, steer, dt, poses[:, 2]))
+            self._pending.append((speed, steer, dt, poses[:, 2].copy()))
             self.poses = kernels.move_poses(poses, speed * dt, steer, wb)
             if len(self._pending) >= 256:  # bound the memory of a long silence
                 self._flush_covariance()

@@ -423,11 +423,16 @@ def scale_results_markdown(
         )
     lines += [
         "",
-        "Where the cost goes: per scan the update loops over the k landmarks in view "
-        "(sequential proposal refinement, one EKF update each), vectorised over the N "
-        "particles, so its time grows with k and, past the per-call overhead of NumPy, "
-        "with N; memory holds N × C landmark means and covariances (C the capacity, "
-        "doubled as landmarks are added), copied on every resampling.",
+        "Where the cost goes: an update calls one compiled kernel per stage "
+        "(`pcsa_link/kernels.py`: covariance propagation, sequential proposal refinement "
+        "over the k landmarks in view, sampling, prior/proposal densities, scan likelihood, "
+        "landmark updates), each a loop over the N particles, so its arithmetic grows with "
+        "N·k; at small N the fixed cost of the Python around the calls dominates, which is "
+        "why the time grows far slower than N at first. PCSA and GFA add their move steps, "
+        "which run in NumPy (`pcsa_link/moves.py`, shared with the particle-filter "
+        "benchmark) and evaluate the weight once per iteration. Memory holds N × C landmark "
+        "means and covariances (C the capacity, doubled as landmarks are added), copied on "
+        "every resampling.",
         "",
     ]
     for key, path in figures.items():
