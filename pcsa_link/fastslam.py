@@ -1,7 +1,7 @@
 """FastSLAM 1.0, FastSLAM 2.0 (Bailey's form) and their PCSA, GFA and resample-move variants.
 
-Everything is held as arrays over particles and vectorised; Python loops run only over the
-few observations of one scan:
+Everything is held as arrays over particles; the per-particle work of each stage runs in one
+compiled kernel (``pcsa_link.kernels``), and no Python loop runs over particles:
 
     poses (N, 3), pose_covariances (N, 3, 3), landmark_means (N, C, 2),
     landmark_covariances (N, C, 2, 2), landmark_valid (N, C), log_weights (N,)
@@ -59,7 +59,6 @@ IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
 _POSE_FLOOR = 1e-12  # Bailey resets Pv to eps·I after sampling; we floor at this
-_LOG_2PI = math.log(2.0 * math.pi)
 POSE_SPACE = PoseSpace()
 
 
