@@ -56,6 +56,34 @@ def _wrap(angle: float) -> float:
 
 
 @_jit
+def _innovation(
+    x0: float, x1: float, x2: float, mx: float, my: float, range_: float, bearing: float
+) -> tuple[float, float, float, float, float, float]:
+    """ν = z − h(x, m) for z = (range, bearing) of landmark (mx, my) seen from pose
+    (x0, x1, x2), the bearing wrapped, and Hf = ∂h/∂m = [[a, b], [c, e]]
+    = [[dx/d, dy/d], [−dy/d², dx/d²]] (ranges floored at 1e-9 m); Hv = [−Hf | (0, −1)ᵀ]."""
+    dx = mx - x0
+    dy = my - x1
+    d2 = max(dx * dx + dy * dy, 1e-18)
+    d = math.sqrt(d2)
+    v0 = range_ - d
+    v1 = _wrap(bearing - _wrap(math.atan2(dy, dx) - x2))
+    return v0, v1, dx / d, dy / d, -dy / d2, dx / d2
+
+
+@_jit
+def _feature_innovation_covariance(
+    a: float, b: float, c: float, e: float, p: FloatArray, r: FloatArray
+) -> tuple[float, float, float]:
+    """S = Hf·P·Hfᵀ + R for Hf = [[a, b], [c, e]] and symmetric P, R (2×2): (s00, s01, s11)."""
+    p00, p01, p11 = p[0, 0], p[0, 1], p[1, 1]
+    s00 = a * a * p00 + 2 * a * b * p01 + b * b * p11 + r[0, 0]
+    s01 = a * c * p00 + (a * e + b * c) * p01 + b * e * p11 + r[0, 1]
+    s11 = c * c * p00 + 2 * c * e * p01 + e * e * p11 + r[1, 1]
+    return s00, s01, s11
+
+
+@_jit
 def _cholesky3_into(a: FloatArray, i: int, out: FloatArray) -> bool:
     """Lower Cholesky factor of the symmetric part of a[i] (3×3) into out[i]; False if a
     jitter of up to 1e-3 of the largest diagonal entry does not make it positive definite."""
@@ -233,26 +261,24 @@ def scan_log_likelihood(
     n = poses.shape[0]
     k = z.shape[0]
     out = np.zeros(n)
-    r00, r01, r11 = r[0, 0], r[0, 1], r[1, 1]
     for i in range(n):
         total = 0.0
         for j in range(k):
             if not use[i, j]:
                 continue
             m = slots[i, j]
-            dx = landmark_means[i, m, 0] - poses[i, 0]
-            dy = landmark_means[i, m, 1] - poses[i, 1]
-            d2 = max(dx * dx + dy * dy, 1e-18)
-            d = math.sqrt(d2)
-            v0 = z[j, 0] - d
-            v1 = _wrap(z[j, 1] - (math.atan2(dy, dx) - poses[i, 2]))
-            a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2
-            p00 = landmark_covariances[i, m, 0, 0]
-            p01 = landmark_covariances[i, m, 0, 1]
-            p11 = landmark_covariances[i, m, 1, 1]
-            s00 = a * a * p00 + 2 * a * b * p01 + b * b * p11 + r00
-            s01 = a * c * p00 + (a * e + b * c) * p01 + b * e * p11 + r01
-            s11 = c * c * p00 + 2 * c * e * p01 + e * e * p11 + r11
+            v0, v1, a, b, c, e = _innovation(
+                poses[i, 0],
+                poses[i, 1],
+                poses[i, 2],
+                landmark_means[i, m, 0],
+                landmark_means[i, m, 1],
+                z[j, 0],
+                z[j, 1],
+            )
+            s00, s01, s11 = _feature_innovation_covariance(
+                a, b, c, e, landmark_covariances[i, m], r
+            )
             det = s00 * s11 - s01 * s01
             maha = (v0 * v0 * s11 - 2 * v0 * v1 * s01 + v1 * v1 * s00) / det
             total += -0.5 * (maha + math.log(det)) - _LOG_2PI
@@ -279,7 +305,6 @@ def refine_proposal(
     k = z.shape[0]
     out_mean = means.copy()
     out_cov = covariances.copy()
-    r00, r01, r10, r11 = r[0, 0], r[0, 1], r[1, 0], r[1, 1]
     p = np.empty((3, 3))
     pht = np.empty((3, 2))
     gain = np.empty((3, 2))
@@ -293,24 +318,12 @@ def refine_proposal(
             if not use[i, j]:
                 continue
             m = slots[i, j]
-            dx = landmark_means[i, m, 0] - x0
-            dy = landmark_means[i, m, 1] - x1
-            d2 = max(dx * dx + dy * dy, 1e-18)
-            d = math.sqrt(d2)
-            v0 = z[j, 0] - d
-            v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - x2))
-            a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2  # Hf
-            f00 = landmark_covariances[i, m, 0, 0]
-            f01 = landmark_covariances[i, m, 0, 1]
-            f10 = landmark_covariances[i, m, 1, 0]
-            f11 = landmark_covariances[i, m, 1, 1]
-            # Sf = Hf·Pf·Hfᵀ + R
-            t00, t01 = a * f00 + b * f10, a * f01 + b * f11  # (Hf·Pf) row 0
-            t10, t11 = c * f00 + e * f10, c * f01 + e * f11
-            sf00 = t00 * a + t01 * b + r00
-            sf01 = t00 * c + t01 * e + r01
-            sf10 = t10 * a + t11 * b + r10
-            sf11 = t10 * c + t11 * e + r11
+            v0, v1, a, b, c, e = _innovation(
+                x0, x1, x2, landmark_means[i, m, 0], landmark_means[i, m, 1], z[j, 0], z[j, 1]
+            )
+            sf00, sf01, sf11 = _feature_innovation_covariance(
+                a, b, c, e, landmark_covariances[i, m], r
+            )
             # Pv·Hvᵀ, Hv rows (−a, −b, 0) and (−c, −e, −1)
             for row in range(3):
                 pht[row, 0] = -a * p[row, 0] - b * p[row, 1]
@@ -319,14 +332,13 @@ def refine_proposal(
             h01 = -a * pht[0, 1] - b * pht[1, 1]
             h10 = -c * pht[0, 0] - e * pht[1, 0] - pht[2, 0]
             h11 = -c * pht[0, 1] - e * pht[1, 1] - pht[2, 1]
-            s00 = h00 + sf00
+            s00 = h00 + sf00  # the innovation covariance Hv·Pv·Hvᵀ + Sf, symmetric
             s01 = 0.5 * (h01 + h10) + sf01
-            s10 = 0.5 * (h01 + h10) + sf10
             s11 = h11 + sf11
-            det = s00 * s11 - s01 * s10
-            i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+            det = s00 * s11 - s01 * s01
+            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
             for row in range(3):
-                gain[row, 0] = pht[row, 0] * i00 + pht[row, 1] * i10
+                gain[row, 0] = pht[row, 0] * i00 + pht[row, 1] * i01
                 gain[row, 1] = pht[row, 0] * i01 + pht[row, 1] * i11
             for row in range(3):
                 for col in range(3):
@@ -371,12 +383,7 @@ def update_landmarks(
             m = slots[i, j]
             if matched[i, j]:
                 mx, my = landmark_means[i, m, 0], landmark_means[i, m, 1]
-                dx, dy = mx - x0, my - x1
-                d2 = max(dx * dx + dy * dy, 1e-18)
-                d = math.sqrt(d2)
-                v0 = z[j, 0] - d
-                v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - x2))
-                a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2  # Hf
+                v0, v1, a, b, c, e = _innovation(x0, x1, x2, mx, my, z[j, 0], z[j, 1])
                 f00 = landmark_covariances[i, m, 0, 0]
                 f01 = landmark_covariances[i, m, 0, 1]
                 f10 = landmark_covariances[i, m, 1, 0]
@@ -384,10 +391,9 @@ def update_landmarks(
                 # P·Hfᵀ
                 g00, g01 = f00 * a + f01 * b, f00 * c + f01 * e
                 g10, g11 = f10 * a + f11 * b, f10 * c + f11 * e
-                # S = sym(Hf·P·Hfᵀ + R)
-                s00 = a * g00 + b * g10 + r00
-                s01 = 0.5 * ((a * g01 + b * g11 + r01) + (c * g00 + e * g10 + r10))
-                s11 = c * g01 + e * g11 + r11
+                s00, s01, s11 = _feature_innovation_covariance(
+                    a, b, c, e, landmark_covariances[i, m], r
+                )
                 # L⁻¹ of S = L·Lᵀ in closed form
                 l00 = math.sqrt(s00)
                 l10 = s01 / l00
