@@ -60,7 +60,7 @@ from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, ground_key, parse_side_key
 from protocols.messages import Landmark, LandmarkMap, LandmarkScan, Odometry, PoseEstimate
 from services.settings import ZenohSettings
-from services.shell import MalformedLog
+from services.shell import MalformedLog, offline_app
 
 __all__ = [
     "EstimatorCore",
@@ -497,7 +497,7 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
     if service is None:
         service = EstimatorService(EstimatorCore(settings))
     core = service.core
-    app = FastAPI(
+    app = offline_app(
         title="pcsa-link estimator",
         description="Pose and landmark map of each robot, estimated by "
         f"{settings.algorithm} with {settings.particles} particles.",
@@ -539,11 +539,15 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
             result.append({"robot_id": robot_id, "stamp": pose.stamp if pose else None})
         return result
 
+    def with_age(current: PoseEstimate) -> PoseEstimate:
+        """The estimate with ``age``: wall seconds since it was made, as served now."""
+        return current.model_copy(update={"age": max(0.0, time.time() - current.wall_time)})
+
     @app.get("/robots/{robot_id}/pose")
     def pose(robot_id: ROBOT_ID) -> PoseEstimate:
         current = track_of(robot_id).pose
         assert current is not None
-        return current.model_copy(update={"age": max(0.0, time.time() - current.wall_time)})
+        return with_age(current)
 
     def require_robot(robot_id: str) -> None:
         track_of(robot_id)  # before the stream starts, so an unknown robot gets its 404
@@ -563,7 +567,7 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
             if track.version != seen and track.pose is not None:
                 seen = track.version
                 sent += 1
-                yield track.pose
+                yield with_age(track.pose)
             await asyncio.sleep(0.05)
 
     @app.get("/robots/{robot_id}/map")

@@ -43,7 +43,7 @@ from protocols.keys import (
     truth_key,
 )
 from services.settings import ZenohSettings
-from services.shell import Publishers
+from services.shell import Publishers, offline_app
 
 __all__ = [
     "Direction",
@@ -128,7 +128,7 @@ def _merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
 
 
 def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
-    app = FastAPI(
+    app = offline_app(
         title="pcsa-link link emulator",
         description="Impairment profiles of the simulated wireless link, per direction.",
     )

@@ -14,6 +14,7 @@ __all__ = [
     "MalformedLog",
     "Publishers",
     "free_port",
+    "offline_app",
     "serve_http",
     "sleep_until",
     "stop_event",
@@ -78,6 +79,14 @@ class Publishers:
         if publisher is None:
             publisher = self._publishers[key] = self._session.declare_publisher(key)
         publisher.put(payload)
+
+
+def offline_app(**kwargs: Any) -> Any:
+    """A FastAPI app whose ``/docs`` (Swagger UI) and ``/redoc`` pages load their scripts,
+    styles and icon from the ``fastapi-offline`` package, not from a CDN: they work offline."""
+    from fastapi_offline import FastAPIOffline
+
+    return FastAPIOffline(**kwargs)
 
 
 def serve_http(app: Any, host: str, port: int, log_level: str, access_log: bool) -> None:

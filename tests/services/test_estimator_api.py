@@ -156,7 +156,13 @@ def test_pose_stream_sends_server_sent_events(served):
         assert response.headers["content-type"].startswith("text/event-stream")
         lines = [line for line in response.iter_lines() if line.startswith("data:")]
     assert len(lines) == 1
-    assert PoseEstimate.model_validate_json(lines[0][5:]).robot_id == "r1"
+    streamed = PoseEstimate.model_validate_json(lines[0][5:])
+    assert streamed.robot_id == "r1"
+    # the same fields with the same meaning as GET pose: age is the wall seconds since made
+    polled = PoseEstimate.model_validate(client.get("/robots/r1/pose").json())
+    assert streamed.age is not None and polled.age is not None
+    assert 0.0 <= streamed.age <= polled.age
+    assert streamed.model_dump(exclude={"age"}) == polled.model_dump(exclude={"age"})
     response = client.get("/robots/nobody/pose/stream?max_events=1")
     assert response.status_code == 404 and "nobody" in response.json()["detail"]
 
