@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
 from pcsa_link.bench_slam import SLAMAlgorithm, make_slam
 from pcsa_link.geometry import wrap_angle
@@ -81,5 +80,7 @@ def pose_anees(
     length = min(len(v) for v in values)
     anees = np.mean([v[:length] for v in values], axis=0)
     tail = (1.0 - level) / 2.0
+    from scipy import stats  # imported where used: it is slow to import
+
     low, high = stats.chi2.ppf([tail, 1.0 - tail], 3 * seeds) / seeds
     return ConsistencyResult(np.array(times[:length]), anees, float(low), float(high), seeds)

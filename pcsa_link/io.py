@@ -103,9 +103,28 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             sx, sy = float(scale[0]), float(scale[1])
         except (OSError, json.JSONDecodeError, TypeError, ValueError, IndexError) as error:
             raise ValueError(f"scenario {path}: bad map or map_scale: {error}") from None
+        if not isinstance(world, dict):
+            raise ValueError(f"map file {map_path} must hold a JSON object with landmarks "
+                             f"and waypoints, not a {type(world).__name__}")  # fmt: skip
         for key in ("landmarks", "waypoints"):
-            data.setdefault(key, [[sx * x, sy * y] for x, y in world[key]])
+            if key in data:
+                continue
+            points = world.get(key)
+            if not isinstance(points, list) or not all(_is_point(p) for p in points):
+                raise ValueError(
+                    f"map file {map_path}: {key} must be a list of [x, y] number pairs"
+                    + (" (missing)" if points is None else "")
+                )
+            data[key] = [[sx * x, sy * y] for x, y in points]
     return Scenario.model_validate(data)
+
+
+def _is_point(value: object) -> bool:
+    return (
+        isinstance(value, list | tuple)
+        and len(value) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    )
 
 
 def write_tum(path: Path, timestamps: np.ndarray, poses: np.ndarray) -> None:

@@ -10,15 +10,17 @@ against the NumPy (matrix) form of that formula.
 The kernels are pure functions of their arguments (the landmark update writes into the arrays
 it is given, and says so). They are compiled on first use and cached on disk next to this file
 (or in ``NUMBA_CACHE_DIR``); ``NUMBA_DISABLE_JIT=1`` runs them as plain Python for debugging.
+numba itself is imported at the first call of any kernel, not with this module, so that a
+command that only parses its options (``--help``) does not pay for it.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -44,9 +46,37 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _JITTERS = (1e-12, 1e-9, 1e-6, 1e-3)
 
 
+_KERNELS: list[Callable[..., Any]] = []  # the Python functions, in definition order
+_COMPILE_LOCK = threading.Lock()
+
+
 def _jit(function: F) -> F:
-    # error_model="numpy": a division by zero gives inf/NaN as in NumPy instead of raising
-    return cast(F, numba.njit(cache=True, nogil=True, error_model="numpy")(function))
+    """Mark ``function`` as a kernel. Until the first call of any kernel the module's name for
+    it is a stand-in; that call imports numba and puts every kernel's dispatcher in place of
+    its stand-in (a kernel that calls another finds the dispatcher among the module's
+    globals when numba compiles it)."""
+    _KERNELS.append(function)
+
+    def first_call(*args: Any) -> Any:
+        _install_dispatchers()
+        return globals()[function.__name__](*args)
+
+    first_call.__name__ = function.__name__
+    first_call.__doc__ = function.__doc__
+    return cast(F, first_call)
+
+
+def _install_dispatchers() -> None:
+    with _COMPILE_LOCK:
+        if not _KERNELS:
+            return
+        import numba
+
+        for function in _KERNELS:
+            # error_model="numpy": a division by zero gives inf/NaN as in NumPy, not an error
+            jitted = numba.njit(cache=True, nogil=True, error_model="numpy")(function)
+            globals()[function.__name__] = jitted
+        _KERNELS.clear()
 
 
 @_jit

@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats as scipy_stats
 
 __all__ = ["MeanCI", "PairedComparison", "mean_ci", "paired_comparison"]
 
@@ -47,6 +46,8 @@ def mean_ci(samples: FloatArray, level: float = 0.95) -> MeanCI:
     if n == 1:
         return MeanCI(mean, -math.inf, math.inf, math.nan, 1, level)
     sd = float(values.std(ddof=1))
+    from scipy import stats as scipy_stats  # imported where used: it is slow to import
+
     half = float(scipy_stats.t.ppf(0.5 + level / 2.0, n - 1)) * sd / math.sqrt(n)
     return MeanCI(mean, mean - half, mean + half, sd, n, level)
 
@@ -78,6 +79,8 @@ def paired_comparison(candidate: FloatArray, baseline: FloatArray) -> PairedComp
     if cand.size < 2 or np.all(diff == 0.0):
         t_p = w_p = 1.0
     else:
+        from scipy import stats as scipy_stats
+
         t_p = float(scipy_stats.ttest_rel(cand, base).pvalue)
         w_p = float(scipy_stats.wilcoxon(cand, base).pvalue)
     return PairedComparison(

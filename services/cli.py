@@ -15,12 +15,11 @@ import logging
 import sys
 import typing
 from collections.abc import Callable, Sequence
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings
-
-from services.bench import add_bench_parser
 
 __all__ = ["add_settings_arguments", "build_parser", "main", "settings_from_args"]
 
@@ -54,6 +53,8 @@ def add_settings_arguments(parser: argparse.ArgumentParser, settings: type[BaseS
         elif typing.get_origin(annotation) is typing.Literal:
             choices = list(typing.get_args(annotation))
         description = f"{info.description}; " if info.description else ""
+        if choices:
+            description += f"one of {', '.join(str(c) for c in choices)}; "
         help_text = f"{description}default {default!r}"
         flags = [flag, *_ALIASES.get(name, [])]
         if _is_bool(annotation):
@@ -79,8 +80,11 @@ def settings_from_args(settings: type[BaseSettings], args: argparse.Namespace) -
     return settings(**given)
 
 
+Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
+
+
 def _service(
-    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+    subparsers: Subparsers,
     name: str,
     help_text: str,
     description: str,
@@ -104,17 +108,55 @@ def _service(
     parser.set_defaults(handler=run)
 
 
-def _add_service_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    _service(
-        subparsers,
+@dataclass(frozen=True)
+class _Command:
+    """A top-level subcommand: its one-line help for ``pcsa-link --help`` and the function that
+    adds its whole parser (which imports the modules that command needs)."""
+
+    names: tuple[str, ...]  # the names this registrar adds, aliases included
+    help: str
+    register: Callable[[Subparsers], None]
+
+
+def _service_command(
+    name: str,
+    help_text: str,
+    description: str,
+    module: str,
+    settings_name: str,
+    aliases: Sequence[str] = (),
+) -> _Command:
+    def register(subparsers: Subparsers) -> None:
+        _service(subparsers, name, help_text, description, module, settings_name, aliases)
+
+    return _Command((name, *aliases), help_text, register)
+
+
+def _lazy(module: str, function: str) -> Callable[[Subparsers], None]:
+    def register(subparsers: Subparsers) -> None:
+        import importlib
+
+        getattr(importlib.import_module(module), function)(subparsers)
+
+    return register
+
+
+_RECORDINGS = _lazy("services.replay", "add_recording_parsers")  # replay, recover, export
+_COMMANDS = (
+    _Command(
+        ("bench",),
+        "run the paper's experiments (pf: §5.1, slam: §5.2) and the filters' speed (scale) and "
+        "consistency (nees) benchmarks, the link's, the live stack's and the recorder's",
+        _lazy("services.bench", "add_bench_parser"),
+    ),
+    _service_command(
         "hub",
         "a Zenoh router on loopback for the services (default tcp/127.0.0.1:7447)",
         "A Zenoh session in router mode; the services connect to it as clients.",
         "services.hub",
         "HubSettings",
-    )
-    _service(
-        subparsers,
+    ),
+    _service_command(
         "link",
         "the wireless link emulator: Zenoh bridge and control API (default :8001)",
         "Bridges pcsa/{id}/ground/cmd to pcsa/{id}/robot/cmd (uplink) and "
@@ -122,9 +164,8 @@ def _add_service_parsers(subparsers: argparse._SubParsersAction[argparse.Argumen
         "impairment profiles, and serves the control API.",
         "services.link",
         "LinkSettings",
-    )
-    _service(
-        subparsers,
+    ),
+    _service_command(
         "robot",
         "the robot simulator: obeys commands, publishes odometry, scans, status, truth",
         "Runs the scenario's vehicle and sensors in real time (or --time-scale times faster), "
@@ -133,9 +174,8 @@ def _add_service_parsers(subparsers: argparse._SubParsersAction[argparse.Argumen
         "without a valid command and latches 'comms lost' after --comms-lost-after.",
         "services.robot",
         "RobotSettings",
-    )
-    _service(
-        subparsers,
+    ),
+    _service_command(
         "teleop",
         "the operator: autopilot, scripted or keyboard commands to pcsa/{id}/ground/cmd",
         "Sends motion commands at the control rate with sequence numbers and stamps; the "
@@ -143,18 +183,16 @@ def _add_service_parsers(subparsers: argparse._SubParsersAction[argparse.Argumen
         "quality it reports.",
         "services.teleop",
         "TeleopSettings",
-    )
-    _service(
-        subparsers,
+    ),
+    _service_command(
         "estimator",
         "the SLAM estimator and its HTTP API (default 127.0.0.1:8000)",
         "Runs one filter per robot on pcsa/*/ground/{odom,scan} and serves pose, map, "
         "trajectory, stats, Prometheus metrics and a pose stream over HTTP.",
         "services.estimator",
         "EstimatorSettings",
-    )
-    _service(
-        subparsers,
+    ),
+    _service_command(
         "record",
         "record every message (pcsa/** by default) into an MCAP file",
         "Writes one MCAP file with a channel and JSON Schema per key, Foxglove channels "
@@ -163,17 +201,38 @@ def _add_service_parsers(subparsers: argparse._SubParsersAction[argparse.Argumen
         "services.recorder",
         "RecorderSettings",
         aliases=["recorder"],
-    )
-    from services.healthcheck import add_healthcheck_parser
-    from services.replay import add_recording_parsers
-    from services.up import add_up_parser
+    ),
+    _Command(
+        ("replay",),
+        "feed a recording's telemetry into a filter offline and score it, or republish it",
+        _RECORDINGS,
+    ),
+    _Command(
+        ("recover",), "rebuild a recording that a killed recorder left truncated", _RECORDINGS
+    ),
+    _Command(("export",), "write a recording's trajectories as TUM and CSV files", _RECORDINGS),
+    _Command(
+        ("up",),
+        "the whole stack on this machine: hub, link, robot, estimator, teleop",
+        _lazy("services.up", "add_up_parser"),
+    ),
+    _Command(
+        ("healthcheck",),
+        "exit 0 if this container's service is healthy (for HEALTHCHECK)",
+        _lazy("services.healthcheck", "add_healthcheck_parser"),
+    ),
+)
 
-    add_recording_parsers(subparsers)
-    add_up_parser(subparsers)
-    add_healthcheck_parser(subparsers)
+
+def _chosen_command(argv: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv`` (its first word that is not an option), if any."""
+    return next((word for word in argv if not word.startswith("-")), None)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser for ``argv``: the full parser of the command it names, a one-line stand-in
+    for every other (so ``--help`` of one command imports only what that command uses)."""
+    chosen = _chosen_command(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(
         prog="pcsa-link",
         description="pcsa-link: wireless teleoperation and PCSA-FastSLAM 2.0 over Zenoh. "
@@ -181,8 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    add_bench_parser(subparsers)
-    _add_service_parsers(subparsers)
+    register = next((c.register for c in _COMMANDS if chosen in c.names), None)
+    for command in _COMMANDS:
+        if command.register is not register:
+            subparsers.add_parser(command.names[0], help=command.help)
+    if register is not None:
+        register(subparsers)  # a registrar of several commands (replay, …) adds them all
     return parser
 
 
@@ -195,7 +258,7 @@ def _field_errors(error: ValidationError) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,

@@ -59,7 +59,7 @@ from pcsa_link.seeding import rng_for
 from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, ground_key, parse_side_key
 from protocols.messages import Landmark, LandmarkMap, LandmarkScan, Odometry, PoseEstimate
-from services.settings import ZenohSettings
+from services.settings import ScenarioName, WritableDirectory, ZenohSettings
 from services.shell import MalformedLog, offline_app
 
 __all__ = [
@@ -82,7 +82,7 @@ class EstimatorSettings(ZenohSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
-    scenario: str = "bailey-webmap"
+    scenario: ScenarioName = "bailey-webmap"
     algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
     particles: int = Field(100, ge=1, le=100_000)
     seed: int = Field(0, ge=0)
@@ -92,7 +92,7 @@ class EstimatorSettings(ZenohSettings):
     queue_limit: int = Field(50_000, ge=1, description="messages waiting for the filter")
     publish_estimates: bool = True
     publish_rate: float = Field(20.0, gt=0.0, description="estimate poses per wall s per robot")
-    state_dir: FilePath | None = Field(
+    state_dir: WritableDirectory | None = Field(
         None, description="checkpoint the filters here and resume from them after a restart"
     )
     checkpoint_every: float = Field(2.0, gt=0.0, description="wall s between checkpoints")

@@ -42,7 +42,7 @@ from protocols.keys import (
     robot_key,
     truth_key,
 )
-from services.settings import ZenohSettings
+from services.settings import LinkPresetName, ZenohSettings
 from services.shell import Publishers, offline_app
 
 __all__ = [
@@ -70,8 +70,8 @@ class LinkSettings(ZenohSettings):
     host: str = "127.0.0.1"
     port: int = Field(8001, ge=1, le=65535)
     token: str | None = None
-    uplink: str = "perfect"  # preset name
-    downlink: str = "perfect"
+    uplink: LinkPresetName = "perfect"
+    downlink: LinkPresetName = "perfect"
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
 

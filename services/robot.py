@@ -35,7 +35,7 @@ from protocols.messages import (
     RobotState,
     RobotStatus,
 )
-from services.settings import ZenohSettings
+from services.settings import ScenarioName, ZenohSettings
 from services.shell import MalformedLog, Publishers, sleep_until, stop_event
 
 __all__ = ["RobotNode", "RobotSettings", "main"]
@@ -48,7 +48,7 @@ class RobotSettings(ZenohSettings):
     section: ClassVar[str] = "robot"
 
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
-    scenario: str = "bailey-webmap"
+    scenario: ScenarioName = "bailey-webmap"
     seed: int = Field(0, ge=0)
     time_scale: float = Field(1.0, gt=0.0, le=100.0, description="simulated s per wall s")
     command_timeout: float = Field(0.5, gt=0.0, description="wall s")

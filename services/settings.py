@@ -11,10 +11,11 @@ from __future__ import annotations
 import json
 import logging
 import os
+import tempfile
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import Field
+from pydantic import AfterValidator, Field
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -22,7 +23,14 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
-__all__ = ["ServiceSettings", "ZenohSettings", "zenoh_client_config"]
+__all__ = [
+    "LinkPresetName",
+    "ScenarioName",
+    "ServiceSettings",
+    "WritableDirectory",
+    "ZenohSettings",
+    "zenoh_client_config",
+]
 
 _log = logging.getLogger("pcsa_link.settings")
 
@@ -38,10 +46,54 @@ def zenoh_client_config(mode: str, connect: list[str], listen: list[str] | None 
     return json.dumps(config)
 
 
-class ServiceSettings(BaseSettings):
-    """Settings read from options, ``PCSA_<SERVICE>_*`` and the ``PCSA_CONFIG`` file."""
+def _scenario(name: str) -> str:
+    from pcsa_link.io import load_scenario
 
-    model_config = SettingsConfigDict(extra="forbid")
+    load_scenario(name)  # an unknown name or a bad file: a ValueError naming what is wrong
+    return name
+
+
+def _link_preset(name: str) -> str:
+    from pcsa_link.link import preset
+
+    preset(name)
+    return name
+
+
+def _writable_directory(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as error:
+        raise ValueError(f"cannot write in {str(path)!r}: {error.strerror}") from None
+    return path
+
+
+def _scenario_help() -> str:
+    from pcsa_link.io import builtin_scenarios
+
+    return f"a built-in scenario ({', '.join(builtin_scenarios())}) or a scenario JSON file"
+
+
+def _preset_help() -> str:
+    from pcsa_link.link import PRESETS
+
+    return f"a link preset: {', '.join(PRESETS)}"
+
+
+# a scenario (or link preset) checked when the settings are built, its valid names in --help
+ScenarioName = Annotated[str, AfterValidator(_scenario), Field(description=_scenario_help())]
+LinkPresetName = Annotated[str, AfterValidator(_link_preset), Field(description=_preset_help())]
+# a directory that exists (made if need be) and can be written, checked at start-up
+WritableDirectory = Annotated[Path, AfterValidator(_writable_directory)]
+
+
+class ServiceSettings(BaseSettings):
+    """Settings read from options, ``PCSA_<SERVICE>_*`` and the ``PCSA_CONFIG`` file. Floats
+    must be finite (``nan`` and ``inf`` are refused with the field named)."""
+
+    model_config = SettingsConfigDict(extra="forbid", allow_inf_nan=False)
     section: ClassVar[str] = ""
 
     @classmethod

@@ -43,7 +43,7 @@ from protocols.messages import (
     RobotStatus,
     TeleopStatus,
 )
-from services.settings import ZenohSettings
+from services.settings import ScenarioName, ZenohSettings
 from services.shell import MalformedLog, sleep_until, stop_event
 
 __all__ = [
@@ -64,7 +64,7 @@ class TeleopSettings(ZenohSettings):
     section: ClassVar[str] = "teleop"
 
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
-    scenario: str = "bailey-webmap"
+    scenario: ScenarioName = "bailey-webmap"
     mode: Literal["autopilot", "scripted", "keyboard"] = "autopilot"
     pose_source: Literal["truth", "estimate"] = "truth"
     script: Path | None = None
@@ -309,6 +309,7 @@ def main(settings: TeleopSettings) -> int:
         start = next_tick = next_status = next_report = time.monotonic()
         seq = status_seq = 0
         done_logged = False
+        rearming = False  # the autopilot is re-arming a robot that reported comms lost
         try:
             while not stop.is_set():
                 now = time.monotonic()
@@ -323,6 +324,11 @@ def main(settings: TeleopSettings) -> int:
                     and status.state is RobotState.COMMS_LOST
                 ):
                     rearm = True
+                if rearm and not rearming:
+                    log.warning("robot %s reports comms lost: re-arming it (--auto-rearm)", rid)
+                elif rearming and not rearm and status is not None:
+                    log.info("robot %s re-armed: %s", rid, status.state.value)
+                rearming = rearm
                 if drive is not None:
                     commands.put(
                         encode(

@@ -26,7 +26,7 @@ from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.bench_slam import SLAMAlgorithm
-from services.settings import ServiceSettings
+from services.settings import LinkPresetName, ScenarioName, ServiceSettings
 from services.shell import stop_event
 
 __all__ = ["UpSettings", "add_up_parser", "main", "service_commands"]
@@ -39,12 +39,12 @@ class UpSettings(ServiceSettings):
     section: ClassVar[str] = "up"
 
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
-    scenario: str = "bailey-webmap"
+    scenario: ScenarioName = "bailey-webmap"
     algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
     particles: int = Field(100, ge=1, le=100_000)
     seed: int = Field(0, ge=0)
-    uplink: str = Field("perfect", description="link preset for commands")
-    downlink: str = Field("perfect", description="link preset for telemetry")
+    uplink: LinkPresetName = "perfect"  # commands
+    downlink: LinkPresetName = "perfect"  # telemetry
     time_scale: float = Field(1.0, gt=0.0, le=100.0)
     loops: int | None = Field(None, ge=1, description="override the scenario's loop count")
     host: str = Field("127.0.0.1", description="address the HTTP APIs bind to")

@@ -290,6 +290,9 @@ def test_the_autopilot_of_up_rearms_after_comms_lost_once_the_link_is_back(stack
         2.0,
         "status driving",
     )
+    # docs/live.md says the re-arm is logged: both ends of it are
+    wait_for(lambda: "r1 re-armed: " in s.services["teleop"].output(), 2.0, "the re-arm log")
+    assert "reports comms lost: re-arming it" in s.services["teleop"].output()
 
 
 def test_a_killed_estimator_with_a_state_dir_resumes_its_filter(stack, tmp_path):

@@ -1,0 +1,49 @@
+"""A bad configuration stops at start-up with one line that names the field."""
+
+import json
+
+import pytest
+
+from services.cli import main
+
+
+@pytest.mark.parametrize(
+    ("argv", "env", "field", "reason"),
+    [
+        (["robot"], {"PCSA_ROBOT_TIME_SCALE": "nan"}, "time_scale", "finite number"),
+        (["robot", "--time-scale", "inf"], {}, "time_scale", "finite number"),
+        (["estimator"], {"PCSA_ESTIMATOR_STATE_DIR": "/proc/nowhere"}, "state_dir", "cannot write"),
+        (["up", "--scenario", "narnia"], {}, "scenario", "bailey-webmap, paper-table4"),
+        (["link", "--downlink", "wifi-bad"], {}, "downlink", "perfect, wifi-good"),
+    ],
+)
+def test_a_bad_setting_exits_2_naming_the_field(argv, env, field, reason, monkeypatch, capsys):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"  {field}: " in err and reason in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("world", "message"),
+    [
+        ({"landmarks": [[0, 0]]}, "waypoints must be a list of [x, y] number pairs (missing)"),
+        ([[0, 0], [1, 1]], "must hold a JSON object"),
+        ({"landmarks": [[0, 0, 1]], "waypoints": [[1, 1]]}, "landmarks must be a list"),
+        ({"landmarks": [[0, 0]], "waypoints": [1, 2]}, "waypoints must be a list"),
+        ({"landmarks": [["a", 0]], "waypoints": [[1, 1]]}, "landmarks must be a list"),
+    ],
+)
+def test_a_bad_map_file_is_one_clear_error(tmp_path, world, message, capsys):
+    (tmp_path / "map.json").write_text(json.dumps(world))
+    scenario = tmp_path / "mine.json"
+    scenario.write_text(json.dumps({"name": "mine", "map": "map.json"}))
+    with pytest.raises(SystemExit) as exit_info:
+        main(["up", "--scenario", str(scenario)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "scenario" in err and "Traceback" not in err
