@@ -29,7 +29,7 @@ from pcsa_link.bench_slam import SLAMAlgorithm
 from services.settings import LinkPresetName, ScenarioName, ServiceSettings
 from services.shell import stop_event
 
-__all__ = ["UpSettings", "add_up_parser", "main", "service_commands"]
+__all__ = ["UpSettings", "add_up_parser", "busy_ports", "main", "service_commands"]
 
 log = logging.getLogger("pcsa_link.up")
 
@@ -171,6 +171,27 @@ def _stop(children: list[_Child]) -> None:
         child.reader.join(timeout=10)
 
 
+def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
+    """(port, host, what, option) of each port the stack would listen on that something else
+    already listens on. Checked before anything starts, so that ``up`` never joins a foreign
+    hub or mistakes another program's port for its own service being ready."""
+    wanted = [
+        (settings.hub_port, "127.0.0.1", "the Zenoh hub", "--hub-port"),
+        (settings.link_port, settings.host, "the link control API", "--link-port"),
+        (settings.api_port, settings.host, "the estimator API", "--api-port"),
+    ]
+    busy = []
+    for port, host, what, option in wanted:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+            # as the servers do: a port in TIME_WAIT is free, one with a listener is not
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind((host, port))
+            except OSError:
+                busy.append((port, host, what, option))
+    return busy
+
+
 def main(settings: UpSettings) -> int:
     from pcsa_link.io import load_scenario
     from pcsa_link.link import preset
@@ -178,6 +199,15 @@ def main(settings: UpSettings) -> int:
     load_scenario(settings.scenario)  # a bad scenario or preset stops here, named
     preset(settings.uplink)
     preset(settings.downlink)
+    busy = busy_ports(settings)
+    if busy:
+        for port, host, what, option in busy:
+            log.error(
+                "port %d on %s (%s) is in use: another pcsa-link stack or another program holds "
+                "it; stop it or choose another port with %s",
+                port, host, what, option,
+            )  # fmt: skip
+        return 2
     stop = stop_event()
     lock = threading.Lock()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}

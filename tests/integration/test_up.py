@@ -2,6 +2,7 @@
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -96,3 +97,21 @@ def test_ctrl_c_stops_every_service_cleanly():
         time.sleep(0.1)
     else:
         raise AssertionError("the estimator still answers after up stopped")
+
+
+@pytest.mark.parametrize("option", ["--hub-port", "--api-port", "--link-port"])
+def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(option):
+    with socket.socket() as squatter:
+        squatter.bind(("127.0.0.1", 0))
+        squatter.listen()
+        taken = squatter.getsockname()[1]
+        ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
+        ports[option] = taken
+        command = [sys.executable, "-m", "services.cli", "up", "--scenario", "yard-loop",
+                   *[str(v) for pair in ports.items() for v in pair]]  # fmt: skip
+        result = subprocess.run(command, capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    text = result.stdout + result.stderr
+    assert f"port {taken} on 127.0.0.1" in text and option in text
+    assert "Traceback" not in text
+    assert "hub       |" not in text  # no service was started
