@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: check compose-smoke install run results-pf results-slam results-speed results-nees results-link results-live results-record test lint typecheck unit clean
+.PHONY: check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-record test lint typecheck unit clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "pcsa-link needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -60,19 +60,34 @@ typecheck: install
 	$(BIN)/mypy
 
 # pytest's exit code 5 (no tests collected) is not a failure of the suite.
+PYTEST_NO_TESTS_OK = rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$rc
 unit: install
-	$(BIN)/python -m pytest; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$rc
+	$(BIN)/python -m pytest; $(PYTEST_NO_TESTS_OK)
 
-# The docker compose smoke test with podman (installs podman from Debian when root). Its step
-# timestamps showed 2 min 4 s the first time on a machine and 70 s once the base image is
-# cached (on 2 cores).
+# The suite but its integration tests again, in a second floating-point environment: numba
+# compiling for the generic CPU of this architecture (no AVX, FMA…) into a cache of its own,
+# and numpy with every SIMD kernel it dispatches at run time disabled (its baseline only).
+# Round-off then differs from the first run's, so a test that hinged on one seed's trajectory
+# through a chaotic filter would fail in one of the two.
+NUMPY_DISPATCH = $$($(BIN)/python -c 'import numpy._core._multiarray_umath as m; print(" ".join(m.__cpu_dispatch__))')
+unit-fp-generic: install
+	NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(VENV)/numba-cache-generic \
+	NPY_DISABLE_CPU_FEATURES="$(NUMPY_DISPATCH)" \
+	$(BIN)/python -m pytest -m "not integration" -p no:cacheprovider; $(PYTEST_NO_TESTS_OK)
+
+# The docker compose smoke test with a real Docker Engine (installs docker.io from Debian and
+# starts dockerd when root; Compose v2 from the venv).
 compose-smoke: install
 	ci/compose-smoke.sh
 
-test: lint typecheck unit compose-smoke
+# Each step in turn; a failure names its step and the steps that did not run.
+TEST_STEPS = lint typecheck unit unit-fp-generic compose-smoke
+test: install
+	@ci/run-steps.sh $(TEST_STEPS)
 
 # Everything but the compose smoke test (no root needed).
-check: lint typecheck unit
+check: install
+	@ci/run-steps.sh lint typecheck unit unit-fp-generic
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -10,12 +10,12 @@
 # the host's loopback only. ZENOH_IMAGE replaces the Zenoh router image; where no registry is
 # reachable, ci/compose.local-hub.yml puts pcsa-link's own hub in its place.
 
+# Every service runs the one image that the link service builds: compose builds it once (with
+# a build section on each service it would build the same image once per service).
 x-pcsa: &pcsa
   image: ${PCSA_IMAGE:-localhost/pcsa-link:latest}
-  build:
-    context: .
-    args:
-      BASE_IMAGE: ${BASE_IMAGE:-docker.io/library/python:3.11-slim-bookworm}
+  pull_policy: never  # built here, never pulled
+  init: true  # tini as PID 1: SIGTERM reaches the service, `down` takes a second, not 10 s
   restart: on-failure
   depends_on:
     zenoh:
@@ -38,6 +38,10 @@ services:
 
   link:
     <<: *pcsa
+    build:
+      context: .
+      args:
+        BASE_IMAGE: ${BASE_IMAGE:-docker.io/library/python:3.11-slim-bookworm}
     command: ["link"]
     environment:
       <<: *zenoh-client

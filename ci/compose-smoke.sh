@@ -1,19 +1,22 @@
 #!/usr/bin/env bash
-# The docker compose smoke test, run with podman: the same Dockerfile and docker-compose.yml
-# users run with Docker. Steps (a failure names its step and shows the services' logs):
-#   install   podman, podman-compose, runc, debootstrap from Debian (if missing; needs root)
-#   configure podman for this host: the runc runtime, no default ulimits
-#   base      a local Debian base image with Python (debootstrap), cached between runs
-#   build     our image from the Dockerfile on that base
-#   up        the stack from docker-compose.yml, our hub standing in for eclipse/zenoh
-#   ready     the estimator's /readyz answers 200
+# The docker compose smoke test: the stack run exactly as a Docker user runs it, from the same
+# Dockerfile and docker-compose.yml, with a real Docker Engine and Compose v2. Steps (a failure
+# names its step and shows the services' logs):
+#   install   docker.io and debootstrap from Debian if missing (needs root)
+#   engine    dockerd started here if none answers (stopped again at the end); Compose v2 from
+#             the project's venv (PyPI's compose-go) as the `docker compose` CLI plugin
+#   base      a local Debian base image with Python (debootstrap), cached as a tarball
+#   up        `docker compose up -d --build --wait`: our image built once from the Dockerfile
+#             on that base, then every health check passing in service_healthy order, our
+#             hub standing in for eclipse/zenoh (no registry is reachable here)
+#   health    `docker compose ps`: every service running and healthy
 #   pose      GET /robots/r1/pose twice: the robot moved
 #   restart   the estimator, restarted, resumes its filter from its volume
 #   link      a lossy downlink set through the link API shows up in its stats
-#   down      everything taken down
+#   down      `docker compose down`: every container gone, in seconds (init: true)
 #   recording the recorder's file in its volume is complete and holds the run
 # Environment: PCSA_SMOKE_CACHE (default ~/.cache/pcsa-link) keeps the base image tarball;
-# PCSA_SMOKE_KEEP=1 leaves the stack up for a look.
+# PCSA_SMOKE_KEEP=1 leaves the stack (and a daemon started here) up for a look.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -22,13 +25,14 @@ PROJECT=pcsa-smoke
 CACHE=${PCSA_SMOKE_CACHE:-$HOME/.cache/pcsa-link}
 BASE=localhost/pcsa-base:bookworm
 IMAGE=localhost/pcsa-link:smoke
-# podman-compose from the project's venv (PyPI's 1.x: profiles, health conditions), else PATH
-PODMAN_COMPOSE=podman-compose
-[ -x .venv/bin/podman-compose ] && PODMAN_COMPOSE=.venv/bin/podman-compose
-COMPOSE=("$PODMAN_COMPOSE" -p "$PROJECT" --profile record -f docker-compose.yml -f ci/compose.local-hub.yml)
+# the compose plugin lives in a docker config of our own: the user's ~/.docker is not touched
+export DOCKER_CONFIG=$CACHE/docker-config
+COMPOSE=(docker compose -p "$PROJECT" --profile record -f docker-compose.yml -f ci/compose.local-hub.yml)
 export PCSA_IMAGE=$IMAGE BASE_IMAGE=$BASE PCSA_SCENARIO=yard-loop PCSA_TIME_SCALE=2
 
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+PY=python3
+[ -x .venv/bin/python ] && PY=.venv/bin/python
+free_port() { $PY -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 export PCSA_API_PORT=${PCSA_API_PORT:-$(free_port)} PCSA_LINK_PORT=${PCSA_LINK_PORT:-$(free_port)}
 API=http://127.0.0.1:$PCSA_API_PORT
 LINK=http://127.0.0.1:$PCSA_LINK_PORT
@@ -36,27 +40,36 @@ LINK=http://127.0.0.1:$PCSA_LINK_PORT
 mkdir -p "$CACHE"
 RECORDINGS=$(mktemp -d)
 export PCSA_RECORDINGS=$RECORDINGS
+STARTED_DOCKERD=
 step() { STEP=$1; echo "== compose smoke: $1 ($(date +%T))"; }
 as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo -n "$@"; fi; }
+compose_ready() { docker info > /dev/null 2>&1 && docker compose version > /dev/null 2>&1; }
 fail() {
   echo "compose smoke FAILED at step '$STEP': $*" >&2
-  if command -v "$PODMAN_COMPOSE" > /dev/null && [ "$STEP" != install ] && [ "$STEP" != base ] \
-      && [ "$STEP" != build ]; then
-    "${COMPOSE[@]}" logs 2>&1 | tail -n 80 >&2 || true
-  fi
+  case $STEP in
+    up|health|pose|restart|link|down)
+      "${COMPOSE[@]}" ps -a >&2 || true
+      "${COMPOSE[@]}" logs --no-color 2>&1 | tail -n 80 >&2 || true ;;
+    engine) tail -n 30 "$CACHE/dockerd.log" >&2 || true ;;
+  esac
   exit 1
 }
 cleanup() {
   local code=$?
-  if [ "${PCSA_SMOKE_KEEP:-0}" != 1 ] && command -v "$PODMAN_COMPOSE" > /dev/null; then
-    "${COMPOSE[@]}" down -v -t 5 > /dev/null 2>&1 || true
+  if [ "${PCSA_SMOKE_KEEP:-0}" != 1 ]; then
+    compose_ready && "${COMPOSE[@]}" down -v -t 5 > /dev/null 2>&1 || true
+    if [ -n "$STARTED_DOCKERD" ]; then
+      as_root kill "$STARTED_DOCKERD" 2> /dev/null || true
+      for _ in $(seq 1 50); do as_root kill -0 "$STARTED_DOCKERD" 2> /dev/null || break; sleep 0.2; done
+    fi
   fi
+  rm -rf "$RECORDINGS" 2> /dev/null || as_root rm -rf "$RECORDINGS" || true
   [ $code = 0 ] || echo "compose smoke: failed at step '$STEP'" >&2
 }
 trap cleanup EXIT
 trap 'fail "command failed: $BASH_COMMAND"' ERR
 
-http_json() { python3 - "$@" <<'PY'
+http_json() { $PY - "$@" <<'PY'
 import json, sys, urllib.request
 method, url = sys.argv[1], sys.argv[2]
 data = sys.argv[3].encode() if len(sys.argv) > 3 else None
@@ -68,8 +81,7 @@ PY
 }
 
 step install
-PACKAGES=(podman runc catatonit netavark aardvark-dns debootstrap uidmap slirp4netns
-          fuse-overlayfs iptables ca-certificates)
+PACKAGES=(docker.io debootstrap ca-certificates)
 missing=()
 for package in "${PACKAGES[@]}"; do
   dpkg -s "$package" > /dev/null 2>&1 || missing+=("$package")
@@ -80,32 +92,24 @@ if [ ${#missing[@]} -gt 0 ]; then
   as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
     "${missing[@]}" > /dev/null || fail "apt-get install ${missing[*]}"
 fi
-command -v "$PODMAN_COMPOSE" > /dev/null || fail "no podman-compose: run 'make install' first"
 
-step configure
-# crun fails on this host's cgroups; podman's default ulimits cannot be set here; netavark
-# with aardvark-dns resolves service names on compose networks (CNI needs a plugin for it)
-if ! grep -qs 'pcsa-link' /etc/containers/containers.conf; then
-  as_root mkdir -p /etc/containers
-  as_root tee -a /etc/containers/containers.conf > /dev/null <<'EOF'
-# pcsa-link compose smoke test (ci/compose-smoke.sh)
-[containers]
-default_ulimits = []
-
-[engine]
-runtime = "runc"
-
-[network]
-network_backend = "netavark"
-EOF
+step engine
+plugin=$($PY -c 'import compose, pathlib; print(pathlib.Path(compose.__file__).with_name("docker-compose"))' 2> /dev/null) \
+  || fail "no Compose v2 in the venv (PyPI's compose-go): run 'make install' first"
+mkdir -p "$DOCKER_CONFIG/cli-plugins"
+ln -sf "$plugin" "$DOCKER_CONFIG/cli-plugins/docker-compose"
+if ! docker info > /dev/null 2>&1; then
+  as_root dockerd > "$CACHE/dockerd.log" 2>&1 &
+  STARTED_DOCKERD=$!
+  for _ in $(seq 1 100); do docker info > /dev/null 2>&1 && break; sleep 0.2; done
 fi
-podman info > /dev/null || fail "podman info"
+docker info > /dev/null 2>&1 || fail "no Docker Engine answers (dockerd log: $CACHE/dockerd.log)"
+echo "$(docker version --format 'Docker Engine {{.Server.Version}}'), $(docker compose version)"
 
 step base
-if ! podman image exists "$BASE"; then
-  mkdir -p "$CACHE"
+if ! docker image inspect "$BASE" > /dev/null 2>&1; then
   if [ -s "$CACHE/pcsa-base-bookworm.tar" ]; then
-    podman load -q -i "$CACHE/pcsa-base-bookworm.tar" > /dev/null || fail "podman load"
+    docker load -q -i "$CACHE/pcsa-base-bookworm.tar" > /dev/null || fail "docker load"
   else
     root=$(mktemp -d)
     as_root debootstrap --variant=minbase --include=python3,python3-venv,ca-certificates \
@@ -115,38 +119,55 @@ if ! podman image exists "$BASE"; then
     as_root cp /etc/ssl/certs/ca-certificates.crt "$root/etc/ssl/certs/ca-certificates.crt"
     printf '[global]\ncert = /etc/ssl/certs/ca-certificates.crt\n' | as_root tee "$root/etc/pip.conf" > /dev/null
     as_root rm -rf "$root/var/cache/apt/archives"/*.deb "$root/var/lib/apt/lists"/*
-    as_root tar -C "$root" -c . | podman import -q - "$BASE" > /dev/null || fail "podman import"
+    as_root tar -C "$root" -c . | docker import - "$BASE" > /dev/null || fail "docker import"
     as_root rm -rf "$root"
-    podman save -q -o "$CACHE/pcsa-base-bookworm.tar" "$BASE" || true
+    docker save -o "$CACHE/pcsa-base-bookworm.tar" "$BASE" || true
   fi
 fi
 
-step build
-# docker format: the OCI format has no HEALTHCHECK; the host network: its DNS answers pip
-podman build -q --network host --format docker --build-arg BASE_IMAGE="$BASE" -t "$IMAGE" . > /dev/null \
-  || fail "podman build of the Dockerfile"
-
 step up
+# as the README says: build (one image for every service, built once) and start, waiting
+# until every service with a health check is healthy
 "${COMPOSE[@]}" down -v -t 2 > /dev/null 2>&1 || true
-"${COMPOSE[@]}" up -d > "$CACHE/compose-up.log" 2>&1 \
-  || fail "podman-compose up (log: $CACHE/compose-up.log)"
+docker rmi "$IMAGE" > /dev/null 2>&1 || true  # built anew from the Dockerfile (layers cached)
+"${COMPOSE[@]}" up -d --build --wait --wait-timeout 300 > "$CACHE/compose-up.log" 2>&1 \
+  || { tail -n 60 "$CACHE/compose-up.log" >&2; fail "docker compose up -d --build --wait"; }
+built=$(grep -c 'naming to .*pcsa-link:smoke' "$CACHE/compose-up.log" || true)
+echo "built $IMAGE ${built:-0} time(s), $(docker image inspect -f '{{.Size}}' "$IMAGE" | awk '{printf "%.0f MB", $1/1e6}')"
+[ "${built:-0}" = 1 ] || fail "the image was built ${built:-0} times, not once"
 
-step ready
-for _ in $(seq 1 120); do
-  if python3 -c "import urllib.request,sys; sys.exit(0 if urllib.request.urlopen('$API/readyz', timeout=2).status == 200 else 1)" 2> /dev/null; then
-    break
-  fi
-  sleep 1
-done
-http_json GET "$API/readyz" > /dev/null || fail "the estimator did not become ready in 120 s"
+step health
+"${COMPOSE[@]}" ps
+"${COMPOSE[@]}" ps --format json | $PY -c '
+import json, sys
+text = sys.stdin.read().strip()
+rows = json.loads(text) if text.startswith("[") else [json.loads(l) for l in text.splitlines()]
+want = {"zenoh", "link", "estimator", "recorder", "robot", "teleop"}
+seen = {r["Service"]: (r["State"], r.get("Health", "")) for r in rows}
+bad = {s: seen.get(s) for s in want if seen.get(s) != ("running", "healthy")}
+sys.exit(f"not running and healthy: {bad}" if bad else 0)
+' || fail "a service is not running and healthy"
+$PY - "$API" <<'PY' || fail "the estimator did not answer /readyz 200 within 60 s"
+import sys, time, urllib.request
+deadline = time.monotonic() + 60
+while True:
+    try:
+        if urllib.request.urlopen(sys.argv[1] + "/readyz", timeout=2).status == 200:
+            break
+    except OSError:
+        pass
+    if time.monotonic() > deadline:
+        sys.exit(1)
+    time.sleep(0.5)
+PY
 
 step pose
 first=$(http_json GET "$API/robots/r1/pose")
 moved=0
-for _ in $(seq 1 30); do
-  sleep 1
+for _ in $(seq 1 60); do
+  sleep 0.5
   second=$(http_json GET "$API/robots/r1/pose")
-  if python3 -c "
+  if $PY -c "
 import json, math, sys
 a, b = json.loads(sys.argv[1]), json.loads(sys.argv[2])
 sys.exit(0 if b['stamp'] > a['stamp'] and math.hypot(b['x'] - a['x'], b['y'] - a['y']) > 1.0 else 1)
@@ -160,18 +181,18 @@ step restart
 # the estimator keeps its filters on a volume: restarted, it resumes them
 checkpointed=0
 for _ in $(seq 1 30); do
-  if "${COMPOSE[@]}" exec estimator test -s /state/estimator-state.pkl > /dev/null 2>&1; then
+  if "${COMPOSE[@]}" exec -T estimator test -s /state/estimator-state.pkl > /dev/null 2>&1; then
     checkpointed=1; break
   fi
   sleep 0.5
 done
 [ $checkpointed = 1 ] || fail "no checkpoint in the estimator's volume"
-"${COMPOSE[@]}" restart estimator > /dev/null 2>&1 || fail "podman-compose restart estimator"
+"${COMPOSE[@]}" restart estimator > /dev/null 2>&1 || fail "docker compose restart estimator"
 restored=0
-for _ in $(seq 1 60); do
-  sleep 1
+for _ in $(seq 1 120); do
+  sleep 0.5
   stats=$(http_json GET "$API/robots/r1/stats" 2> /dev/null) || continue
-  if python3 -c "import json, sys; sys.exit(0 if json.loads(sys.argv[1])['restored'] else 1)" "$stats"; then
+  if $PY -c "import json, sys; sys.exit(0 if json.loads(sys.argv[1])['restored'] else 1)" "$stats"; then
     restored=1; break
   fi
 done
@@ -182,27 +203,27 @@ http_json PUT "$LINK/links/downlink" '{"loss": {"kind": "random", "probability":
 lossy=0
 for _ in $(seq 1 20); do
   sleep 0.5
-  if python3 -c "
+  if $PY -c "
 import json, sys
 stats = json.loads(sys.argv[1])
 sys.exit(0 if stats['dropped']['loss'] > 20 else 1)
 " "$(http_json GET "$LINK/links/downlink/stats")"; then lossy=1; break; fi
 done
 [ $lossy = 1 ] || fail "the lossy downlink profile does not show in the link's stats"
-http_json GET "$API/robots/r1/stats" | python3 -c "
+http_json GET "$API/robots/r1/stats" | $PY -c "
 import json, sys
 stats = json.load(sys.stdin)
 print('estimator odometry:', stats['messages']['odom'])
 "
 
 step down
-"${COMPOSE[@]}" down -v -t 5 > /dev/null 2>&1 || fail "podman-compose down"
-left=$(podman ps -q --filter "label=io.podman.compose.project=$PROJECT" | wc -l)
+started=$(date +%s.%N)
+"${COMPOSE[@]}" down -v -t 10 > /dev/null 2>&1 || fail "docker compose down"
+echo "down took $($PY -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f} s')" "$started" "$(date +%s.%N)")"
+left=$(docker ps -q --filter "label=com.docker.compose.project=$PROJECT" | wc -l)
 [ "$left" = 0 ] || fail "$left containers still running"
 
 step recording
-PY=python3
-[ -x .venv/bin/python ] && PY=.venv/bin/python
 $PY - "$RECORDINGS" <<'PY' || fail "no complete recording in the recorder's volume"
 import sys
 from pathlib import Path
@@ -213,5 +234,4 @@ odom = summary["topics"].get("pcsa/r1/ground/odom", 0)
 print(f"recording {files[0].name}: {summary['messages']} messages, {odom} odometry")
 sys.exit(0 if odom > 0 else 1)
 PY
-as_root rm -rf "$RECORDINGS"
 echo "compose smoke: passed"

@@ -3,6 +3,8 @@
 services:
   zenoh:
     image: ${PCSA_IMAGE:-localhost/pcsa-link:latest}
+    pull_policy: never  # the image the link service builds
+    init: true
     command: ["hub", "--listen", "tcp/0.0.0.0:7447"]
     environment:
       PCSA_HEALTHCHECK: tcp://127.0.0.1:7447
