@@ -27,9 +27,12 @@ results-pf: install
 	$(BIN)/pcsa-link bench pf --json docs/results/pf.json --plot docs/figures --report docs/results-pf.md
 
 # Regenerates docs/results-slam.md with its figures and JSON (about 30 minutes on 2 cores);
-# TUM trajectories of seed 0 go to out/tum for evo_ape.
+# TUM trajectories of seed 0 go to out/tum for evo_ape. Then the same algorithms with unknown
+# data association, each paired with its known-association run (docs/results-slam-unknown.md,
+# about 8 minutes).
 results-slam: install
 	$(BIN)/pcsa-link bench slam --json docs/results/slam.json --plot docs/figures --tum out/tum --report docs/results-slam.md
+	$(BIN)/pcsa-link bench slam --association unknown --sweep-seeds 0 --json docs/results/slam-unknown.json --plot docs/figures/unknown --report docs/results-slam-unknown.md
 
 # Speed and scale on one core (run on an idle machine; about 15 minutes).
 results-speed: install

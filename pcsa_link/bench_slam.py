@@ -89,6 +89,8 @@ def make_slam(
         resampling=rule,
         move=move,
         association=parse_enum(Association, association, "association"),
+        sensor_range=scenario.sensor_range,
+        sensor_half_fov=scenario.sensor_half_fov,
     )
     return FastSLAM(config, rng, scenario.start)
 
@@ -113,6 +115,13 @@ class RunMetrics:
     seconds: float  # wall time of the filter alone
     steps: int
     duration: float  # simulated seconds
+    landmarks_mapped: int = 0  # in the filter's map at the end
+    landmarks_seen: int = 0  # distinct true landmarks the sensor saw during the run
+
+    @property
+    def landmark_count_error(self) -> int:
+        """Landmarks mapped − landmarks seen (unknown association: > 0 is an invented one)."""
+        return self.landmarks_mapped - self.landmarks_seen
 
     @property
     def real_time_factor(self) -> float:
@@ -134,6 +143,8 @@ class RunMetrics:
             "steps": self.steps,
             "duration": self.duration,
             "real_time_factor": self.real_time_factor,
+            "landmarks_mapped": self.landmarks_mapped,
+            "landmarks_seen": self.landmarks_seen,
         }
 
 
@@ -175,6 +186,8 @@ def filter_run(
         seconds=seconds,
         steps=run.steps,
         duration=run.duration,
+        landmarks_mapped=int(ids.size),
+        landmarks_seen=run.landmarks_seen(),
     )
     return metrics, TrajectoryTrace(estimates, ids, means)
 
@@ -238,6 +251,9 @@ class SeedResult:
     seed_index: int
     completed: bool
     metrics: dict[tuple[SLAMAlgorithm, int], RunMetrics]
+    # with unknown association: each main algorithm again with known association, same run
+    # and filter stream, to pair against
+    known_metrics: dict[SLAMAlgorithm, RunMetrics] = field(default_factory=dict)
     # the main run's traces (N = config.particles), kept for seed 0 only
     traces: dict[SLAMAlgorithm, TrajectoryTrace] = field(default_factory=dict)
     truth: FloatArray | None = None  # (K + 1, 3) true poses, seed 0 only
@@ -268,6 +284,13 @@ def run_slam_seed(
         result.metrics[(algorithm, n)] = metrics
         if seed_index == 0 and n == config.particles:
             result.traces[algorithm] = trace
+    if config.association is Association.UNKNOWN and seed_index < config.seeds:
+        n = config.particles
+        for algorithm in config.algorithms:
+            slam = make_slam(
+                algorithm, scenario, n, rng_for(config.seed, seed_index, 1, n), Association.KNOWN
+            )
+            result.known_metrics[algorithm] = filter_run(slam, run, scenario, clock)[0]
     if seed_index == 0:
         result.truth = run.true_poses
     return result
@@ -318,6 +341,29 @@ class SLAMBenchResult:
             self.values(scenario, algorithm, n, metric), self.values(scenario, BASELINE, n, metric)
         )
 
+    def known_values(self, scenario: str, algorithm: SLAMAlgorithm, metric: str) -> FloatArray:
+        """A metric of the known-association reference runs (unknown-association benches)."""
+        rows = [
+            getattr(s.known_metrics[algorithm], metric)
+            for s in sorted(self.seeds, key=lambda s: s.seed_index)
+            if s.scenario == scenario and algorithm in s.known_metrics
+        ]
+        return np.array(rows, dtype=np.float64)
+
+    def versus_known(
+        self, scenario: str, algorithm: SLAMAlgorithm, metric: str
+    ) -> PairedComparison:
+        """Unknown against known association, seed by seed (unknown − known)."""
+        return paired_comparison(
+            self.values(scenario, algorithm, self.config.particles, metric),
+            self.known_values(scenario, algorithm, metric),
+        )
+
+    def landmark_count_errors(self, scenario: str, algorithm: SLAMAlgorithm) -> NDArray[np.intp]:
+        """Landmarks mapped − seen at the end of each seed's run (N = config.particles)."""
+        values = self.values(scenario, algorithm, self.config.particles, "landmark_count_error")
+        return values.astype(np.intp)
+
     def seed_zero(self, scenario: str) -> SeedResult:
         return next(s for s in self.seeds if s.scenario == scenario and s.seed_index == 0)
 
@@ -367,8 +413,21 @@ class SLAMBenchResult:
                 a.value: self.values(name, a, n, "mean_error").tolist()
                 for a in self.config.algorithms
             }
+            association: dict[str, Any] = {}
+            for a in self.config.algorithms:
+                count_errors = self.landmark_count_errors(name, a)
+                association[a.value] = {
+                    "mapped_minus_seen": count_errors.tolist(),
+                    "within_one": float(np.mean(np.abs(count_errors) <= 1)),
+                }
+                if self.config.association is Association.UNKNOWN:
+                    association[a.value]["paired_vs_known"] = {
+                        m: self.versus_known(name, a, m).to_dict()
+                        for m in ("mean_error", "landmark_rmse")
+                    }
             out["scenarios"][name] = {
                 "course_completed": all(completed),
+                "landmark_count": association,
                 "table5_6": table,
                 "paired_vs_fastslam2": paired,
                 "particle_sweep": sweep,

@@ -92,14 +92,32 @@ class FastSLAMConfig:
     move: MoveStep | None = None
     move_weight: MoveWeight = MoveWeight.IMPORTANCE
     association: Association = Association.KNOWN
-    # Unknown association: a re-observation when the Mahalanobis distance² to the nearest
-    # landmark is below ``gate``, a new landmark above ``new_landmark``, dropped in between.
-    # Wider than χ²(2) quantiles on purpose: each particle's pose covariance is reset after
-    # every scan, so at loop closure its drift against its own map exceeds what S says (the
-    # χ²(2) 99% / 99.9% pair, 9.21 / 13.82, turned such re-observations into duplicates);
-    # distinct landmarks of Bailey's map, tens of metres apart, sit far beyond 2000.
+    # Unknown association: a re-observation when the Mahalanobis distance² d² to the nearest
+    # landmark is below ``gate``, a new landmark above ``new_landmark`` (its weight factor is
+    # the Gaussian density at d² = new_landmark), dropped in between (ambiguous). Wider than
+    # χ²(2) quantiles on purpose: each particle's pose covariance is reset after every scan, so
+    # at loop closure its drift against its own map exceeds what S says, and the χ²(2) pair
+    # 9.21 / 13.82 turned such re-observations into duplicates (docs/algorithms.md).
     gate: float = 60.0
     new_landmark: float = 2000.0
+    # Unknown association, landmark existence (Montemerlo's log-odds): a new landmark starts
+    # provisional at ``existence_initial``; each scan it is re-observed adds
+    # ``existence_hit``; each scan it is predicted inside the sensor's field of view (range and
+    # bearing shrunk by the margins) and no observation fell within ``new_landmark`` of it
+    # subtracts ``existence_miss``. It is confirmed (in the served map) from
+    # ``existence_confirm`` and removed below zero; the log-odds are capped at
+    # ``existence_max`` so a landmark a drifted particle has duplicated is removed within a few
+    # scans. A scan with no observation counts. Without ``sensor_range`` no landmark is ever
+    # predicted visible, so none is removed.
+    sensor_range: float | None = None
+    sensor_half_fov: float = math.pi
+    visibility_margin_range: float = 2.0  # m
+    visibility_margin_bearing: float = math.radians(10.0)
+    existence_initial: float = 1.0
+    existence_hit: float = 1.0
+    existence_miss: float = 1.0
+    existence_confirm: float = 3.0
+    existence_max: float = 8.0
     min_range: float = 1e-3
     initial_capacity: int = 64
 
@@ -110,6 +128,22 @@ class FastSLAMConfig:
         require_positive(self.gate, "gate")
         if not self.new_landmark >= self.gate:
             raise ValueError(f"new_landmark must be ≥ gate ({self.gate}), got {self.new_landmark}")
+        if self.sensor_range is not None:
+            require_positive(self.sensor_range, "sensor_range")
+        if not 0.0 < self.sensor_half_fov <= math.pi:
+            raise ValueError(f"sensor_half_fov must be in (0, π], got {self.sensor_half_fov}")
+        for name in ("visibility_margin_range", "visibility_margin_bearing"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and ≥ 0, got {value}")
+        for name in ("existence_initial", "existence_hit", "existence_miss"):
+            require_positive(getattr(self, name), name)
+        if not self.existence_initial <= self.existence_confirm <= self.existence_max:
+            raise ValueError(
+                "existence log-odds must satisfy existence_initial ≤ existence_confirm ≤ "
+                f"existence_max, got {self.existence_initial}, {self.existence_confirm}, "
+                f"{self.existence_max}"
+            )
         for name in ("control_covariance", "observation_covariance"):
             matrix = np.asarray(getattr(self, name), dtype=np.float64)
             if matrix.shape != (2, 2) or not np.allclose(matrix, matrix.T):
@@ -247,6 +281,8 @@ class FastSLAM:
         self.landmark_means: FloatArray = np.zeros((n, capacity, 2))
         self.landmark_covariances: FloatArray = np.tile(np.eye(2), (n, capacity, 1, 1))
         self.landmark_valid: BoolArray = np.zeros((n, capacity), dtype=bool)
+        # existence log-odds per landmark (unknown association; see FastSLAMConfig)
+        self.landmark_log_odds: FloatArray = np.zeros((n, capacity))
         self.landmark_count: IntArray = np.zeros(n, dtype=np.intp)
         self.log_weights: FloatArray = np.full(n, -math.log(n))
         self.known_slots: dict[int, int] = {}  # landmark id → slot (known association)
@@ -332,6 +368,9 @@ class FastSLAM:
         k = z.shape[0]
         n = self.n_particles
         if k == 0:
+            if self.config.association is Association.UNKNOWN:  # nothing seen is evidence too
+                none = np.zeros((n, 0), dtype=np.intp)
+                self._update_existence(none, none.astype(bool), none.astype(bool), none)
             ess = ess_of_weights(normalise(self.log_weights)[1])
             return UpdateReport(0, 0, 0, dropped, ess, False)
 
@@ -339,8 +378,9 @@ class FastSLAM:
         predicted, predicted_cov = self.poses, self.pose_covariances
         if ids is not None:
             slots, matched, new = self._associate_known(ids)
+            nearest = slots
         else:
-            slots, matched, new = self._associate_unknown(z, predicted, predicted_cov)
+            slots, matched, new, nearest = self._associate_unknown(z, predicted, predicted_cov)
 
         prior_log_weights = self.log_weights
         fastslam2 = self.config.proposal is Proposal.FASTSLAM2
@@ -392,6 +432,7 @@ class FastSLAM:
             if ancestors is not None:
                 predicted, predicted_cov = predicted[ancestors], predicted_cov[ancestors]
                 slots, matched, new = slots[ancestors], matched[ancestors], new[ancestors]
+                nearest = nearest[ancestors]
 
             prior_density = _PoseGaussian(predicted, predicted_cov)
             resampled_likelihood = _ScanLikelihood(self, z, slots, matched)
@@ -403,9 +444,9 @@ class FastSLAM:
             result = move(self.poses, self.log_weights, context, self.rng)
             self.poses = result.states
             accepted, proposed = result.accepted, result.proposed
-            self._update_landmarks(z, slots, matched, new)
+            self._update_landmarks(z, slots, matched, new, nearest)
         else:
-            self._update_landmarks(z, slots, matched, new)
+            self._update_landmarks(z, slots, matched, new, nearest)
             ancestors = self._resample_if_needed(weights, ess)
         return UpdateReport(
             matched=int(matched.sum()),
@@ -447,10 +488,16 @@ class FastSLAM:
 
     def _associate_unknown(
         self, z: FloatArray, poses: FloatArray, pose_covs: FloatArray
-    ) -> tuple[IntArray, BoolArray, BoolArray]:
-        """Per particle and observation: the landmark of least Mahalanobis distance, gated."""
+    ) -> tuple[IntArray, BoolArray, BoolArray, IntArray]:
+        """Per particle and observation: the landmark of least Mahalanobis distance, gated.
+
+        Returns slots, matched and new (N, k), and the nearest landmark's slot of every
+        observation within ``new_landmark`` of it, matched or not (−1 elsewhere): the
+        landmarks this scan may have seen, which the existence update does not count as
+        missed."""
         n, k = self.n_particles, z.shape[0]
         slots = np.full((n, k), -1, dtype=np.intp)
+        nearest = np.full((n, k), -1, dtype=np.intp)
         matched = np.zeros((n, k), dtype=bool)
         new = np.zeros((n, k), dtype=bool)
         counts = self.landmark_count.copy()
@@ -482,11 +529,13 @@ class FastSLAM:
                 best_d2 = np.full(n, np.inf)
             matched[:, j] = best_d2 < self.config.gate
             slots[matched[:, j], j] = best[matched[:, j]]
+            near = best_d2 <= self.config.new_landmark
+            nearest[near, j] = best[near]
             new[:, j] = best_d2 > self.config.new_landmark
             slots[new[:, j], j] = counts[new[:, j]]
             counts = counts + new[:, j]
         self._ensure_capacity(int(counts.max(initial=0)))
-        return slots, matched, new
+        return slots, matched, new, nearest
 
     def _ensure_capacity(self, needed: int) -> None:
         capacity = self.landmark_means.shape[1]
@@ -502,6 +551,7 @@ class FastSLAM:
         self.landmark_valid = np.concatenate(
             [self.landmark_valid, np.zeros((n, extra), dtype=bool)], 1
         )
+        self.landmark_log_odds = np.concatenate([self.landmark_log_odds, np.zeros((n, extra))], 1)
 
     # -- the pieces of an update ----------------------------------------------------------
     def _refine_proposal(
@@ -520,10 +570,16 @@ class FastSLAM:
         return refined
 
     def _update_landmarks(
-        self, z: FloatArray, slots: IntArray, matched: BoolArray, new: BoolArray
+        self,
+        z: FloatArray,
+        slots: IntArray,
+        matched: BoolArray,
+        new: BoolArray,
+        nearest: IntArray,
     ) -> None:
         """EKF update of re-observed landmarks (Bailey's KF_cholesky_update) and
-        initialisation of new ones at the final poses (``kernels.update_landmarks``)."""
+        initialisation of new ones at the final poses (``kernels.update_landmarks``); with
+        unknown association, the existence log-odds after them."""
         kernels.update_landmarks(
             self.poses,
             z,
@@ -537,6 +593,43 @@ class FastSLAM:
         )
         if self.config.association is Association.UNKNOWN:
             self.landmark_count = self.landmark_count + new.sum(axis=1)
+            self._update_existence(slots, matched, new, nearest)
+
+    def _update_existence(
+        self, slots: IntArray, matched: BoolArray, new: BoolArray, nearest: IntArray
+    ) -> None:
+        """Montemerlo's landmark existence log-odds, one scan (see ``FastSLAMConfig``):
+        re-observed landmarks gain, landmarks predicted visible from the final pose that no
+        observation came near lose, new ones start provisional, those below zero are removed."""
+        cfg = self.config
+        used = int(self.landmark_count.max(initial=0))
+        if used == 0:
+            return
+        n = self.n_particles
+        rows = np.broadcast_to(self._rows[:, None], slots.shape)
+        hit = np.zeros((n, used), dtype=bool)
+        hit[rows[matched], slots[matched]] = True
+        born = np.zeros((n, used), dtype=bool)
+        born[rows[new], slots[new]] = True
+        near = nearest >= 0
+        explained = hit | born
+        explained[rows[near], nearest[near]] = True
+        valid = self.landmark_valid[:, :used]
+        log_odds = self.landmark_log_odds[:, :used]
+        if cfg.sensor_range is not None:
+            delta = self.landmark_means[:, :used] - self.poses[:, None, :2]
+            distance = np.hypot(delta[..., 0], delta[..., 1])
+            bearing = wrap_angle(np.arctan2(delta[..., 1], delta[..., 0]) - self.poses[:, None, 2])
+            visible = (
+                valid
+                & (distance < cfg.sensor_range - cfg.visibility_margin_range)
+                & (np.abs(bearing) < cfg.sensor_half_fov - cfg.visibility_margin_bearing)
+            )
+            log_odds -= cfg.existence_miss * (visible & ~explained)
+        log_odds += cfg.existence_hit * (hit & ~born)
+        np.minimum(log_odds, cfg.existence_max, out=log_odds)
+        log_odds[born] = cfg.existence_initial
+        valid &= log_odds >= 0.0
 
     def _resample_if_needed(self, weights: FloatArray, ess: float) -> IntArray | None:
         """Resample every per-particle array if the rule says so; the ancestors, or None."""
@@ -549,6 +642,7 @@ class FastSLAM:
         self.landmark_means = self.landmark_means[ancestors]
         self.landmark_covariances = self.landmark_covariances[ancestors]
         self.landmark_valid = self.landmark_valid[ancestors]
+        self.landmark_log_odds = self.landmark_log_odds[ancestors]
         self.landmark_count = self.landmark_count[ancestors]
         self.log_weights = np.full(self.n_particles, -math.log(self.n_particles))
         return ancestors
@@ -581,7 +675,8 @@ class FastSLAM:
 
     def landmark_estimates(self) -> list[LandmarkEstimate]:
         """The map. Known association: the particles' mixture per landmark id (moment-matched).
-        Unknown association: the landmarks of the highest-weight particle, ids by slot."""
+        Unknown association: the confirmed landmarks of the highest-weight particle (existence
+        log-odds ≥ ``existence_confirm``), ids by slot."""
         w = self.weights()
         result = []
         if self.config.association is Association.KNOWN:
@@ -594,7 +689,10 @@ class FastSLAM:
                 result.append(LandmarkEstimate(landmark_id, mean, cov))
             return result
         best = int(np.argmax(w))
-        for slot in np.flatnonzero(self.landmark_valid[best]).tolist():
+        confirmed = self.landmark_valid[best] & (
+            self.landmark_log_odds[best] >= self.config.existence_confirm
+        )
+        for slot in np.flatnonzero(confirmed).tolist():
             result.append(
                 LandmarkEstimate(
                     slot,

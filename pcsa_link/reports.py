@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +10,7 @@ import numpy as np
 from pcsa_link.bench_pf import PFAlgorithm, PFBenchResult
 from pcsa_link.bench_scale import ScaleResult
 from pcsa_link.bench_slam import BASELINE, SLAMBenchResult
+from pcsa_link.reproducibility import ACCURACY_REPRODUCIBILITY, TIMING_REPRODUCIBILITY
 from pcsa_link.stats import PairedComparison
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "slam_results_markdown",
     "verdict",
 ]
+
 
 # The retracted paper's Tables 1 and 2, printed beside ours for the record, never a target.
 PAPER_PF_RMSE = {
@@ -66,6 +68,8 @@ def pf_results_markdown(
         "JSON)."
     )
     add("")
+    add(ACCURACY_REPRODUCIBILITY)
+    add("")
     add("## What we found")
     add("")
     pf_ms = result.median_ms(PFAlgorithm.PF, n_top)
@@ -92,8 +96,7 @@ def pf_results_markdown(
         hurt = [n for n, c in zip(ns, pcsa_cells, strict=True) if verdict(c) == "higher than"]
         add(
             "In one sentence: PCSA-PF as the paper describes it (PCSA step instead of "
-            f"resampling) has significantly lower RMSE than PF at N = {helped or 'none'} and "
-            f"significantly higher at N = {hurt or 'none'} of {ns}."
+            f"resampling) {pf_sentence(helped, hurt, ns)}."
         )
         add("")
     add(
@@ -229,6 +232,35 @@ PAPER_SLAM = {
 }
 
 
+def _counts(values: Sequence[int]) -> str:
+    """[30, 50, 80] as "N = 30, 50 and 80"."""
+    words = [str(v) for v in values]
+    return "N = " + (", ".join(words[:-1]) + " and " + words[-1] if len(words) > 1 else words[0])
+
+
+def pf_sentence(helped: Sequence[int], hurt: Sequence[int], ns: Sequence[int]) -> str:
+    """The verdict of PCSA-PF against PF over the particle counts ``ns``, as a person says it:
+    where its RMSE is significantly lower (``helped``), where higher (``hurt``)."""
+    if not helped and not hurt:
+        return f"is not distinguishable from PF at any particle count tested ({_counts(ns)})"
+
+    def where(counts: Sequence[int]) -> str:
+        if len(counts) == len(ns):
+            return f"every particle count tested ({_counts(counts)})"
+        return _counts(counts)
+
+    parts = []
+    if hurt:
+        parts.append(f"has a significantly higher RMSE than PF at {where(hurt)}")
+    if helped:
+        lower = "a significantly lower one" if hurt else "has a significantly lower RMSE than PF"
+        parts.append(f"{lower} at {where(helped)}")
+    rest = [n for n in ns if n not in helped and n not in hurt]
+    if rest:
+        parts.append(f"is not distinguishable from it at {_counts(rest)}")
+    return ", ".join(parts[:-1]) + " and " + parts[-1] if len(parts) > 1 else parts[0]
+
+
 def slam_results_markdown(
     result: SLAMBenchResult, figures: Mapping[str, Path], command: str, machine: str
 ) -> str:
@@ -247,6 +279,8 @@ def slam_results_markdown(
         "Intervals are 95% t-intervals over seeds; p-values are paired t-tests against "
         "FastSLAM 2.0 on the same seeds."
     )
+    add("")
+    add(ACCURACY_REPRODUCIBILITY)
     add("")
     metrics = [
         ("mean_error", "mean error (m)"),
@@ -313,6 +347,32 @@ def slam_results_markdown(
                 cells.append(f"{c.difference} (p = {_fmt_p(c.t_pvalue)})")
             add(f"| {algorithm.value} | " + " | ".join(cells) + " |")
         add("")
+        add("### Landmarks mapped against landmarks seen, at the end of each run")
+        add("")
+        add(
+            "Mapped − seen per seed: with known association the map has exactly the landmarks "
+            "seen; with unknown association a positive count is a landmark the filter "
+            "invented (a duplicate), a negative one a landmark it dropped or never confirmed."
+        )
+        add("")
+        unknown = cfg.association.value == "unknown"
+        head = "| algorithm | mapped − seen: value × seeds | within ±1 |"
+        if unknown:
+            head += " mean error, unknown − known (paired) | landmark RMSE, unknown − known |"
+        add(head)
+        add("|---|---|---|" + ("---|---|" if unknown else ""))
+        for algorithm in cfg.algorithms:
+            errors = result.landmark_count_errors(name, algorithm)
+            values, counts = np.unique(errors, return_counts=True)
+            spread = ", ".join(f"{v:+d} × {c}" for v, c in zip(values, counts, strict=True))
+            within = 100 * np.mean(np.abs(errors) <= 1)
+            cells = [algorithm.value, spread, f"{within:.0f}%"]
+            if unknown:
+                for metric in ("mean_error", "landmark_rmse"):
+                    paired = result.versus_known(name, algorithm, metric)
+                    cells.append(f"{paired.difference} m (p = {_fmt_p(paired.t_pvalue)})")
+            add("| " + " | ".join(cells) + " |")
+        add("")
         add("### Speed: filter time per control step and real-time factor (median over seeds)")
         add("")
         add(
@@ -378,6 +438,8 @@ def scale_results_markdown(
         f"simulator is not timed), on `{result.scenario}`, N = {cfg.particles}, median of "
         f"{cfg.repeats} runs. Aims (issue 3): FastSLAM 2.0 at least 200×, PCSA-FastSLAM at "
         "least 100×.",
+        "",
+        TIMING_REPRODUCIBILITY,
         "",
         "| algorithm | real-time factor | aim | share of time in scan updates "
         "| µs per prediction | ms per update |",

@@ -59,6 +59,10 @@ class SimulatedRun:
     def scans_by_step(self) -> dict[int, Scan]:
         return {scan.step: scan for scan in self.scans}
 
+    def landmarks_seen(self) -> int:
+        """Distinct landmarks in at least one scan of the run."""
+        return len({int(i) for scan in self.scans for i in scan.landmark_ids})
+
 
 def simulate_run(
     scenario: Scenario,

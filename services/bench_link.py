@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from pcsa_link.io import write_json
+from pcsa_link.reproducibility import TIMING_REPRODUCIBILITY
 from services.shell import free_port, wait_until_answers
 
 __all__ = ["add_link_bench_parser", "run_bench_link"]
@@ -259,6 +260,8 @@ def _link_page(
         "publisher to subscriber through the same Zenoh router. Aims (issue 4): added p99 "
         "under 2 ms at 1,000 messages per second, at least 5,000 messages per second "
         "sustained.",
+        "",
+        TIMING_REPRODUCIBILITY,
         "",
         "| rate (msg/s) | through the link p50 / p99 (ms) | direct p50 / p99 (ms) "
         "| added p50 / p99 (ms) | delivered |",

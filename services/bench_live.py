@@ -36,6 +36,7 @@ import httpx2
 import numpy as np
 
 from pcsa_link.io import write_json
+from pcsa_link.reproducibility import TIMING_REPRODUCIBILITY
 from protocols.codec import DecodeError, decode
 from protocols.keys import truth_key
 from protocols.messages import GroundTruth
@@ -245,6 +246,8 @@ def _live_page(data: dict[str, Any], figures: dict[str, Path], command: str, mac
         f"real time, `{cfg['algorithm']}` with {cfg['particles']} particles, and measures for "
         f"{cfg['seconds']:g} s after a {cfg['warmup']:g} s warm-up while a client asks for "
         f"the pose {cfg['rate']:g} times a second. Figures are medians over the repeats.",
+        "",
+        TIMING_REPRODUCIBILITY,
         "",
         "| measure | p50 | p99 |",
         "|---|---|---|",

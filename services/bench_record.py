@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from pcsa_link.io import write_json
+from pcsa_link.reproducibility import TIMING_REPRODUCIBILITY
 from protocols.codec import encode
 from protocols.keys import ground_key, robot_key
 from protocols.messages import MotionCommand
@@ -181,6 +182,8 @@ def _record_page(data: dict[str, Any], figures: dict[str, Path], command: str, m
             f"{data['payload_mb']:.2f} MB of payload: commands and telemetry on both sides of "
             f"the link, truth, status and `{cfg['algorithm']}` estimates with "
             f"{cfg['particles']} particles). Medians of {cfg['repeats']} repeats.",
+            "",
+            TIMING_REPRODUCIBILITY,
             "",
             "| measure | median |",
             "|---|---|",

@@ -8,7 +8,10 @@ import math
 import signal
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 __all__ = [
     "MalformedLog",
@@ -81,12 +84,13 @@ class Publishers:
         publisher.put(payload)
 
 
-def offline_app(**kwargs: Any) -> Any:
+def offline_app(**kwargs: Any) -> FastAPI:
     """A FastAPI app whose ``/docs`` (Swagger UI) and ``/redoc`` pages load their scripts,
     styles and icon from the ``fastapi-offline`` package, not from a CDN: they work offline."""
     from fastapi_offline import FastAPIOffline
 
-    return FastAPIOffline(**kwargs)
+    app: FastAPI = FastAPIOffline(**kwargs)
+    return app
 
 
 def serve_http(app: Any, host: str, port: int, log_level: str, access_log: bool) -> None:

@@ -6,6 +6,7 @@ import pytest
 
 from pcsa_link.bench_pf import PFAlgorithm, PFBenchConfig, run_pf_benchmark
 from pcsa_link.io import to_jsonable
+from pcsa_link.reports import pf_sentence
 
 SMALL = PFBenchConfig(
     runs=4,
@@ -94,3 +95,19 @@ def test_paired_comparison_against_pf_is_zero_for_pf_itself(small_result):
 def test_invalid_configuration_is_rejected_with_a_reason(kwargs, message):
     with pytest.raises(ValueError, match=message):
         PFBenchConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("helped", "hurt", "sentence"),
+    [
+        ([], [30, 50], "has a significantly higher RMSE than PF at every particle count tested "
+         "(N = 30 and 50)"),
+        ([], [], "is not distinguishable from PF at any particle count tested (N = 30 and 50)"),
+        ([30], [], "has a significantly lower RMSE than PF at N = 30 and is not "
+         "distinguishable from it at N = 50"),
+        ([50], [30], "has a significantly higher RMSE than PF at N = 30 and a significantly "
+         "lower one at N = 50"),
+    ],
+)  # fmt: skip
+def test_the_pcsa_verdict_reads_as_a_sentence(helped, hurt, sentence):
+    assert pf_sentence(helped, hurt, [30, 50]) == sentence

@@ -154,3 +154,39 @@ def test_bench_slam_rejects_an_unknown_scenario(capsys):
         main(["bench", "slam", "--scenarios", "narnia", "--no-progress"])
     assert exit_info.value.code == 2
     assert "unknown scenario 'narnia'" in capsys.readouterr().err
+
+
+def test_unknown_association_is_paired_with_known_and_counts_landmarks():
+    config = SLAMBenchConfig(
+        scenarios=("short",),
+        seeds=2,
+        particles=20,
+        algorithms=(SLAMAlgorithm.FASTSLAM2,),
+        sweep_seeds=0,
+        association="unknown",
+        seed=3,
+    )
+    seeds = [run_slam_seed(config, SHORT, r, ticking_clock()) for r in range(config.seeds)]
+    result = summarise(config, {"short": SHORT}, seeds)
+    for seed in seeds:
+        unknown = seed.metrics[(SLAMAlgorithm.FASTSLAM2, 20)]
+        known = seed.known_metrics[SLAMAlgorithm.FASTSLAM2]
+        # the same simulated run: the same landmarks seen; known ids map exactly those
+        assert unknown.landmarks_seen == known.landmarks_seen > 0
+        assert known.landmark_count_error == 0
+    errors = result.landmark_count_errors("short", SLAMAlgorithm.FASTSLAM2)
+    assert errors.shape == (2,)
+    paired = result.versus_known("short", SLAMAlgorithm.FASTSLAM2, "mean_error")
+    assert paired.n == 2
+    data = to_jsonable(result.to_dict())["scenarios"]["short"]["landmark_count"]["fastslam2"]
+    assert data["mapped_minus_seen"] == errors.tolist()
+    assert data["paired_vs_known"]["mean_error"]["n"] == 2
+    table = result.to_dict()
+    assert table["config"]["association"] == "unknown"
+
+
+def test_known_association_benches_have_no_known_reference_runs(result):
+    assert all(not seed.known_metrics for seed in result.seeds)
+    assert (
+        result.to_dict()["scenarios"]["short"]["landmark_count"]["fastslam2"]["within_one"] == 1.0
+    )

@@ -97,3 +97,40 @@ def test_console_script_entry_point_runs():
 
 def test_parser_is_built_fresh_each_time():
     assert build_parser() is not build_parser()
+
+
+HEAVY = ("numba", "scipy", "matplotlib", "zenoh", "uvicorn")
+COMMANDS = [
+    ["up"], ["estimator"], ["link"], ["robot"], ["teleop"], ["record"], ["hub"],
+    ["replay"], ["recover"], ["export"], ["healthcheck"], ["bench", "pf"], ["bench", "slam"],
+    ["bench", "scale"], ["bench", "nees"], ["bench", "link"], ["bench", "live"],
+    ["bench", "record"],
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=" ".join)
+def test_help_imports_no_heavy_module(command):
+    """--help builds only its own command's parser; the compiler, the statistics, the plots,
+    Zenoh and the HTTP server are imported where they are used, so help comes at once."""
+    probe = (
+        "import sys\n"
+        "from services.cli import main\n"
+        "try:\n"
+        f"    main({[*command, '--help']!r})\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout[-500:]
+
+
+def test_up_help_lists_the_valid_names(capsys):
+    with pytest.raises(SystemExit):
+        main(["up", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name in ("bailey-webmap", "paper-table4", "yard-loop", "wifi-edge", "satellite"):
+        assert name in text
+    assert "pcsa-fastslam2" in text and "rm-fastslam2" in text
