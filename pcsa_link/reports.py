@@ -266,6 +266,7 @@ def slam_results_markdown(
 ) -> str:
     cfg = result.config
     n = cfg.particles
+    unknown_association = cfg.association.value == "unknown"
     lines: list[str] = []
     add = lines.append
     add("# SLAM results: FastSLAM 1.0 / 2.0, GFA, PCSA and resample-move (paper §5.2)")
@@ -355,19 +356,18 @@ def slam_results_markdown(
             "invented (a duplicate), a negative one a landmark it dropped or never confirmed."
         )
         add("")
-        unknown = cfg.association.value == "unknown"
         head = "| algorithm | mapped − seen: value × seeds | within ±1 |"
-        if unknown:
+        if unknown_association:
             head += " mean error, unknown − known (paired) | landmark RMSE, unknown − known |"
         add(head)
-        add("|---|---|---|" + ("---|---|" if unknown else ""))
+        add("|---|---|---|" + ("---|---|" if unknown_association else ""))
         for algorithm in cfg.algorithms:
             errors = result.landmark_count_errors(name, algorithm)
             values, counts = np.unique(errors, return_counts=True)
             spread = ", ".join(f"{v:+d} × {c}" for v, c in zip(values, counts, strict=True))
             within = 100 * np.mean(np.abs(errors) <= 1)
             cells = [algorithm.value, spread, f"{within:.0f}%"]
-            if unknown:
+            if unknown_association:
                 for metric in ("mean_error", "landmark_rmse"):
                     paired = result.versus_known(name, algorithm, metric)
                     cells.append(f"{paired.difference} m (p = {_fmt_p(paired.t_pvalue)})")
@@ -408,6 +408,13 @@ def slam_results_markdown(
                 add("")
     add("## Notes")
     add("")
+    if not unknown_association:
+        add(
+            "- With unknown data association (landmark ids not given): "
+            "[results-slam-unknown.md](results-slam-unknown.md), each algorithm paired "
+            "against its known-association run, and the landmarks it invented or lost "
+            "(`make results-slam` prints both pages)."
+        )
     add(
         "- The PCSA step uses the paper's a/b = 0.002 and 8 iterations on the sampled poses "
         "(metres and radians). With pose proposals a few centimetres wide, a growth of "
