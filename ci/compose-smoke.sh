@@ -58,9 +58,11 @@ cleanup() {
   local code=$?
   if [ "${PCSA_SMOKE_KEEP:-0}" != 1 ]; then
     compose_ready && "${COMPOSE[@]}" down -v -t 5 > /dev/null 2>&1 || true
-    if [ -n "$STARTED_DOCKERD" ]; then
+    if [ -n "$STARTED_DOCKERD" ]; then  # the daemon this test started, and only that one
       as_root kill "$STARTED_DOCKERD" 2> /dev/null || true
-      for _ in $(seq 1 50); do as_root kill -0 "$STARTED_DOCKERD" 2> /dev/null || break; sleep 0.2; done
+      for _ in $(seq 1 100); do as_root kill -0 "$STARTED_DOCKERD" 2> /dev/null || break; sleep 0.2; done
+      as_root kill -0 "$STARTED_DOCKERD" 2> /dev/null && echo "dockerd $STARTED_DOCKERD did not stop" >&2
+      echo "stopped the dockerd this test started ($STARTED_DOCKERD)"
     fi
   fi
   rm -rf "$RECORDINGS" 2> /dev/null || as_root rm -rf "$RECORDINGS" || true
@@ -99,9 +101,10 @@ plugin=$($PY -c 'import compose, pathlib; print(pathlib.Path(compose.__file__).w
 mkdir -p "$DOCKER_CONFIG/cli-plugins"
 ln -sf "$plugin" "$DOCKER_CONFIG/cli-plugins/docker-compose"
 if ! docker info > /dev/null 2>&1; then
-  as_root dockerd > "$CACHE/dockerd.log" 2>&1 &
-  STARTED_DOCKERD=$!
+  rm -f "$CACHE/dockerd.pid"
+  as_root dockerd --pidfile "$CACHE/dockerd.pid" > "$CACHE/dockerd.log" 2>&1 &
   for _ in $(seq 1 100); do docker info > /dev/null 2>&1 && break; sleep 0.2; done
+  STARTED_DOCKERD=$(cat "$CACHE/dockerd.pid" 2> /dev/null || true)  # dockerd's own pid
 fi
 docker info > /dev/null 2>&1 || fail "no Docker Engine answers (dockerd log: $CACHE/dockerd.log)"
 echo "$(docker version --format 'Docker Engine {{.Server.Version}}'), $(docker compose version)"
