@@ -12,7 +12,6 @@ algorithms are differences of method, not of luck.
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,21 +19,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.filter import ParticleFilter, run_filter
+from pcsa_link.algorithms import PFAlgorithm, make_filter
+from pcsa_link.filter import run_filter
 from pcsa_link.models import GrowthForm, GrowthModel, simulate
-from pcsa_link.moves import GFAMove, MetropolisMove, MoveStep, PCSAMove
-from pcsa_link.resampling import ResamplingPolicy, ResamplingRule
 from pcsa_link.seeding import rng_for
 from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
 from pcsa_link.validation import parse_enum, require_at_least
 from pcsa_link.weights import normalised_weights
 
 __all__ = [
-    "PFAlgorithm",
+    "PAPER_ALGORITHMS",
     "PFBenchConfig",
     "PFBenchResult",
     "Snapshot",
-    "make_filter",
     "run_pf_benchmark",
 ]
 
@@ -43,41 +40,7 @@ Clock = Callable[[], float]
 Progress = Callable[[int, int], None]  # (done, total)
 
 
-class PFAlgorithm(enum.StrEnum):
-    PF = "pf"  # SIR, bootstrap proposal, systematic resampling when N_eff < N/2
-    GFA = "gfa-pf"  # GFA move, then the same resampling rule
-    PCSA = "pcsa-pf"  # PCSA move replacing resampling, as the paper says
-    PCSA_ESS = "pcsa-pf+ess"  # PCSA move, then resampling when N_eff < N/2
-    PCSA_ALWAYS = "pcsa-pf+always"  # PCSA move, then resampling at every step
-    RESAMPLE_MOVE = "resample-move"  # resampling when N_eff < N/2, then 2 MH moves
-
-
 PAPER_ALGORITHMS = (PFAlgorithm.PF, PFAlgorithm.GFA, PFAlgorithm.PCSA, PFAlgorithm.RESAMPLE_MOVE)
-
-
-def make_filter(
-    algorithm: PFAlgorithm | str,
-    model: GrowthModel,
-    n_particles: int,
-    rng: np.random.Generator,
-    threshold: float = 0.5,
-) -> ParticleFilter:
-    """The filter that ``algorithm`` names, with the parameters of the paper where it gives them."""
-    algorithm = parse_enum(PFAlgorithm, algorithm, "algorithm")
-    ess_rule = ResamplingRule(ResamplingPolicy.ESS, threshold)
-    move: MoveStep | None = None
-    rule = ess_rule
-    if algorithm is PFAlgorithm.GFA:
-        move = GFAMove()
-    elif algorithm is PFAlgorithm.PCSA:
-        move, rule = PCSAMove(), ResamplingRule(ResamplingPolicy.NEVER)
-    elif algorithm is PFAlgorithm.PCSA_ESS:
-        move = PCSAMove()
-    elif algorithm is PFAlgorithm.PCSA_ALWAYS:
-        move, rule = PCSAMove(), ResamplingRule(ResamplingPolicy.ALWAYS)
-    elif algorithm is PFAlgorithm.RESAMPLE_MOVE:
-        move = MetropolisMove()
-    return ParticleFilter(model, n_particles, rng, rule, move)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.bench_slam import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import FastSLAM
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for

@@ -13,7 +13,6 @@ variance, RMSE in x and in y, and the landmark RMSE over the landmarks observed,
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -22,9 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.fastslam import Association, FastSLAM, FastSLAMConfig, Proposal
-from pcsa_link.moves import GFAMove, MetropolisMove, MoveStep, PCSAMove
-from pcsa_link.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
+from pcsa_link.algorithms import SLAMAlgorithm, make_slam
+from pcsa_link.fastslam import Association, FastSLAM
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
@@ -32,14 +30,13 @@ from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
 from pcsa_link.validation import parse_enum, require_at_least
 
 __all__ = [
+    "BASELINE",
     "RunMetrics",
-    "SLAMAlgorithm",
     "SLAMBenchConfig",
     "SLAMBenchResult",
     "SeedResult",
     "TrajectoryTrace",
     "filter_run",
-    "make_slam",
     "run_slam_seed",
     "summarise",
 ]
@@ -48,51 +45,7 @@ FloatArray = NDArray[np.float64]
 Clock = Callable[[], float]
 
 
-class SLAMAlgorithm(enum.StrEnum):
-    FASTSLAM1 = "fastslam1"
-    FASTSLAM2 = "fastslam2"
-    GFA = "gfa-fastslam2"
-    PCSA = "pcsa-fastslam2"  # PCSA step, then FastSLAM 2.0's resampling rule
-    PCSA_NEVER = "pcsa-fastslam2+never"  # PCSA step replacing resampling, as the paper says
-    RESAMPLE_MOVE = "rm-fastslam2"
-
-
 BASELINE = SLAMAlgorithm.FASTSLAM2
-
-
-def make_slam(
-    algorithm: SLAMAlgorithm | str,
-    scenario: Scenario,
-    n_particles: int,
-    rng: np.random.Generator,
-    association: Association | str = Association.KNOWN,
-) -> FastSLAM:
-    """The filter ``algorithm`` names, with the scenario's noise models and Bailey's resampling
-    (stratified when N_eff < 0.75·N)."""
-    algorithm = parse_enum(SLAMAlgorithm, algorithm, "algorithm")
-    move: MoveStep | None = None
-    rule = ResamplingRule(ResamplingPolicy.ESS, 0.75, ResamplingScheme.STRATIFIED)
-    if algorithm is SLAMAlgorithm.GFA:
-        move = GFAMove()
-    elif algorithm is SLAMAlgorithm.PCSA:
-        move = PCSAMove()
-    elif algorithm is SLAMAlgorithm.PCSA_NEVER:
-        move, rule = PCSAMove(), ResamplingRule(ResamplingPolicy.NEVER)
-    elif algorithm is SLAMAlgorithm.RESAMPLE_MOVE:
-        move = MetropolisMove()
-    config = FastSLAMConfig(
-        control_covariance=scenario.control_covariance,
-        observation_covariance=scenario.observation_covariance,
-        wheelbase=scenario.wheelbase,
-        n_particles=n_particles,
-        proposal=Proposal.FASTSLAM1 if algorithm is SLAMAlgorithm.FASTSLAM1 else Proposal.FASTSLAM2,
-        resampling=rule,
-        move=move,
-        association=parse_enum(Association, association, "association"),
-        sensor_range=scenario.sensor_range,
-        sensor_half_fov=scenario.sensor_half_fov,
-    )
-    return FastSLAM(config, rng, scenario.start)
 
 
 @dataclass(frozen=True)

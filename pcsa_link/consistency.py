@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.bench_slam import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for

@@ -13,7 +13,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from pcsa_link.bench_pf import PFAlgorithm, PFBenchResult
+from pcsa_link.algorithms import colour_of
+from pcsa_link.bench_pf import PFBenchResult
 from pcsa_link.bench_scale import ScaleResult
 from pcsa_link.bench_slam import SeedResult, SLAMBenchResult
 from pcsa_link.consistency import ConsistencyResult
@@ -26,16 +27,6 @@ def _save(fig: Figure, path: Path, dpi: int = 120) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
-
-
-_COLOURS = {
-    PFAlgorithm.PF: "tab:blue",
-    PFAlgorithm.GFA: "tab:orange",
-    PFAlgorithm.PCSA: "tab:green",
-    PFAlgorithm.PCSA_ESS: "tab:olive",
-    PFAlgorithm.PCSA_ALWAYS: "tab:cyan",
-    PFAlgorithm.RESAMPLE_MOVE: "tab:red",
-}
 
 
 def plot_pf_benchmark(result: PFBenchResult, directory: Path) -> dict[str, Path]:
@@ -68,7 +59,7 @@ def _rmse_vs_n(result: PFBenchResult, path: Path) -> None:
             marker="o",
             capsize=3,
             label=algorithm.value,
-            color=_COLOURS[algorithm],
+            color=colour_of(algorithm),
         )
     ax.set_xscale("log")
     ax.set_xlabel("particles N")
@@ -85,8 +76,8 @@ def _ess_over_time(result: PFBenchResult, path: Path) -> None:
     for algorithm in result.config.algorithms:
         cell = result.cells[(algorithm, n)]
         t = np.arange(1, cell.ess_curve.size + 1)
-        top.plot(t, cell.ess_curve, label=algorithm.value, color=_COLOURS[algorithm])
-        bottom.plot(t, cell.spread_curve, label=algorithm.value, color=_COLOURS[algorithm])
+        top.plot(t, cell.ess_curve, label=algorithm.value, color=colour_of(algorithm))
+        bottom.plot(t, cell.spread_curve, label=algorithm.value, color=colour_of(algorithm))
     top.set_ylabel(f"N_eff (eq. 4), N = {n}")
     top.set_title("Effective particle number and particle spread, mean over runs")
     bottom.set_ylabel("weighted std of particles")
@@ -114,7 +105,7 @@ def _snapshots(result: PFBenchResult, path: Path) -> None:
             ax = axes[row][col]
             for snap in result.snapshots:
                 if snap.algorithm is algorithm and snap.t == t:
-                    ax.hist(snap.states, bins=30, weights=snap.weights, color=_COLOURS[algorithm])
+                    ax.hist(snap.states, bins=30, weights=snap.weights, color=colour_of(algorithm))
                     ax.axvline(snap.truth, color="black", linestyle="--", linewidth=1)
             if row == 0:
                 ax.set_title(f"t = {t}")
@@ -137,16 +128,6 @@ def _rmse_distribution(result: PFBenchResult, path: Path) -> None:
     ax.set_title(f"RMSE over {result.config.runs} runs, N = {n}")
     ax.grid(True, axis="y", alpha=0.3)
     _save(fig, path, dpi=120)
-
-
-_SLAM_COLOURS = {
-    "fastslam1": "tab:purple",
-    "fastslam2": "tab:blue",
-    "gfa-fastslam2": "tab:orange",
-    "pcsa-fastslam2": "tab:green",
-    "pcsa-fastslam2+never": "tab:olive",
-    "rm-fastslam2": "tab:red",
-}
 
 
 def plot_slam_benchmark(result: SLAMBenchResult, directory: Path) -> dict[str, Path]:
@@ -186,7 +167,7 @@ def _slam_trajectories(seed0: SeedResult, scenario: Scenario, path: Path) -> Pat
         ax.plot(
             trace.estimates[:, 0],
             trace.estimates[:, 1],
-            color=_SLAM_COLOURS.get(algorithm.value, "k"),
+            color=colour_of(algorithm),
             linewidth=1,
             label="estimate",
         )
@@ -216,9 +197,7 @@ def _slam_error_over_time(seed0: SeedResult, path: Path) -> Path:
         assert seed0.truth is not None
         err = np.hypot(*(trace.estimates[:, :2] - seed0.truth[1:, :2]).T)
         t = np.arange(1, err.size + 1) * seed0.dt
-        ax.plot(
-            t, err, linewidth=0.8, label=algorithm.value, color=_SLAM_COLOURS.get(algorithm.value)
-        )
+        ax.plot(t, err, linewidth=0.8, label=algorithm.value, color=colour_of(algorithm))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error ρ (m), eq. 19")
     ax.set_title(f"{seed0.scenario}, seed 0: localisation error over time")
@@ -249,7 +228,7 @@ def _slam_sweep(result: SLAMBenchResult, name: str, path: Path) -> Path:
         ns = list(result.config.sweep_particles)
         cis = [result.sweep_summary(name, algorithm, k, "mean_error") for k in ns]
         ms = [float(np.median(result.sweep_values(name, algorithm, k, "ms_per_step"))) for k in ns]
-        colour = _SLAM_COLOURS.get(algorithm.value)
+        colour = colour_of(algorithm)
         means = [c.mean for c in cis]
         left.errorbar(
             ns,
@@ -285,7 +264,7 @@ def plot_scale_benchmark(result: ScaleResult, directory: Path) -> dict[str, Path
     path = directory / "slam_scale.png"
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for algorithm in result.config.sweep_algorithms:
-        colour = _SLAM_COLOURS.get(algorithm.value)
+        colour = colour_of(algorithm)
         ns = [n for (a, n) in result.n_growth if a is algorithm]
         axes[0].plot(
             ns,

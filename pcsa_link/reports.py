@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pcsa_link.bench_pf import PFAlgorithm, PFBenchResult
+from pcsa_link.algorithms import PFAlgorithm
+from pcsa_link.bench_pf import PFBenchResult
 from pcsa_link.bench_scale import ScaleResult
 from pcsa_link.bench_slam import BASELINE, SLAMBenchResult
 from pcsa_link.reproducibility import ACCURACY_REPRODUCIBILITY, TIMING_REPRODUCIBILITY

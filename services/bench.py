@@ -24,11 +24,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from pcsa_link.bench_pf import PFAlgorithm, PFBenchConfig, PFBenchResult, run_pf_benchmark
+from pcsa_link.algorithms import PFAlgorithm, SLAMAlgorithm
+from pcsa_link.bench_pf import PFBenchConfig, PFBenchResult, run_pf_benchmark
 from pcsa_link.bench_scale import ScaleConfig, ScaleResult, run_scale_benchmark
 from pcsa_link.bench_slam import (
     SeedResult,
-    SLAMAlgorithm,
     SLAMBenchConfig,
     SLAMBenchResult,
     run_slam_seed,

@@ -50,7 +50,7 @@ from pydantic import BaseModel, Field
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link import kernels
-from pcsa_link.bench_slam import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import Association, FastSLAM
 from pcsa_link.io import load_scenario
 from pcsa_link.live import RobotEstimator

@@ -25,7 +25,7 @@ from typing import IO, ClassVar
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
-from pcsa_link.bench_slam import SLAMAlgorithm
+from pcsa_link.algorithms import SLAMAlgorithm
 from services.settings import LinkPresetName, ScenarioName, ServiceSettings
 from services.shell import stop_event
 

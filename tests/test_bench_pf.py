@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from pcsa_link.bench_pf import PFAlgorithm, PFBenchConfig, run_pf_benchmark
+from pcsa_link.algorithms import PFAlgorithm
+from pcsa_link.bench_pf import PFBenchConfig, run_pf_benchmark
 from pcsa_link.io import to_jsonable
 from pcsa_link.reports import pf_sentence
 

@@ -4,7 +4,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pcsa_link.bench_slam import SLAMAlgorithm, filter_run, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, make_slam
+from pcsa_link.bench_slam import filter_run
 from pcsa_link.consistency import pose_anees
 from pcsa_link.fastslam import FastSLAM, FastSLAMConfig
 from pcsa_link.io import load_scenario

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from pcsa_link.bench_pf import PFAlgorithm, make_filter
+from pcsa_link.algorithms import PFAlgorithm, make_filter
 from pcsa_link.filter import ParticleFilter, run_filter
 from pcsa_link.models import GrowthModel, LinearGaussianModel, kalman_filter, simulate
 from pcsa_link.moves import MetropolisMove, PCSAMove

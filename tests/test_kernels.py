@@ -198,7 +198,7 @@ COVERAGE_CHECK = """
 import sys
 import numpy as np
 from pcsa_link import kernels
-from pcsa_link.bench_slam import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.io import load_scenario
 from pcsa_link.simulation import simulate_run
 

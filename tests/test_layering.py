@@ -95,3 +95,15 @@ def test_the_layering_check_catches_a_forbidden_import(tmp_path):
     sneaky = tmp_path / "sneaky.py"
     sneaky.write_text("import zenoh\nfrom time import perf_counter\n")
     assert {top(m) for m in imported_modules(sneaky)} & FORBIDDEN_IN_LIBRARY == {"zenoh", "time"}
+
+
+LIVE_SERVICES = ("estimator", "up", "replay", "robot", "teleop", "link", "recorder", "hub")
+
+
+@pytest.mark.parametrize("name", LIVE_SERVICES)
+def test_the_live_services_take_their_algorithms_from_the_registry_not_a_benchmark(name):
+    """The filters the live stack runs come from pcsa_link.algorithms; no live service
+    imports a benchmark harness (pcsa_link.bench_*)."""
+    imports = imported_modules(ROOT / "services" / f"{name}.py")
+    bad = {m for m in imports if m.startswith("pcsa_link.bench")}
+    assert not bad, f"services/{name}.py imports {sorted(bad)}"

@@ -1,6 +1,6 @@
 import numpy as np
 
-from pcsa_link.bench_slam import make_slam
+from pcsa_link.algorithms import make_slam
 from pcsa_link.io import load_scenario
 from pcsa_link.live import RobotEstimator
 from pcsa_link.simulation import simulate_run

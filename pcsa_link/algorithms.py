@@ -1,0 +1,161 @@
+"""Every algorithm by name, in one table per problem, outside any benchmark.
+
+A row says what the algorithm is made of: for SLAM the proposal (FastSLAM 1.0's motion model
+or FastSLAM 2.0's refined Gaussian), the move step (PCSA, GFA, resample-move or none) and the
+resampling policy; for the 1-D particle filter the move step and the resampling policy; and
+the colour it has in every figure. ``make_slam`` and ``make_filter`` build a filter from its
+row, so the benchmarks, the figures, the reports, the live estimator and replay all take an
+algorithm by name from here. A new algorithm is its move (or proposal) class, a member of the
+enum and one row.
+
+Unknown names raise ``ValueError`` naming the valid ones (``parse_enum``).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from pcsa_link.fastslam import Association, FastSLAM, FastSLAMConfig, Proposal
+from pcsa_link.filter import ParticleFilter
+from pcsa_link.models import GrowthModel
+from pcsa_link.moves import GFAMove, MetropolisMove, MoveStep, PCSAMove
+from pcsa_link.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
+from pcsa_link.scenario import Scenario
+from pcsa_link.validation import parse_enum
+
+__all__ = [
+    "PF_ALGORITHMS",
+    "SLAM_ALGORITHMS",
+    "PFAlgorithm",
+    "PFAlgorithmSpec",
+    "SLAMAlgorithm",
+    "SLAMAlgorithmSpec",
+    "colour_of",
+    "make_filter",
+    "make_slam",
+]
+
+
+class SLAMAlgorithm(enum.StrEnum):
+    FASTSLAM1 = "fastslam1"
+    FASTSLAM2 = "fastslam2"
+    GFA = "gfa-fastslam2"
+    PCSA = "pcsa-fastslam2"  # PCSA step, then FastSLAM 2.0's resampling rule
+    PCSA_NEVER = "pcsa-fastslam2+never"  # PCSA step replacing resampling, as the paper says
+    RESAMPLE_MOVE = "rm-fastslam2"
+
+
+class PFAlgorithm(enum.StrEnum):
+    PF = "pf"  # SIR, bootstrap proposal, systematic resampling when N_eff < N/2
+    GFA = "gfa-pf"  # GFA move, then the same resampling rule
+    PCSA = "pcsa-pf"  # PCSA move replacing resampling, as the paper says
+    PCSA_ESS = "pcsa-pf+ess"  # PCSA move, then resampling when N_eff < N/2
+    PCSA_ALWAYS = "pcsa-pf+always"  # PCSA move, then resampling at every step
+    RESAMPLE_MOVE = "resample-move"  # resampling when N_eff < N/2, then 2 MH moves
+
+
+def _no_move() -> MoveStep | None:
+    return None
+
+
+@dataclass(frozen=True)
+class SLAMAlgorithmSpec:
+    proposal: Proposal
+    move: Callable[[], MoveStep | None]
+    resampling: ResamplingPolicy  # ESS: Bailey's stratified resampling when N_eff < 0.75·N
+    colour: str  # in every figure
+
+
+@dataclass(frozen=True)
+class PFAlgorithmSpec:
+    move: Callable[[], MoveStep | None]
+    resampling: ResamplingPolicy  # ESS: systematic resampling when N_eff < threshold·N
+    colour: str
+
+
+SLAM_ALGORITHMS: Mapping[SLAMAlgorithm, SLAMAlgorithmSpec] = {
+    SLAMAlgorithm.FASTSLAM1: SLAMAlgorithmSpec(
+        Proposal.FASTSLAM1, _no_move, ResamplingPolicy.ESS, "tab:purple"
+    ),
+    SLAMAlgorithm.FASTSLAM2: SLAMAlgorithmSpec(
+        Proposal.FASTSLAM2, _no_move, ResamplingPolicy.ESS, "tab:blue"
+    ),
+    SLAMAlgorithm.GFA: SLAMAlgorithmSpec(
+        Proposal.FASTSLAM2, GFAMove, ResamplingPolicy.ESS, "tab:orange"
+    ),
+    SLAMAlgorithm.PCSA: SLAMAlgorithmSpec(
+        Proposal.FASTSLAM2, PCSAMove, ResamplingPolicy.ESS, "tab:green"
+    ),
+    SLAMAlgorithm.PCSA_NEVER: SLAMAlgorithmSpec(
+        Proposal.FASTSLAM2, PCSAMove, ResamplingPolicy.NEVER, "tab:olive"
+    ),
+    SLAMAlgorithm.RESAMPLE_MOVE: SLAMAlgorithmSpec(
+        Proposal.FASTSLAM2, MetropolisMove, ResamplingPolicy.ESS, "tab:red"
+    ),
+}
+
+PF_ALGORITHMS: Mapping[PFAlgorithm, PFAlgorithmSpec] = {
+    PFAlgorithm.PF: PFAlgorithmSpec(_no_move, ResamplingPolicy.ESS, "tab:blue"),
+    PFAlgorithm.GFA: PFAlgorithmSpec(GFAMove, ResamplingPolicy.ESS, "tab:orange"),
+    PFAlgorithm.PCSA: PFAlgorithmSpec(PCSAMove, ResamplingPolicy.NEVER, "tab:green"),
+    PFAlgorithm.PCSA_ESS: PFAlgorithmSpec(PCSAMove, ResamplingPolicy.ESS, "tab:olive"),
+    PFAlgorithm.PCSA_ALWAYS: PFAlgorithmSpec(PCSAMove, ResamplingPolicy.ALWAYS, "tab:cyan"),
+    PFAlgorithm.RESAMPLE_MOVE: PFAlgorithmSpec(MetropolisMove, ResamplingPolicy.ESS, "tab:red"),
+}
+
+
+def colour_of(algorithm: SLAMAlgorithm | PFAlgorithm) -> str:
+    """The algorithm's colour in every figure."""
+    if isinstance(algorithm, SLAMAlgorithm):
+        return SLAM_ALGORITHMS[algorithm].colour
+    return PF_ALGORITHMS[algorithm].colour
+
+
+def make_slam(
+    algorithm: SLAMAlgorithm | str,
+    scenario: Scenario,
+    n_particles: int,
+    rng: np.random.Generator,
+    association: Association | str = Association.KNOWN,
+) -> FastSLAM:
+    """The filter ``algorithm`` names, with the scenario's noise and sensor models and Bailey's
+    resampling (stratified when N_eff < 0.75·N) where its row resamples on N_eff."""
+    spec = SLAM_ALGORITHMS[parse_enum(SLAMAlgorithm, algorithm, "algorithm")]
+    if spec.resampling is ResamplingPolicy.ESS:
+        rule = ResamplingRule(ResamplingPolicy.ESS, 0.75, ResamplingScheme.STRATIFIED)
+    else:
+        rule = ResamplingRule(spec.resampling)
+    config = FastSLAMConfig(
+        control_covariance=scenario.control_covariance,
+        observation_covariance=scenario.observation_covariance,
+        wheelbase=scenario.wheelbase,
+        n_particles=n_particles,
+        proposal=spec.proposal,
+        resampling=rule,
+        move=spec.move(),
+        association=parse_enum(Association, association, "association"),
+        sensor_range=scenario.sensor_range,
+        sensor_half_fov=scenario.sensor_half_fov,
+    )
+    return FastSLAM(config, rng, scenario.start)
+
+
+def make_filter(
+    algorithm: PFAlgorithm | str,
+    model: GrowthModel,
+    n_particles: int,
+    rng: np.random.Generator,
+    threshold: float = 0.5,
+) -> ParticleFilter:
+    """The filter that ``algorithm`` names, with the parameters of the paper where it gives
+    them (resampling on N_eff when N_eff < ``threshold``·N)."""
+    spec = PF_ALGORITHMS[parse_enum(PFAlgorithm, algorithm, "algorithm")]
+    if spec.resampling is ResamplingPolicy.ESS:
+        rule = ResamplingRule(ResamplingPolicy.ESS, threshold)
+    else:
+        rule = ResamplingRule(spec.resampling)
+    return ParticleFilter(model, n_particles, rng, rule, spec.move())
