@@ -77,35 +77,30 @@ class PFAlgorithmSpec:
     colour: str
 
 
+_ESS, _NEVER, _ALWAYS = ResamplingPolicy.ESS, ResamplingPolicy.NEVER, ResamplingPolicy.ALWAYS
+_FS1, _FS2 = Proposal.FASTSLAM1, Proposal.FASTSLAM2
+
+# fmt: off
 SLAM_ALGORITHMS: Mapping[SLAMAlgorithm, SLAMAlgorithmSpec] = {
-    SLAMAlgorithm.FASTSLAM1: SLAMAlgorithmSpec(
-        Proposal.FASTSLAM1, _no_move, ResamplingPolicy.ESS, "tab:purple"
-    ),
-    SLAMAlgorithm.FASTSLAM2: SLAMAlgorithmSpec(
-        Proposal.FASTSLAM2, _no_move, ResamplingPolicy.ESS, "tab:blue"
-    ),
-    SLAMAlgorithm.GFA: SLAMAlgorithmSpec(
-        Proposal.FASTSLAM2, GFAMove, ResamplingPolicy.ESS, "tab:orange"
-    ),
-    SLAMAlgorithm.PCSA: SLAMAlgorithmSpec(
-        Proposal.FASTSLAM2, PCSAMove, ResamplingPolicy.ESS, "tab:green"
-    ),
-    SLAMAlgorithm.PCSA_NEVER: SLAMAlgorithmSpec(
-        Proposal.FASTSLAM2, PCSAMove, ResamplingPolicy.NEVER, "tab:olive"
-    ),
-    SLAMAlgorithm.RESAMPLE_MOVE: SLAMAlgorithmSpec(
-        Proposal.FASTSLAM2, MetropolisMove, ResamplingPolicy.ESS, "tab:red"
-    ),
+    #                                            proposal  move         resampling  colour
+    SLAMAlgorithm.FASTSLAM1:     SLAMAlgorithmSpec(_FS1, _no_move,       _ESS,   "tab:purple"),
+    SLAMAlgorithm.FASTSLAM2:     SLAMAlgorithmSpec(_FS2, _no_move,       _ESS,   "tab:blue"),
+    SLAMAlgorithm.GFA:           SLAMAlgorithmSpec(_FS2, GFAMove,        _ESS,   "tab:orange"),
+    SLAMAlgorithm.PCSA:          SLAMAlgorithmSpec(_FS2, PCSAMove,       _ESS,   "tab:green"),
+    SLAMAlgorithm.PCSA_NEVER:    SLAMAlgorithmSpec(_FS2, PCSAMove,       _NEVER, "tab:olive"),
+    SLAMAlgorithm.RESAMPLE_MOVE: SLAMAlgorithmSpec(_FS2, MetropolisMove, _ESS,   "tab:red"),
 }
 
 PF_ALGORITHMS: Mapping[PFAlgorithm, PFAlgorithmSpec] = {
-    PFAlgorithm.PF: PFAlgorithmSpec(_no_move, ResamplingPolicy.ESS, "tab:blue"),
-    PFAlgorithm.GFA: PFAlgorithmSpec(GFAMove, ResamplingPolicy.ESS, "tab:orange"),
-    PFAlgorithm.PCSA: PFAlgorithmSpec(PCSAMove, ResamplingPolicy.NEVER, "tab:green"),
-    PFAlgorithm.PCSA_ESS: PFAlgorithmSpec(PCSAMove, ResamplingPolicy.ESS, "tab:olive"),
-    PFAlgorithm.PCSA_ALWAYS: PFAlgorithmSpec(PCSAMove, ResamplingPolicy.ALWAYS, "tab:cyan"),
-    PFAlgorithm.RESAMPLE_MOVE: PFAlgorithmSpec(MetropolisMove, ResamplingPolicy.ESS, "tab:red"),
+    #                                          move            resampling  colour
+    PFAlgorithm.PF:            PFAlgorithmSpec(_no_move,       _ESS,    "tab:blue"),
+    PFAlgorithm.GFA:           PFAlgorithmSpec(GFAMove,        _ESS,    "tab:orange"),
+    PFAlgorithm.PCSA:          PFAlgorithmSpec(PCSAMove,       _NEVER,  "tab:green"),
+    PFAlgorithm.PCSA_ESS:      PFAlgorithmSpec(PCSAMove,       _ESS,    "tab:olive"),
+    PFAlgorithm.PCSA_ALWAYS:   PFAlgorithmSpec(PCSAMove,       _ALWAYS, "tab:cyan"),
+    PFAlgorithm.RESAMPLE_MOVE: PFAlgorithmSpec(MetropolisMove, _ESS,    "tab:red"),
 }
+# fmt: on
 
 
 def colour_of(algorithm: SLAMAlgorithm | PFAlgorithm) -> str:

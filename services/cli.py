@@ -83,31 +83,6 @@ def settings_from_args(settings: type[BaseSettings], args: argparse.Namespace) -
 Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
-def _service(
-    subparsers: Subparsers,
-    name: str,
-    help_text: str,
-    description: str,
-    module: str,
-    settings_name: str,
-    aliases: Sequence[str] = (),
-) -> None:
-    import importlib
-
-    mod = importlib.import_module(module)
-    settings_cls: type[BaseSettings] = getattr(mod, settings_name)
-    parser = subparsers.add_parser(
-        name, help=help_text, description=description, aliases=list(aliases)
-    )
-    add_settings_arguments(parser, settings_cls)
-
-    def run(args: argparse.Namespace) -> int:
-        main: Callable[[Any], int] = importlib.import_module(module).main
-        return main(settings_from_args(settings_cls, args))
-
-    parser.set_defaults(handler=run)
-
-
 @dataclass(frozen=True)
 class _Command:
     """A top-level subcommand: its one-line help for ``pcsa-link --help`` and the function that
@@ -126,8 +101,22 @@ def _service_command(
     settings_name: str,
     aliases: Sequence[str] = (),
 ) -> _Command:
+    """A service's subcommand: one option per field of its ``Settings``, then ``main``."""
+
     def register(subparsers: Subparsers) -> None:
-        _service(subparsers, name, help_text, description, module, settings_name, aliases)
+        import importlib
+
+        settings_cls: type[BaseSettings] = getattr(importlib.import_module(module), settings_name)
+        parser = subparsers.add_parser(
+            name, help=help_text, description=description, aliases=list(aliases)
+        )
+        add_settings_arguments(parser, settings_cls)
+
+        def run(args: argparse.Namespace) -> int:
+            main: Callable[[Any], int] = importlib.import_module(module).main
+            return main(settings_from_args(settings_cls, args))
+
+        parser.set_defaults(handler=run)
 
     return _Command((name, *aliases), help_text, register)
 
