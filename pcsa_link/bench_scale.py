@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import FastSLAM
+from pcsa_link.runs import step_through
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
@@ -80,23 +81,15 @@ class CostBreakdown:
 
 def profile_run(slam: FastSLAM, run: SimulatedRun, clock: Clock) -> CostBreakdown:
     """Step ``slam`` through ``run``, timing prediction, scan updates and estimates apart."""
-    scans = run.scans_by_step()
     predict_s = update_s = estimate_s = 0.0
     updates = 0
-    for k in range(run.steps):
-        t0 = clock()
-        slam.predict(float(run.measured_speeds[k]), float(run.measured_steers[k]), run.dt)
-        t1 = clock()
-        scan = scans.get(k + 1)
-        if scan is not None:
-            slam.update(scan.measurements, scan.landmark_ids)
-            updates += 1
+    for step in step_through(slam, run, clock=clock):
         t2 = clock()
         slam.pose_mean()
-        t3 = clock()
-        predict_s += t1 - t0
-        update_s += t2 - t1
-        estimate_s += t3 - t2
+        estimate_s += clock() - t2
+        predict_s += step.predict_seconds
+        update_s += step.update_seconds
+        updates += step.scan is not None
     return CostBreakdown(predict_s, update_s, estimate_s, run.steps, updates, run.duration)
 
 

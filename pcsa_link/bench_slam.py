@@ -23,6 +23,8 @@ from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import Association, FastSLAM
+from pcsa_link.metrics import landmark_rmse_by_id, landmark_rmse_nearest, position_errors, rmse
+from pcsa_link.runs import step_through
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
@@ -105,35 +107,25 @@ def filter_run(
     slam: FastSLAM, run: SimulatedRun, scenario: Scenario, clock: Clock
 ) -> tuple[RunMetrics, TrajectoryTrace]:
     """Step ``slam`` through a simulated run; time the filter, then score it."""
-    scans = run.scans_by_step()
     estimates = np.empty((run.steps, 3))
     start = clock()
-    for k in range(run.steps):
-        slam.predict(float(run.measured_speeds[k]), float(run.measured_steers[k]), run.dt)
-        scan = scans.get(k + 1)
-        if scan is not None:
-            slam.update(scan.measurements, scan.landmark_ids)
-        estimates[k] = slam.pose_mean()
+    for step in step_through(slam, run):
+        estimates[step.index] = slam.pose_mean()
     seconds = clock() - start
     truth = run.true_poses[1:]
-    delta = estimates[:, :2] - truth[:, :2]
-    errors = np.hypot(delta[:, 0], delta[:, 1])
+    errors = position_errors(estimates, truth)
     landmarks = slam.landmark_estimates()
     ids = np.array([lm.landmark_id for lm in landmarks], dtype=np.intp)
     means = np.array([lm.mean for lm in landmarks]).reshape(-1, 2)
-    if ids.size and slam.config.association is Association.KNOWN:
-        gaps = means - scenario.landmark_array[ids]
-        landmark_rmse = float(np.sqrt(np.mean(np.sum(gaps**2, axis=1))))
-    elif ids.size:  # unknown association: each estimate against its nearest true landmark
-        d = np.linalg.norm(means[:, None, :] - scenario.landmark_array[None], axis=2)
-        landmark_rmse = float(np.sqrt(np.mean(d.min(axis=1) ** 2)))
+    if slam.config.association is Association.KNOWN:
+        landmark_rmse = landmark_rmse_by_id(means, ids, scenario.landmark_array)
     else:
-        landmark_rmse = math.nan
+        landmark_rmse = landmark_rmse_nearest(means, scenario.landmark_array)
     metrics = RunMetrics(
         mean_error=float(errors.mean()),
         error_variance=float(errors.var(ddof=1)) if errors.size > 1 else 0.0,
-        rmse_x=float(np.sqrt(np.mean(delta[:, 0] ** 2))),
-        rmse_y=float(np.sqrt(np.mean(delta[:, 1] ** 2))),
+        rmse_x=rmse(estimates, truth, 0),
+        rmse_y=rmse(estimates, truth, 1),
         landmark_rmse=landmark_rmse,
         final_error=float(errors[-1]),
         seconds=seconds,

@@ -14,7 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
-from pcsa_link.geometry import wrap_angle
+from pcsa_link.metrics import pose_nees
+from pcsa_link.runs import step_through
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import simulate_run
@@ -60,21 +61,15 @@ def pose_anees(
             n_particles,
             rng_for(seed, r, 1),
         )
-        scans = run.scans_by_step()
-        steps = min(run.steps, round(horizon / run.dt))
         nees, stamps = [], []
-        for k in range(steps):
-            slam.predict(float(run.measured_speeds[k]), float(run.measured_steers[k]), run.dt)
-            scan = scans.get(k + 1)
-            if scan is None:
+        for step in step_through(slam, run, steps=round(horizon / run.dt)):
+            if step.scan is None:
                 continue
-            slam.update(scan.measurements, scan.landmark_ids)
             estimate = slam.pose_estimate()
-            error = run.true_poses[k + 1] - estimate.mean
-            error[2] = float(wrap_angle(np.array(error[2])))
-            covariance = estimate.covariance + np.eye(3) * 1e-12
-            nees.append(float(error @ np.linalg.solve(covariance, error)))
-            stamps.append((k + 1) * run.dt)
+            nees.append(
+                pose_nees(estimate.mean, estimate.covariance, run.true_poses[step.index + 1])
+            )
+            stamps.append(step.time)
         values.append(nees)
         times = stamps
     length = min(len(v) for v in values)
