@@ -51,7 +51,19 @@ Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # every number finite: nan and inf are refused with the field named (422 over the API)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# Limits of the profile fields (docs/link.md): wide enough for any radio worth emulating,
+# narrow enough that no value can overflow a clock or stall the delivery loop.
+MAX_DELAY_MS = 60_000.0  # one minute of latency or jitter
+MIN_RATE_BPS = 100.0  # a 1 kB message then takes 80 s: slow, but it still arrives
+MAX_RATE_BPS = 1e12
+MIN_SLOT_MS = 0.1
+MAX_QUEUE = 1_000_000
+MAX_OUTAGES = 1_000
+MAX_SEED = 2**63 - 1
 
 
 class NoLoss(_Model):
@@ -117,8 +129,8 @@ class DelayDistribution(enum.StrEnum):
 
 
 class Delay(_Model):
-    mean_ms: float = Field(0.0, ge=0.0)
-    jitter_ms: float = Field(0.0, ge=0.0)
+    mean_ms: float = Field(0.0, ge=0.0, le=MAX_DELAY_MS)
+    jitter_ms: float = Field(0.0, ge=0.0, le=MAX_DELAY_MS)
     distribution: DelayDistribution = DelayDistribution.NORMAL
     correlation: Probability = 0.0
 
@@ -127,22 +139,22 @@ class Reorder(_Model):
     """netem ``reorder p gap g``: every g-th message is sent at once with probability p."""
 
     probability: Probability = 0.0
-    gap: int = Field(1, ge=1)
+    gap: int = Field(1, ge=1, le=MAX_QUEUE)
 
 
 class Rate(_Model):
-    bits_per_second: float = Field(gt=0.0)
-    overhead_bytes: int = Field(0, ge=0)
-    queue_limit: int = Field(1000, ge=1)  # messages waiting; beyond it the tail drops
+    bits_per_second: float = Field(ge=MIN_RATE_BPS, le=MAX_RATE_BPS)
+    overhead_bytes: int = Field(0, ge=0, le=65_535)
+    queue_limit: int = Field(1000, ge=1, le=MAX_QUEUE)  # messages waiting; beyond: tail drop
 
 
 class Slot(_Model):
     """netem ``slot min max packets n``: a slot opens every U(min, max) ms and releases up to
     ``packets`` waiting messages."""
 
-    min_ms: float = Field(gt=0.0)
-    max_ms: float = Field(gt=0.0)
-    packets: int = Field(16, ge=1)
+    min_ms: float = Field(ge=MIN_SLOT_MS, le=MAX_DELAY_MS)
+    max_ms: float = Field(ge=MIN_SLOT_MS, le=MAX_DELAY_MS)
+    packets: int = Field(16, ge=1, le=MAX_QUEUE)
 
     @model_validator(mode="after")
     def _ordered(self) -> Slot:
@@ -155,12 +167,13 @@ class Radio(_Model):
     """Log-distance path loss with shadowing (Gazebo RFComms and ns-3 style)."""
 
     base_station: tuple[float, float] = (0.0, 0.0)
-    tx_power_dbm: float = 20.0
-    reference_loss_db: float = 40.0  # path loss at 1 m (2.4 GHz free space ≈ 40 dB)
-    path_loss_exponent: float = Field(3.0, gt=0.0)
-    shadowing_sd_db: float = Field(4.0, ge=0.0)
-    noise_floor_dbm: float = -95.0
-    max_range_m: float = Field(300.0, gt=0.0)
+    tx_power_dbm: float = Field(20.0, ge=-100.0, le=100.0)
+    # path loss at 1 m (2.4 GHz free space ≈ 40 dB)
+    reference_loss_db: float = Field(40.0, ge=0.0, le=200.0)
+    path_loss_exponent: float = Field(3.0, gt=0.0, le=10.0)
+    shadowing_sd_db: float = Field(4.0, ge=0.0, le=50.0)
+    noise_floor_dbm: float = Field(-95.0, ge=-200.0, le=0.0)
+    max_range_m: float = Field(300.0, gt=0.0, le=1e7)
 
     def mean_snr_db(self, distance: float) -> float:
         path_loss = self.reference_loss_db + 10.0 * self.path_loss_exponent * math.log10(
@@ -180,11 +193,14 @@ class LinkProfile(_Model):
     rate: Rate | None = None
     slot: Slot | None = None
     radio: Radio | None = None
-    outages: list[tuple[float, float]] = Field(default_factory=list)  # [start, end) in s
+    # [start, end) in the link's seconds
+    outages: list[tuple[float, float]] = Field(default_factory=list, max_length=MAX_OUTAGES)
     down: bool = False
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     # per message kind (the last key segment: cmd, odom, scan, status): a profile of its own
-    kinds: dict[str, LinkProfile] = Field(default_factory=dict)
+    kinds: dict[Annotated[str, Field(pattern=r"^[a-z]{1,16}$")], LinkProfile] = Field(
+        default_factory=dict, max_length=8
+    )
 
     @model_validator(mode="after")
     def _outages_ordered(self) -> LinkProfile:

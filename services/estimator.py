@@ -60,7 +60,7 @@ from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, ground_key, parse_side_key
 from protocols.messages import Landmark, LandmarkMap, LandmarkScan, Odometry, PoseEstimate
 from services.settings import ScenarioName, WritableDirectory, ZenohSettings
-from services.shell import MalformedLog, offline_app
+from services.shell import MalformedLog, api_app
 
 __all__ = [
     "EstimatorCore",
@@ -497,7 +497,7 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
     if service is None:
         service = EstimatorService(EstimatorCore(settings))
     core = service.core
-    app = offline_app(
+    app = api_app(
         title="pcsa-link estimator",
         description="Pose and landmark map of each robot, estimated by "
         f"{settings.algorithm} with {settings.particles} particles.",

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import enum
 import heapq
+import hmac
 import json
 import math
 import threading
@@ -43,7 +44,7 @@ from protocols.keys import (
     truth_key,
 )
 from services.settings import LinkPresetName, ZenohSettings
-from services.shell import Publishers, offline_app
+from services.shell import Publishers, api_app
 
 __all__ = [
     "Direction",
@@ -92,6 +93,8 @@ class LinkState:
         }
         self.kind_emulators: dict[tuple[Direction, str], LinkEmulator] = {}
         self.lock = threading.Lock()
+        # bumped by /reset: deliveries scheduled before it are dropped, not delivered late
+        self.generation = 0
         self._clock = clock
         self._start = clock()
 
@@ -128,15 +131,21 @@ def _merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
 
 
 def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
-    app = offline_app(
+    app = api_app(
         title="pcsa-link link emulator",
         description="Impairment profiles of the simulated wireless link, per direction.",
     )
 
     def require_token(authorization: Annotated[str | None, Header()] = None) -> None:
-        if settings.token is not None and authorization != f"Bearer {settings.token}":
+        if settings.token is None:
+            return
+        expected = f"Bearer {settings.token}".encode()
+        # compared in constant time: the reply's timing says nothing of the token
+        if not hmac.compare_digest((authorization or "").encode(), expected):
             raise HTTPException(
-                401, "this request changes the link: send Authorization: Bearer <token>"
+                401,
+                "this request changes the link: send Authorization: Bearer <token>",
+                headers={"WWW-Authenticate": 'Bearer realm="pcsa-link link"'},
             )
 
     authorised = [Depends(require_token)]
@@ -218,6 +227,7 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
                 emulator.set_profile(preset("perfect"))
                 emulator.reset()
             state.kind_emulators.clear()
+            state.generation += 1  # messages in flight are flushed
             return {d: e.profile for d, e in state.emulators.items()}
 
     return app
@@ -238,9 +248,10 @@ class LinkBridge:
         self.session = session
         self.state = state
         self.malformed_truth = 0
+        self.flushed = 0  # deliveries dropped because a /reset came after they were scheduled
         self._positions: dict[str, tuple[float, float]] = {}
         self._publishers = Publishers(session)
-        self._heap: list[tuple[float, int, str, bytes]] = []
+        self._heap: list[tuple[float, int, int, str, bytes]] = []  # due, order, generation, …
         self._counter = 0
         self._wake = threading.Condition()
         self._closing = False
@@ -265,7 +276,7 @@ class LinkBridge:
             x, y = float(data["x"]), float(data["y"])
             if not (math.isfinite(x) and math.isfinite(y)):
                 raise ValueError("not finite")
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, RecursionError):  # deep nesting included
             self.malformed_truth += 1
             return
         self._positions[parsed[1]] = (x, y)
@@ -283,12 +294,14 @@ class LinkBridge:
             emulator = self.state.emulator_for(direction, kind)
             distance = self._distance(robot_id, emulator.profile)
             deliveries = emulator.submit(now, payload, distance)
+            generation = self.state.generation
         if not deliveries:
             return
         with self._wake:
             for delivery in deliveries:
                 self._counter += 1
-                heapq.heappush(self._heap, (delivery.time, self._counter, target, delivery.payload))
+                entry = (delivery.time, self._counter, generation, target, delivery.payload)
+                heapq.heappush(self._heap, entry)
             self._wake.notify()
 
     def _distance(self, robot_id: str, profile: LinkProfile) -> float | None:
@@ -306,7 +319,10 @@ class LinkBridge:
                     self._wake.wait(timeout)
                 if self._closing:
                     return
-                _, _, key, payload = heapq.heappop(self._heap)
+                _, _, generation, key, payload = heapq.heappop(self._heap)
+            if generation != self.state.generation:
+                self.flushed += 1  # scheduled before a /reset
+                continue
             self._publishers.put(key, payload)
 
     def pending(self) -> int:

@@ -16,8 +16,8 @@ if TYPE_CHECKING:
 __all__ = [
     "MalformedLog",
     "Publishers",
+    "api_app",
     "free_port",
-    "offline_app",
     "serve_http",
     "sleep_until",
     "stop_event",
@@ -84,13 +84,46 @@ class Publishers:
         publisher.put(payload)
 
 
-def offline_app(**kwargs: Any) -> FastAPI:
-    """A FastAPI app whose ``/docs`` (Swagger UI) and ``/redoc`` pages load their scripts,
-    styles and icon from the ``fastapi-offline`` package, not from a CDN: they work offline."""
+def api_app(**kwargs: Any) -> FastAPI:
+    """A FastAPI app as every service's API is: ``/docs`` (Swagger UI) and ``/redoc`` load
+    their scripts, styles and icon from the ``fastapi-offline`` package, not from a CDN; a
+    request that fails validation gets a 422 naming the field whatever its input was (an
+    ``Infinity``, a ``NaN`` or a deeply nested body is echoed as text, never a 500)."""
+    from fastapi.encoders import jsonable_encoder
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
     from fastapi_offline import FastAPIOffline
+    from starlette.requests import Request
 
     app: FastAPI = FastAPIOffline(**kwargs)
+
+    async def invalid(_request: Request, error: Exception) -> JSONResponse:
+        assert isinstance(error, RequestValidationError)
+        detail = []
+        for item in error.errors():
+            shown = {k: v for k, v in item.items() if k not in ("input", "ctx")}
+            try:
+                shown["input"] = jsonable_encoder(_json_safe(item.get("input")))
+            except RecursionError:
+                shown["input"] = "(too deeply nested to show)"
+            if "ctx" in item:
+                shown["ctx"] = {k: str(v) for k, v in item["ctx"].items()}
+            detail.append(shown)
+        return JSONResponse(status_code=422, content={"detail": detail})
+
+    app.add_exception_handler(RequestValidationError, invalid)
     return app
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float as its text (JSON has no inf or nan)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(value)
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(item) for item in value]
+    return value
 
 
 def serve_http(app: Any, host: str, port: int, log_level: str, access_log: bool) -> None:

@@ -136,3 +136,31 @@ def test_bench_link_measures_latency_through_the_link(tmp_path, capsys):
     assert 0 < first["link_ms"]["p50"] < 100
     assert "| 200 |" in (tmp_path / "link.md").read_text()
     assert "highest sustained rate tried" in capsys.readouterr().out
+
+
+def test_reset_flushes_messages_in_flight(zenoh_client, link_service):
+    up = Receiver(zenoh_client, "pcsa/r1/robot/cmd")
+    cmd = ready_publisher(zenoh_client, "pcsa/r1/ground/cmd")
+    with LinkControl(link_service.url) as link:
+        link.set(uplink={"delay": {"mean_ms": 1500.0}})
+        for _ in range(5):
+            cmd.put(b"before the reset")
+        wait_for(lambda: link.stats("uplink")["sent"] == 5, 5.0, "5 commands in flight")
+        link.reset()
+        # the same delay again for a marker sent after the reset: when it arrives, the due
+        # time of every command sent before it has passed
+        link.set(uplink={"delay": {"mean_ms": 1500.0}})
+        cmd.put(b"after the reset")
+        wait_for(lambda: up.count() >= 1, 6.0, "the command sent after the reset")
+        assert [payload for _, _, payload in up.samples] == [b"after the reset"]
+
+
+def test_deeply_nested_json_on_the_truth_key_is_counted_not_fatal(zenoh_client, link_service):
+    truth = ready_publisher(zenoh_client, "pcsa/r1/truth/pose")
+    truth.put(b"[" * 200_000 + b"]" * 200_000)
+    up = Receiver(zenoh_client, "pcsa/r1/robot/cmd")
+    cmd = ready_publisher(zenoh_client, "pcsa/r1/ground/cmd")
+    cmd.put(b"still forwarding")
+    wait_for(lambda: up.count() == 1, 5.0, "a command after the nested truth")
+    assert link_service.process.poll() is None
+    assert "RecursionError" not in link_service.output()

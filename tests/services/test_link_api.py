@@ -141,3 +141,71 @@ def test_a_message_kind_can_have_its_own_profile_and_stats(clock):
     assert stats["sent"] == 1 and stats["kinds"]["scan"]["dropped"]["loss"] == 1
     nested = {"kinds": {"scan": {"kinds": {"scan": {}}}}}
     assert client.put("/links/downlink", json=nested).status_code == 422
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"delay": {"mean_ms": 1e13}}, "mean_ms"),
+        ({"delay": {"jitter_ms": 1e9}}, "jitter_ms"),
+        ({"rate": {"bits_per_second": 5e-324}}, "bits_per_second"),
+        ({"slot": {"min_ms": 1e-9, "max_ms": 1e-9, "packets": 1}}, "min_ms"),
+        ({"seed": -1}, "seed"),
+        ({"seed": 2**64}, "seed"),
+        ({"radio": {"tx_power_dbm": 1e308}}, "tx_power_dbm"),
+        ({"kinds": {"no such kind!": {}}}, "kinds"),
+    ],
+)
+def test_a_value_that_could_stop_the_link_is_a_422_naming_it(clock, body, field):
+    """Each of these once stopped the delivery thread, spun the link or answered 500."""
+    state, client = make(clock)
+    for method in (client.put, client.patch):
+        response = method("/links/uplink", json=body)
+        assert response.status_code == 422, response.text
+        assert field in response.text
+    assert state.emulators["uplink"].profile == LinkProfile()  # nothing half-applied
+    assert state.emulators["uplink"].submit(0.0, b"cmd")  # and it still forwards
+
+
+@pytest.mark.parametrize(
+    "text", ['{"delay": {"mean_ms": Infinity}}', '{"delay": {"mean_ms": NaN}}']
+)
+def test_non_finite_numbers_are_refused(clock, text):
+    _, client = make(clock)
+    response = client.put(
+        "/links/uplink", content=text, headers={"content-type": "application/json"}
+    )
+    assert response.status_code == 422
+
+
+def test_a_refused_token_says_how_to_authenticate(clock):
+    _, client = make(clock, token="s3cret")
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Bearer s3cre"}):
+        response = client.post("/reset", headers=headers)
+        assert response.status_code == 401
+        assert response.headers["www-authenticate"].startswith("Bearer")
+
+
+def test_reset_starts_a_new_generation_of_deliveries(clock):
+    state, client = make(clock)
+    before = state.generation
+    client.post("/reset")
+    assert state.generation == before + 1
+
+
+@pytest.mark.parametrize(
+    ("body", "status"),
+    [
+        (b'{"delay": ' * 100_000 + b"1" + b"}" * 100_000, 400),  # nested past any parser
+        (b'{"seed": 1e400}', 422),  # overflows to inf
+        (b'{"delay": {"mean_ms": -Infinity}}', 422),
+    ],
+)
+def test_hostile_bodies_get_a_4xx_and_the_link_lives_on(clock, body, status):
+    state, client = make(clock)
+    response = client.put(
+        "/links/uplink", content=body, headers={"content-type": "application/json"}
+    )
+    assert response.status_code == status, response.text[:200]
+    assert client.get("/healthz").json() == {"status": "ok"}
+    assert state.emulators["uplink"].submit(0.0, b"cmd")
