@@ -193,12 +193,7 @@ def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
 
 
 def main(settings: UpSettings) -> int:
-    from pcsa_link.io import load_scenario
-    from pcsa_link.link import preset
-
-    load_scenario(settings.scenario)  # a bad scenario or preset stops here, named
-    preset(settings.uplink)
-    preset(settings.downlink)
+    # the scenario and the presets were checked when the settings were built
     busy = busy_ports(settings)
     if busy:
         for port, host, what, option in busy:
