@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, ClassVar
@@ -119,6 +120,25 @@ def service_commands(settings: UpSettings) -> list[tuple[str, list[str]]]:
     ]
 
 
+def _die_with_parent() -> Callable[[], None] | None:
+    """For each child, run between fork and exec: on Linux, ask the kernel for SIGTERM when
+    ``up`` dies, however it dies (SIGKILL, an OOM kill, a CI time-out), so that no service
+    outlives it holding the stack's ports. libc is loaded here, in the parent, so the child
+    only makes one C call (no import, no lock, with ``up``'s reader threads running). None
+    elsewhere: there ``up`` stops its children on Ctrl-C and SIGTERM only."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    pr_set_pdeathsig = 1
+
+    def set_parent_death_signal() -> None:
+        prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+
+    return set_parent_death_signal
+
+
 @dataclass
 class _Child:
     name: str
@@ -203,6 +223,7 @@ def main(settings: UpSettings) -> int:
                 port, host, what, option,
             )  # fmt: skip
         return 2
+    die_with_parent = _die_with_parent()
     stop = stop_event()
     lock = threading.Lock()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -218,6 +239,7 @@ def main(settings: UpSettings) -> int:
                 text=True,
                 env=env,
                 start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
+                preexec_fn=die_with_parent,
             )
             child = _Child(name, process)
             assert process.stdout is not None

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import httpx2
 import pytest
@@ -115,3 +116,53 @@ def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(opti
     assert f"port {taken} on 127.0.0.1" in text and option in text
     assert "Traceback" not in text
     assert "hub       |" not in text  # no service was started
+
+
+def children_of(pid):
+    """Pids whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone while we looked
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def alive(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited: only its parent has not reaped it yet
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal: Linux")
+def test_no_service_outlives_up_killed_with_sigkill():
+    process, log, ports = up("--time-scale", "2")
+    api = f"http://127.0.0.1:{ports['--api-port']}"
+
+    def ready():
+        assert process.poll() is None, output(log)
+        try:
+            return httpx2.get(f"{api}/healthz", timeout=0.5).status_code == 200
+        except httpx2.HTTPError:
+            return False
+
+    try:
+        wait_for(ready, 60.0, "the estimator to answer")
+        # hub, link, estimator, robot, teleop
+        wait_for(lambda: len(children_of(process.pid)) == 5, 30.0, "all five services")
+        services = children_of(process.pid)
+        process.kill()  # SIGKILL: up gets no chance to stop anything
+        process.wait(timeout=10)
+        wait_for(lambda: not any(alive(pid) for pid in services), 15.0, "every service to exit")
+        with socket.socket() as probe:  # nothing listens on the hub's port any more
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
+            probe.bind(("127.0.0.1", ports["--hub-port"]))
+    finally:
+        if process.poll() is None:
+            process.kill()
+        log.close()
