@@ -142,7 +142,7 @@ class RecordingSink:
         if model is None:
             try:
                 json.loads(payload)
-            except ValueError:
+            except (ValueError, RecursionError):  # nested past the parser's depth included
                 self.malformed.drop(key, "not JSON on a key of no known type")
                 return
             self._put(key, None, None, payload, log_time, None)

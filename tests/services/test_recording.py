@@ -86,10 +86,13 @@ def test_malformed_payloads_are_counted_and_not_recorded(tmp_path):
     sink.write("pcsa/r1/ground/odom", b'{"speed": NaN}', 2)
     sink.write("pcsa/r1/custom/thing", b'{"free": "json"}', 3)  # no known type: schemaless
     sink.write("pcsa/r1/custom/thing", b"not json", 4)
+    deep = b"[" * 200_000 + b"]" * 200_000  # 400 KB of nesting once crashed the recorder
+    sink.write("pcsa/r1/custom/thing", deep, 5)
+    sink.write("pcsa/r1/ground/scan", b'{"observations": ' * 50_000 + b"1" + b"}" * 50_000, 6)
     sink.close()
     recorded = list(read_recording(tmp_path / "run.mcap"))
     assert [(m.topic, m.schema_name) for m in recorded] == [("pcsa/r1/custom/thing", None)]
-    assert sink.malformed.total() == 3
+    assert sink.malformed.total() == 5
 
 
 def test_rotation_by_size_starts_new_files(tmp_path):
