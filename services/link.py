@@ -24,12 +24,14 @@ import enum
 import heapq
 import hmac
 import json
+import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from typing import Annotated, Any, ClassVar
 
-from fastapi import Depends, FastAPI, Header, HTTPException
+from fastapi import Depends, FastAPI, Header, HTTPException, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
 from pydantic_settings import SettingsConfigDict
@@ -45,6 +47,8 @@ from protocols.keys import (
 )
 from services.settings import LinkPresetName, ZenohSettings
 from services.shell import Publishers, api_app
+
+log = logging.getLogger("pcsa_link.link")
 
 __all__ = [
     "Direction",
@@ -95,6 +99,8 @@ class LinkState:
         self.lock = threading.Lock()
         # bumped by /reset: deliveries scheduled before it are dropped, not delivered late
         self.generation = 0
+        # the service's background workers, by name: each says whether it is running
+        self.workers: dict[str, Callable[[], bool]] = {}
         self._clock = clock
         self._start = clock()
 
@@ -151,7 +157,12 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
     authorised = [Depends(require_token)]
 
     @app.get("/healthz")
-    def healthz() -> dict[str, str]:
+    def healthz(response: Response) -> dict[str, Any]:
+        """ok while every background worker runs; 503 naming the ones that stopped."""
+        stopped = sorted(name for name, running in state.workers.items() if not running())
+        if stopped:
+            response.status_code = 503
+            return {"status": "worker stopped", "workers": stopped}
         return {"status": "ok"}
 
     @app.get("/links")
@@ -266,8 +277,10 @@ class LinkBridge:
             ]
             + [session.declare_subscriber(truth_key("*"), self._on_truth)]
         )
+        self.delivery_restarts = 0
         self._thread = threading.Thread(target=self._run, name="link-scheduler", daemon=True)
         self._thread.start()
+        state.workers["delivery"] = self._thread.is_alive
 
     def _on_truth(self, sample: Any) -> None:
         parsed = str(sample.key_expr).split("/")
@@ -312,6 +325,18 @@ class LinkBridge:
         return math.hypot(x - bx, y - by)
 
     def _run(self) -> None:
+        """The delivery loop, supervised: an error in it is logged and the loop restarted
+        (after a tenth of a second, so a persistent fault cannot spin), never silent."""
+        while True:
+            try:
+                self._deliver()
+                return
+            except Exception:
+                self.delivery_restarts += 1
+                log.exception("the link's delivery loop failed: restarting it")
+                time.sleep(0.1)
+
+    def _deliver(self) -> None:
         while True:
             with self._wake:
                 while not self._closing and (not self._heap or self._heap[0][0] > self.state.now()):
@@ -340,12 +365,8 @@ class LinkBridge:
 
 def main(settings: LinkSettings) -> int:
     """Run the bridge and the control API until SIGINT or SIGTERM."""
-    import logging
-    import time
-
     from services.shell import serve_http, stop_event
 
-    log = logging.getLogger("pcsa_link.link")
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
     state = LinkState.from_settings(settings, time.monotonic)
     with settings.open_session() as session:
