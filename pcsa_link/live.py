@@ -10,7 +10,14 @@ Sequence numbers, per stream (odometry, scans) and per robot session:
   (the best guess of what the robot did meanwhile), then once with that message;
 - a number already seen: ``duplicate``, dropped; an older unseen one: ``late``, dropped (the
   filter has moved past it);
-- a new robot session (the robot restarted): the filter starts again from the start pose.
+- a new robot session (the robot restarted): the filter starts again from the start pose
+  once a second message of that session follows the first with none of the current session
+  between (the first is dropped and counted ``implausible``);
+- a jump ahead of more than ``max_jump`` messages is held, not obeyed: it is applied (with the
+  gap bridged as above) only when the next message of the stream continues from it; a held
+  message that nothing confirms is dropped and counted ``implausible``, so one forged or
+  corrupted number can neither move the estimate nor make every real message after it late;
+- an odometry ``dt`` outside [0, ``max_dt``] s is dropped, counted ``implausible``.
 Scans are applied at the filter's time: a scan stamped ahead of the odometry waits (up to
 ``max_pending_scans``) until the odometry reaches it; one more than ``scan_tolerance`` seconds
 behind is late and dropped.
@@ -21,6 +28,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +47,7 @@ class StreamCounts:
     lost: int = 0
     late: int = 0
     duplicate: int = 0
+    implausible: int = 0  # unconfirmed far jumps, unconfirmed sessions, dt out of bounds
 
     def to_dict(self) -> dict[str, int]:
         return {
@@ -47,6 +56,7 @@ class StreamCounts:
             "lost": self.lost,
             "late": self.late,
             "duplicate": self.duplicate,
+            "implausible": self.implausible,
         }
 
 
@@ -57,6 +67,11 @@ class _Sequence:
     counts: StreamCounts = field(default_factory=StreamCounts)
     last: int | None = None
     seen: deque[int] = field(default_factory=lambda: deque(maxlen=1024))
+
+    def jump(self, seq: int) -> int:
+        """How far ahead of the last applied number ``seq`` is (0 for the next one or the
+        first; ≤ 0 for a duplicate or a late one)."""
+        return 0 if self.last is None else seq - self.last - 1
 
     def classify(self, seq: int) -> int | None:
         """The number of messages missing before ``seq`` if it is to be applied, else None."""
@@ -77,6 +92,15 @@ class _Sequence:
 
 
 @dataclass(frozen=True)
+class _Held:
+    """A message held until the next one of its stream confirms it (data only: checkpoints
+    pickle it)."""
+
+    seq: int
+    args: tuple[Any, ...]  # what ``_predict`` or ``_take_scan`` takes
+
+
+@dataclass(frozen=True)
 class _PendingScan:
     stamp: float
     ids: NDArray[np.intp]
@@ -93,11 +117,17 @@ class RobotEstimator:
         scan_tolerance: float = 0.1,
         max_pending_scans: int = 16,
         max_bridge: int = 400,
+        max_jump: int = 400,
+        max_dt: float = 1.0,
     ) -> None:
         self._make_filter = make_filter
         self.scan_tolerance = scan_tolerance
         self.max_pending_scans = max_pending_scans
         self.max_bridge = max_bridge
+        self.max_jump = max_jump
+        self.max_dt = max_dt
+        self._held: dict[str, _Held] = {}  # per stream: a far jump waiting for confirmation
+        self._candidate_session: int | None = None
         self.session: int | None = None
         self.restarts = 0
         self.odometry = _Sequence()
@@ -110,12 +140,22 @@ class RobotEstimator:
         self.updates = 0  # scans applied to the filter
         self._pending: list[_PendingScan] = []
 
-    def _check_session(self, session: int) -> bool:
-        """False for a message from an older robot session (dropped)."""
+    def _check_session(self, session: int, counts: StreamCounts) -> bool:
+        """False for a message from an older robot session, or from a newer one that no
+        second message has confirmed yet (dropped)."""
         if self.session is None:
             self.session = session
+        elif session == self.session:
+            self._candidate_session = None  # the current session goes on: no restart
         elif session > self.session:
+            if self._candidate_session != session:
+                self._candidate_session = session  # confirmed by the next message, if real
+                counts.received += 1
+                counts.implausible += 1
+                return False
+            self._candidate_session = None
             self.session = session
+            self._held.clear()
             self.restarts += 1
             self.slam = self._make_filter()
             self.stamp = None
@@ -131,10 +171,40 @@ class RobotEstimator:
         self, session: int, seq: int, stamp: float, speed: float, steer: float, dt: float
     ) -> list[UpdateReport]:
         """Predict with one odometry message; returns the reports of any scans it released."""
-        if not self._check_session(session):
-            self.odometry.counts.received += 1
-            self.odometry.counts.late += 1
+        counts = self.odometry.counts
+        if not (0.0 <= dt <= self.max_dt):  # NaN fails too
+            counts.received += 1
+            counts.implausible += 1
             return []
+        if session < (self.session if self.session is not None else session):
+            counts.received += 1
+            counts.late += 1
+            return []
+        if not self._check_session(session, counts):
+            return []
+        return self._confirmed("odom", (seq, stamp, speed, steer, dt))
+
+    def _confirmed(self, stream: str, args: tuple[Any, ...]) -> list[UpdateReport]:
+        """Apply the message now, or hold it if it jumps more than ``max_jump`` ahead; a held
+        message is applied before the one that continues from it, dropped otherwise."""
+        sequence, apply = (
+            (self.odometry, self._predict) if stream == "odom" else (self.scans, self._take_scan)
+        )
+        seq = int(args[0])
+        held = self._held.pop(stream, None)
+        if held is not None and seq == held.seq + 1:
+            return apply(*held.args) + apply(*args)  # the jump is confirmed
+        if held is not None:
+            sequence.counts.received += 1
+            sequence.counts.implausible += 1
+        if sequence.jump(seq) > self.max_jump:
+            self._held[stream] = _Held(seq, args)
+            return []
+        return apply(*args)
+
+    def _predict(
+        self, seq: int, stamp: float, speed: float, steer: float, dt: float
+    ) -> list[UpdateReport]:
         gap = self.odometry.classify(seq)
         if gap is None:
             return []
@@ -160,19 +230,32 @@ class RobotEstimator:
         measurements: FloatArray,
     ) -> UpdateReport | None:
         """Apply (or hold, or drop) one scan; the report when it was applied now."""
-        if not self._check_session(session):
-            self.scans.counts.received += 1
-            self.scans.counts.late += 1
+        counts = self.scans.counts
+        if session < (self.session if self.session is not None else session):
+            counts.received += 1
+            counts.late += 1
             return None
+        if not self._check_session(session, counts):
+            return None
+        reports = self._confirmed("scan", (seq, stamp, list(landmark_ids), measurements))
+        return reports[-1] if reports else None
+
+    def _take_scan(
+        self,
+        seq: int,
+        stamp: float,
+        landmark_ids: Sequence[int | None],
+        measurements: FloatArray,
+    ) -> list[UpdateReport]:
         if self.scans.classify(seq) is None:
-            return None
+            return []
         ids = np.array([-1 if i is None else i for i in landmark_ids], dtype=np.intp)
         scan = _PendingScan(stamp, ids, np.asarray(measurements, dtype=np.float64).reshape(-1, 2))
         filter_time = -np.inf if self.stamp is None else self.stamp
         if stamp < filter_time - self.scan_tolerance:
             self.scans.counts.applied -= 1
             self.scans.counts.late += 1
-            return None
+            return []
         if stamp > filter_time + 1e-9:
             self._pending.append(scan)
             self._pending.sort(key=lambda s: s.stamp)
@@ -180,8 +263,8 @@ class RobotEstimator:
                 self._pending.pop(0)
                 self.scans.counts.applied -= 1
                 self.scans.counts.late += 1
-            return None
-        return self._apply(scan)
+            return []
+        return [self._apply(scan)]
 
     def _apply(self, scan: _PendingScan) -> UpdateReport:
         report = self.slam.update(scan.measurements, scan.ids)

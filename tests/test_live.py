@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from pcsa_link.algorithms import make_slam
 from pcsa_link.io import load_scenario
@@ -45,6 +46,7 @@ def test_in_order_feed_matches_the_benchmark_loop_exactly():
         "lost": 0,
         "late": 0,
         "duplicate": 0,
+        "implausible": 0,
     }
 
 
@@ -90,10 +92,70 @@ def test_new_robot_session_restarts_the_filter_and_old_session_is_dropped():
     moved = est.slam.pose_mean()[0]
     assert moved > 0.5
     est.on_odometry(2, 0, 0.025, 3.0, 0.0, 0.025)
+    assert est.restarts == 0  # one message of a new session is not yet a restart
+    est.on_odometry(2, 1, 0.05, 3.0, 0.0, 0.025)
     assert est.restarts == 1
     assert est.slam.pose_mean()[0] < moved / 5
     est.on_odometry(1, 10, 0.3, 3.0, 0.0, 0.025)
     assert est.odometry.counts.late == 1
+    assert est.odometry.counts.implausible == 1  # the first message of session 2
+
+
+def drive(est, seqs, session=1):
+    for seq in seqs:
+        est.on_odometry(session, seq, 0.025 * (seq + 1), 3.0, 0.0, 0.025)
+
+
+def test_one_far_sequence_jump_is_held_and_dropped_not_obeyed():
+    est, clean = estimator(), estimator()
+    drive(est, range(20))
+    est.on_odometry(1, 10**6, 0.6, 3.0, 0.0, 0.025)  # forged or corrupted: far ahead
+    drive(est, range(20, 40))
+    drive(clean, range(40))
+    np.testing.assert_array_equal(est.slam.poses, clean.slam.poses)  # as if it never came
+    c = est.odometry.counts
+    assert (c.applied, c.late, c.lost, c.implausible) == (40, 0, 0, 1)
+    est.on_odometry(1, 2**63 - 1, 1.0, 3.0, 0.0, 0.025)
+    drive(est, range(40, 45))
+    assert np.isfinite(est.slam.pose_mean()).all() and abs(est.slam.pose_mean()[0]) < 10.0
+
+
+def test_a_far_jump_that_the_next_message_continues_is_applied_with_its_gap():
+    est = estimator()
+    drive(est, range(5))
+    drive(est, [5000, 5001])  # the robot really went on (a long outage)
+    c = est.odometry.counts
+    assert (c.applied, c.lost, c.implausible) == (7, 4995, 0)  # 5 … 4999 missing
+    assert est.bridged_steps == est.max_bridge
+
+
+def test_a_forged_session_does_not_restart_the_filter_or_blind_it():
+    est = estimator()
+    drive(est, range(10))
+    est.on_odometry(2**63 - 1, 0, 0.3, 3.0, 0.0, 0.025)  # one message of a "newer" session
+    drive(est, range(10, 20))  # the real robot goes on
+    est.on_odometry(2**63 - 1, 1, 0.3, 3.0, 0.0, 0.025)  # not right after its first: no restart
+    assert est.restarts == 0 and est.odometry.counts.applied == 20
+
+
+@pytest.mark.parametrize("dt", [-0.1, 5.0, float("nan"), float("inf")])
+def test_an_odometry_dt_out_of_bounds_is_dropped(dt):
+    est = estimator()
+    drive(est, range(3))
+    est.on_odometry(1, 3, 0.1, 3.0, 0.0, dt)
+    assert est.odometry.counts.implausible == 1 and est.odometry.counts.applied == 3
+
+
+def test_a_far_scan_sequence_jump_does_not_make_real_scans_late():
+    est = estimator()
+    z = np.array([[10.0, 0.1]])
+    drive(est, range(8))
+    est.on_scan(1, 0, 0.2, [3], z)
+    est.on_scan(1, 10**6, 0.2, [3], z)  # held, then dropped by the next real scan
+    drive(est, range(8, 16))
+    est.on_scan(1, 1, 0.4, [3], z)
+    c = est.scans.counts
+    assert (c.applied, c.late, c.implausible) == (2, 0, 1)
 
 
 def test_unlabelled_observations_are_dropped_under_known_association():
@@ -101,3 +163,15 @@ def test_unlabelled_observations_are_dropped_under_known_association():
     est.on_odometry(1, 0, 0.025, 3.0, 0.0, 0.025)
     report = est.on_scan(1, 0, 0.025, [None, 2], np.array([[5.0, 0.0], [6.0, 0.2]]))
     assert report is not None and report.dropped == 1
+
+
+def test_a_held_message_survives_a_checkpoint():
+    import pickle
+
+    est = estimator()
+    drive(est, range(5))
+    drive(est, [5000])  # held
+    restored = pickle.loads(pickle.dumps(est))
+    restored.reattach(est._make_filter)
+    drive(restored, [5001])  # confirms it
+    assert restored.odometry.counts.applied == 7 and restored.odometry.counts.lost == 4995
