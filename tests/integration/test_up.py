@@ -32,6 +32,19 @@ def output(log):
     return log.read()
 
 
+def answers(process, log, url):
+    """A condition for ``wait_for``: ``url`` answers 200, while ``up`` still runs."""
+
+    def check():
+        assert process.poll() is None, output(log)
+        try:
+            return httpx2.get(url, timeout=0.5).status_code == 200
+        except httpx2.HTTPError:
+            return False
+
+    return check
+
+
 def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     process, log, ports = up("--time-scale", "4", "--exit-when-done", "--record", str(tmp_path))
     try:
@@ -63,16 +76,8 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
 def test_ctrl_c_stops_every_service_cleanly():
     process, log, ports = up("--time-scale", "2")
     api = f"http://127.0.0.1:{ports['--api-port']}"
-
-    def ready():
-        assert process.poll() is None, output(log)
-        try:
-            return httpx2.get(f"{api}/readyz", timeout=0.5).status_code == 200
-        except httpx2.HTTPError:
-            return False
-
     try:
-        wait_for(ready, 60.0, "the stack to be ready")
+        wait_for(answers(process, log, f"{api}/readyz"), 60.0, "the stack to be ready")
         first = httpx2.get(f"{api}/robots/r1/pose").json()
         wait_for(
             lambda: httpx2.get(f"{api}/robots/r1/pose").json()["stamp"] > first["stamp"] + 1.0,
@@ -143,16 +148,8 @@ def alive(pid):
 def test_no_service_outlives_up_killed_with_sigkill():
     process, log, ports = up("--time-scale", "2")
     api = f"http://127.0.0.1:{ports['--api-port']}"
-
-    def ready():
-        assert process.poll() is None, output(log)
-        try:
-            return httpx2.get(f"{api}/healthz", timeout=0.5).status_code == 200
-        except httpx2.HTTPError:
-            return False
-
     try:
-        wait_for(ready, 60.0, "the estimator to answer")
+        wait_for(answers(process, log, f"{api}/healthz"), 60.0, "the estimator to answer")
         # hub, link, estimator, robot, teleop
         wait_for(lambda: len(children_of(process.pid)) == 5, 30.0, "all five services")
         services = children_of(process.pid)
