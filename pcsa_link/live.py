@@ -141,8 +141,12 @@ class RobotEstimator:
         self._pending: list[_PendingScan] = []
 
     def _check_session(self, session: int, counts: StreamCounts) -> bool:
-        """False for a message from an older robot session, or from a newer one that no
-        second message has confirmed yet (dropped)."""
+        """False for a message from an older robot session (counted late), or from a newer
+        one that no second message has confirmed yet (counted implausible): dropped."""
+        if self.session is not None and session < self.session:
+            counts.received += 1
+            counts.late += 1
+            return False
         if self.session is None:
             self.session = session
         elif session == self.session:
@@ -175,10 +179,6 @@ class RobotEstimator:
         if not (0.0 <= dt <= self.max_dt):  # NaN fails too
             counts.received += 1
             counts.implausible += 1
-            return []
-        if session < (self.session if self.session is not None else session):
-            counts.received += 1
-            counts.late += 1
             return []
         if not self._check_session(session, counts):
             return []
@@ -230,12 +230,7 @@ class RobotEstimator:
         measurements: FloatArray,
     ) -> UpdateReport | None:
         """Apply (or hold, or drop) one scan; the report when it was applied now."""
-        counts = self.scans.counts
-        if session < (self.session if self.session is not None else session):
-            counts.received += 1
-            counts.late += 1
-            return None
-        if not self._check_session(session, counts):
+        if not self._check_session(session, self.scans.counts):
             return None
         reports = self._confirmed("scan", (seq, stamp, list(landmark_ids), measurements))
         return reports[-1] if reports else None

@@ -259,7 +259,6 @@ class LinkBridge:
         self.session = session
         self.state = state
         self.malformed_truth = 0
-        self.flushed = 0  # deliveries dropped because a /reset came after they were scheduled
         self._positions: dict[str, tuple[float, float]] = {}
         self._publishers = Publishers(session)
         self._heap: list[tuple[float, int, int, str, bytes]] = []  # due, order, generation, …
@@ -346,8 +345,7 @@ class LinkBridge:
                     return
                 _, _, generation, key, payload = heapq.heappop(self._heap)
             if generation != self.state.generation:
-                self.flushed += 1  # scheduled before a /reset
-                continue
+                continue  # scheduled before a /reset: flushed
             self._publishers.put(key, payload)
 
     def pending(self) -> int:
