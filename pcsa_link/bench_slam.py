@@ -309,6 +309,16 @@ class SLAMBenchResult:
         values = self.values(scenario, algorithm, self.config.particles, "landmark_count_error")
         return values.astype(np.intp)
 
+    def landmark_count_summary(
+        self, scenario: str, algorithm: SLAMAlgorithm
+    ) -> tuple[list[tuple[int, int]], float]:
+        """(mapped − seen value, seeds with it) in increasing value, and the fraction of seeds
+        within one landmark of the number seen."""
+        errors = self.landmark_count_errors(scenario, algorithm)
+        values, counts = np.unique(errors, return_counts=True)
+        histogram = [(int(v), int(c)) for v, c in zip(values, counts, strict=True)]
+        return histogram, float(np.mean(np.abs(errors) <= 1))
+
     def seed_zero(self, scenario: str) -> SeedResult:
         return next(s for s in self.seeds if s.scenario == scenario and s.seed_index == 0)
 
@@ -360,10 +370,9 @@ class SLAMBenchResult:
             }
             association: dict[str, Any] = {}
             for a in self.config.algorithms:
-                count_errors = self.landmark_count_errors(name, a)
                 association[a.value] = {
-                    "mapped_minus_seen": count_errors.tolist(),
-                    "within_one": float(np.mean(np.abs(count_errors) <= 1)),
+                    "mapped_minus_seen": self.landmark_count_errors(name, a).tolist(),
+                    "within_one": self.landmark_count_summary(name, a)[1],
                 }
                 if self.config.association is Association.UNKNOWN:
                     association[a.value]["paired_vs_known"] = {

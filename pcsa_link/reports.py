@@ -363,11 +363,9 @@ def slam_results_markdown(
         add(head)
         add("|---|---|---|" + ("---|---|" if unknown_association else ""))
         for algorithm in cfg.algorithms:
-            errors = result.landmark_count_errors(name, algorithm)
-            values, counts = np.unique(errors, return_counts=True)
-            spread = ", ".join(f"{v:+d} × {c}" for v, c in zip(values, counts, strict=True))
-            within = 100 * np.mean(np.abs(errors) <= 1)
-            cells = [algorithm.value, spread, f"{within:.0f}%"]
+            histogram, within = result.landmark_count_summary(name, algorithm)
+            spread = ", ".join(f"{v:+d} × {c}" for v, c in histogram)
+            cells = [algorithm.value, spread, f"{100 * within:.0f}%"]
             if unknown_association:
                 for metric in ("mean_error", "landmark_rmse"):
                     paired = result.versus_known(name, algorithm, metric)

@@ -438,10 +438,8 @@ def format_slam_tables(result: SLAMBenchResult) -> str:
             out.append(a.value.ljust(width) + f"{c.difference} m  p={c.t_pvalue:.2g}".rjust(30))
         out.append("landmarks mapped − seen at the end, over seeds (value×seeds)")
         for a in cfg.algorithms:
-            errors = result.landmark_count_errors(name, a)
-            values, counts = np.unique(errors, return_counts=True)
-            spread = " ".join(f"{v:+d}×{c}" for v, c in zip(values, counts, strict=True))
-            within = float(np.mean(np.abs(errors) <= 1))
+            histogram, within = result.landmark_count_summary(name, a)
+            spread = " ".join(f"{v:+d}×{c}" for v, c in histogram)
             out.append(a.value.ljust(width) + f"  |·| ≤ 1 in {100 * within:.0f}%:  {spread}")
         if cfg.association is Association.UNKNOWN:
             out.append("unknown − known association, paired on the same seeds (p of the t-test)")
