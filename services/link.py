@@ -126,6 +126,16 @@ class LinkState:
         return cls(preset(settings.uplink), preset(settings.downlink), clock)
 
 
+def _validated(data: dict[str, Any]) -> LinkProfile:
+    """``data`` as a profile, or the 422 naming what is wrong with it."""
+    try:
+        return LinkProfile.model_validate(data)
+    except ValidationError as error:
+        raise RequestValidationError(
+            error.errors(include_url=False, include_context=False)
+        ) from None
+
+
 def _merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
     merged = dict(base)
     for key, value in changes.items():
@@ -185,14 +195,7 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
     def patch_link(direction: Direction, changes: dict[str, Any]) -> LinkProfile:
         with state.lock:
             emulator = state.emulators[direction]
-            try:
-                profile = LinkProfile.model_validate(
-                    _merge(emulator.profile.model_dump(mode="json"), changes)
-                )
-            except ValidationError as error:
-                raise RequestValidationError(
-                    error.errors(include_url=False, include_context=False)
-                ) from None
+            profile = _validated(_merge(emulator.profile.model_dump(mode="json"), changes))
             emulator.set_profile(profile)
             return profile
 
@@ -202,8 +205,13 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
             emulator = state.emulators[direction]
             start = state.now()
             end = start + request.seconds
-            outages = [*emulator.profile.outages, (start, end)]
-            emulator.set_profile(emulator.profile.model_copy(update={"outages": outages}))
+            # windows already over can never drop a message again: kept out of the bound
+            outages = [(s, e) for s, e in emulator.profile.outages if e > start]
+            changed = {
+                **emulator.profile.model_dump(mode="json"),
+                "outages": [*outages, (start, end)],
+            }
+            emulator.set_profile(_validated(changed))
             return {"start": start, "end": end}
 
     @app.delete("/links/{direction}/outage", dependencies=authorised)

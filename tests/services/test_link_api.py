@@ -209,3 +209,17 @@ def test_hostile_bodies_get_a_4xx_and_the_link_lives_on(clock, body, status):
     assert response.status_code == status, response.text[:200]
     assert client.get("/healthz").json() == {"status": "ok"}
     assert state.emulators["uplink"].submit(0.0, b"cmd")
+
+
+def test_outages_posted_again_and_again_stay_bounded(clock):
+    """Each POST adds a window; ended ones are dropped, so the profile stays valid."""
+    state, client = make(clock)
+    for _ in range(1_100):
+        assert client.post("/links/uplink/outage", json={"seconds": 1.0}).status_code == 200
+        clock.t += 2.0  # each window is over before the next is asked for
+    assert len(state.emulators["uplink"].profile.outages) == 1
+    assert client.put("/links/uplink", json=client.get("/links/uplink").json()).status_code == 200
+    for _ in range(1_000):  # overlapping windows still in force count against the bound
+        client.post("/links/uplink/outage", json={"seconds": 60.0})
+    refused = client.post("/links/uplink/outage", json={"seconds": 60.0})
+    assert refused.status_code == 422 and "outages" in refused.text
