@@ -27,7 +27,8 @@ from pcsa_link.reproducibility import TIMING_REPRODUCIBILITY
 from protocols.codec import encode
 from protocols.keys import ground_key, robot_key
 from protocols.messages import MotionCommand
-from services.estimator import EstimatorCore, EstimatorSettings
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
 from services.recorder import RecorderSettings, RecordingSink
 from services.replay import replay_recording
 from services.robot import RobotNode, RobotSettings

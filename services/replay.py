@@ -44,7 +44,8 @@ from protocols.messages import (
     PoseEstimate,
     RobotStatus,
 )
-from services.estimator import EstimatorCore, EstimatorSettings
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
 
 __all__ = ["ReplayResult", "add_recording_parsers", "export_recording", "replay_recording"]
 
@@ -181,7 +182,7 @@ def replay_recording(
         seconds=seconds,
         simulated_seconds=simulated,
         messages=messages,
-        stats={rid: core.robot_stats(track) for rid, track in core.robots.items()},
+        stats={rid: s.stats.model_dump() for rid, s in core.snapshots.items()},
     )
 
 

@@ -104,6 +104,8 @@ LIVE_SERVICES = ("estimator", "up", "replay", "robot", "teleop", "link", "record
 def test_the_live_services_take_their_algorithms_from_the_registry_not_a_benchmark(name):
     """The filters the live stack runs come from pcsa_link.algorithms; no live service
     imports a benchmark harness (pcsa_link.bench_*)."""
-    imports = imported_modules(ROOT / "services" / f"{name}.py")
+    module = ROOT / "services" / name
+    paths = sorted(module.rglob("*.py")) if module.is_dir() else [module.with_suffix(".py")]
+    imports = set().union(*(imported_modules(p) for p in paths))
     bad = {m for m in imports if m.startswith("pcsa_link.bench")}
     assert not bad, f"services/{name}.py imports {sorted(bad)}"

@@ -55,8 +55,8 @@ def telemetry(steps, seed=0, robot_id="r1", session=1):
 def served():
     core = EstimatorCore(settings())
     service = EstimatorService(core)
-    client = TestClient(create_app(core.settings, service))
-    return core, service, client
+    with TestClient(create_app(core.settings, service)) as client:  # the lifespan starts it
+        yield core, service, client
 
 
 def test_not_ready_until_telemetry_then_pose_map_trajectory_and_stats(served):
@@ -169,14 +169,10 @@ def test_pose_stream_sends_server_sent_events(served):
 
 def test_worker_thread_processes_the_queue(served):
     _, service, client = served
-    service.start()
-    try:
-        for key, payload in telemetry(40)[1]:
-            service.submit(key, payload)
-        assert service.wait_idle(10.0)
-        assert client.get("/robots/r1/stats").json()["messages"]["odom"]["applied"] == 40
-    finally:
-        service.stop()
+    for key, payload in telemetry(40)[1]:
+        service.submit(key, payload)
+    assert service.wait_idle(10.0)
+    assert client.get("/robots/r1/stats").json()["messages"]["odom"]["applied"] == 40
 
 
 def test_openapi_lists_the_design_endpoints(served):
@@ -211,9 +207,9 @@ def test_a_checkpointed_estimator_resumes_exactly_where_it_stopped(tmp_path):
     np.testing.assert_array_equal(
         resumed.robots["r1"].estimator.slam.poses, whole.robots["r1"].estimator.slam.poses
     )
-    stats = resumed.robot_stats(resumed.robots["r1"])
-    assert stats["restored"] and not stats["joined_mid_run"]
-    assert stats["messages"]["odom"]["lost"] == 0
+    stats = resumed.snapshots["r1"].stats
+    assert stats.restored and not stats.joined_mid_run
+    assert stats.messages["odom"].lost == 0
 
 
 def test_a_checkpoint_from_other_settings_or_damaged_is_ignored(tmp_path):

@@ -1,0 +1,96 @@
+"""``pcsa-link estimator``: the SLAM estimator service and its HTTP API (default 127.0.0.1:8000).
+
+Consumes the ground side of the downlink (``pcsa/*/ground/odom`` and ``…/scan``), runs one
+filter per robot id seen (FastSLAM 2.0, PCSA, GFA … as configured; ``pcsa_link.live`` tracks
+sequence numbers: lost, late and duplicate telemetry is counted and a gap in odometry is
+bridged) and serves:
+
+    GET /healthz                      200 while the filter worker runs (503 otherwise)
+    GET /readyz                       503 until the worker runs and some robot has an estimate
+    GET /robots                       the robots seen
+    GET /robots/{id}/pose             pose, covariance, stamp and age
+    GET /robots/{id}/pose/stream      the poses as server-sent events
+    GET /robots/{id}/map              landmarks: id, mean, covariance
+    GET /robots/{id}/trajectory       estimated poses over time (?since=, ?max_points=)
+    GET /robots/{id}/stats            algorithm, particles, N_eff, update latency, messages
+    GET /stats                        service-wide: malformed payloads by kind, queue
+    GET /config                       the settings a replay needs
+    GET /metrics                      Prometheus text format
+    GET /openapi.json                 the OpenAPI document
+
+The package, one responsibility per module:
+
+    settings.py    EstimatorSettings (PCSA_ESTIMATOR_*, [estimator])
+    core.py        the decode-and-filter loop (replay and ``bench record`` drive it too)
+    snapshot.py    the immutable per-robot snapshot handlers read, and the response models
+    checkpoint.py  the filters written to ``state_dir`` and read back
+    worker.py      the queue and the supervised worker thread behind Zenoh's callbacks
+    api.py         the routers, their typed dependencies, and the lifespan owning the worker
+    metrics.py     the Prometheus collector
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+from pcsa_link import kernels
+from protocols.keys import ground_key
+from services.estimator.api import create_app
+from services.estimator.core import EstimatorCore, RobotTrack
+from services.estimator.settings import EstimatorSettings
+from services.estimator.worker import EstimatorService
+
+__all__ = [
+    "EstimatorCore",
+    "EstimatorService",
+    "EstimatorSettings",
+    "RobotTrack",
+    "create_app",
+    "main",
+]
+
+log = logging.getLogger("pcsa_link.estimator")
+
+
+def main(settings: EstimatorSettings) -> int:
+    from services.shell import Publishers, serve_http, stop_event
+
+    stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
+    started = time.monotonic()
+    kernels.compile_all()  # seconds on a first start, then loaded from numba's disk cache
+    log.info("estimator: filter kernels ready in %.1f s", time.monotonic() - started)
+    with settings.open_session() as session:
+        publishers = Publishers(session)
+        service = EstimatorService(EstimatorCore(settings, publish=publishers.put))
+        # one subscriber for both kinds keeps the order in which they arrive (a recorder
+        # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
+        subscribers: list[Any] = [
+            session.declare_subscriber(
+                ground_key("*", "*"),
+                lambda s: service.submit(str(s.key_expr), s.payload.to_bytes()),
+            )
+        ]
+        log.info(
+            "estimator: %s, %d particles, %s association; API on http://%s:%d",
+            settings.algorithm,
+            settings.particles,
+            settings.association,
+            settings.host,
+            settings.port,
+        )
+        try:  # the app's lifespan starts the worker, and stops it with a final checkpoint
+            serve_http(
+                create_app(settings, service),
+                settings.host,
+                settings.port,
+                settings.log_level,
+                settings.access_log,
+            )
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            service.stop()  # a no-op when the lifespan has stopped it
+            log.info("estimator: stopped")
+    return 0

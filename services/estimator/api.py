@@ -1,0 +1,263 @@
+"""The estimator's HTTP API: routers over the snapshots, a lifespan that owns the worker.
+
+Handlers read only the immutable snapshots the worker publishes (``snapshot.py``) through the
+typed dependencies below; none takes a lock or touches a filter.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator, Mapping
+from contextlib import asynccontextmanager
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, Response
+from fastapi.sse import EventSourceResponse
+from prometheus_client import CollectorRegistry, generate_latest
+from pydantic import BaseModel
+
+from protocols.messages import LandmarkMap, PoseEstimate
+from services.estimator.core import EstimatorCore
+from services.estimator.metrics import EstimatorCollector
+from services.estimator.settings import EstimatorSettings
+from services.estimator.snapshot import RobotSnapshot, RobotStats
+from services.estimator.worker import EstimatorService, WorkerState
+from services.shell import api_app
+
+__all__ = ["create_app"]
+
+RobotIdPath = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class Health(BaseModel):
+    status: str  # "ok" or the worker's state
+    worker: WorkerState
+    worker_errors: int
+    last_error: str | None = None
+
+
+class Ready(BaseModel):
+    status: str
+    robots: list[str]
+
+
+class RobotSummary(BaseModel):
+    robot_id: str
+    stamp: float | None
+
+
+class Trajectory(BaseModel):
+    robot_id: str
+    columns: tuple[str, str, str, str] = ("stamp", "x", "y", "heading")
+    poses: list[tuple[float, float, float, float]]
+
+
+class ServiceStats(BaseModel):
+    robots: list[str]
+    malformed: dict[str, int]
+    rejected_robots: int
+    queue_depth: int
+    queue_overflow: int
+    worker_errors: int
+
+
+class Identity(BaseModel):
+    """What a replay needs to reproduce this estimator's results."""
+
+    scenario: str
+    algorithm: str
+    particles: int
+    seed: int
+    association: str
+
+
+# -- dependencies -------------------------------------------------------------------------
+def get_service(request: Request) -> EstimatorService:
+    service: EstimatorService = request.app.state.service
+    return service
+
+
+Service = Annotated[EstimatorService, Depends(get_service)]
+
+
+def get_snapshots(service: Service) -> Mapping[str, RobotSnapshot]:
+    return service.core.snapshots  # one read: the mapping of this moment
+
+
+Snapshots = Annotated[Mapping[str, RobotSnapshot], Depends(get_snapshots)]
+
+
+def robot_snapshot(robot_id: RobotIdPath, snapshots: Snapshots) -> RobotSnapshot:
+    snapshot = snapshots.get(robot_id)
+    if snapshot is None or snapshot.pose is None:
+        seen = ", ".join(sorted(snapshots)) or "none"
+        raise HTTPException(404, f"no estimate for robot {robot_id!r} (seen: {seen})")
+    return snapshot
+
+
+Robot = Annotated[RobotSnapshot, Depends(robot_snapshot)]
+
+
+def with_age(current: PoseEstimate) -> PoseEstimate:
+    """The estimate with ``age``: wall seconds since it was made, as served now."""
+    return current.model_copy(update={"age": max(0.0, time.time() - current.wall_time)})
+
+
+# -- routes -------------------------------------------------------------------------------
+health = APIRouter(tags=["health"])
+
+
+@health.get("/healthz")
+def healthz(service: Service, response: Response) -> Health:
+    """200 while the filter worker runs; 503 if it has not started, has stopped or died."""
+    state = service.state
+    if state is not WorkerState.RUNNING:
+        response.status_code = 503
+    return Health(
+        status="ok" if state is WorkerState.RUNNING else f"worker {state}",
+        worker=state,
+        worker_errors=service.worker_errors,
+        last_error=service.last_error,
+    )
+
+
+@health.get("/readyz")
+def readyz(service: Service, snapshots: Snapshots, response: Response) -> Ready:
+    """200 once the worker runs and some robot has an estimate."""
+    ready = sorted(r for r, s in snapshots.items() if s.pose is not None)
+    if service.state is not WorkerState.RUNNING:
+        response.status_code = 503
+        return Ready(status=f"worker {service.state}", robots=ready)
+    if not ready:
+        response.status_code = 503
+        return Ready(status="waiting for telemetry", robots=[])
+    return Ready(status="ready", robots=ready)
+
+
+robots = APIRouter(tags=["robots"])
+
+
+@robots.get("/robots")
+def list_robots(snapshots: Snapshots) -> list[RobotSummary]:
+    return [
+        RobotSummary(robot_id=rid, stamp=s.pose.stamp if s.pose else None)
+        for rid, s in sorted(snapshots.items())
+    ]
+
+
+@robots.get("/robots/{robot_id}/pose")
+def pose(robot: Robot) -> PoseEstimate:
+    assert robot.pose is not None
+    return with_age(robot.pose)
+
+
+@robots.get(
+    "/robots/{robot_id}/pose/stream",
+    response_class=EventSourceResponse,
+    dependencies=[Depends(robot_snapshot)],  # an unknown robot gets its 404 before the stream
+)
+async def pose_stream(
+    robot_id: RobotIdPath,
+    service: Service,
+    max_events: Annotated[int | None, Query(ge=1, description="stop after this many")] = None,
+) -> AsyncIterator[PoseEstimate]:
+    seen, sent = -1, 0
+    while max_events is None or sent < max_events:
+        snapshot = service.core.snapshots.get(robot_id)
+        if snapshot is not None and snapshot.version != seen and snapshot.pose is not None:
+            seen = snapshot.version
+            sent += 1
+            yield with_age(snapshot.pose)
+        await asyncio.sleep(0.05)
+
+
+@robots.get("/robots/{robot_id}/map")
+def landmark_map(robot: Robot) -> LandmarkMap:
+    if robot.landmarks is not None:
+        return robot.landmarks
+    assert robot.pose is not None
+    return LandmarkMap(
+        robot_id=robot.robot_id,
+        stamp=robot.pose.stamp,
+        wall_time=robot.pose.wall_time,
+        landmarks=[],
+    )
+
+
+@robots.get("/robots/{robot_id}/trajectory")
+def trajectory(
+    robot: Robot,
+    since: Annotated[float, Query(ge=0.0, description="telemetry time, s")] = 0.0,
+    max_points: Annotated[int, Query(ge=1, le=1_000_000)] = 10_000,
+) -> Trajectory:
+    poses = [p for p in robot.trajectory if p[0] >= since]
+    if len(poses) > max_points:  # evenly thinned, keeping the last
+        step = math.ceil(len(poses) / max_points)
+        poses = poses[::-1][::step][::-1]
+    return Trajectory(robot_id=robot.robot_id, poses=poses)
+
+
+@robots.get("/robots/{robot_id}/stats")
+def robot_stats(robot: Robot) -> RobotStats:
+    return robot.stats
+
+
+service_routes = APIRouter(tags=["service"])
+
+
+@service_routes.get("/stats")
+def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
+    core = service.core
+    return ServiceStats(
+        robots=sorted(snapshots),
+        malformed=dict(core.malformed.counts),
+        rejected_robots=core.rejected_robots,
+        queue_depth=service.queue.qsize(),
+        queue_overflow=service.overflow,
+        worker_errors=service.worker_errors,
+    )
+
+
+@service_routes.get("/config")
+def config(service: Service) -> Identity:
+    """What a replay needs to reproduce this estimator's results."""
+    return Identity.model_validate(service.core.settings.identity())
+
+
+@service_routes.get("/metrics", response_class=Response)
+def metrics(request: Request) -> Response:
+    """Prometheus text format."""
+    body = generate_latest(request.app.state.registry)
+    return Response(body, media_type="text/plain; version=0.0.4")
+
+
+# -- the app ------------------------------------------------------------------------------
+def create_app(settings: EstimatorSettings, service: EstimatorService | None = None) -> FastAPI:
+    """The HTTP API over ``service`` (a fresh one when none is given). The app's lifespan owns
+    the worker: it starts it when the server starts and stops it (final checkpoint) when the
+    server stops."""
+    if service is None:
+        service = EstimatorService(EstimatorCore(settings))
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        service.start()
+        try:
+            yield
+        finally:
+            await asyncio.to_thread(service.stop)
+
+    app = api_app(
+        title="pcsa-link estimator",
+        description="Pose and landmark map of each robot, estimated by "
+        f"{settings.algorithm} with {settings.particles} particles.",
+        lifespan=lifespan,
+    )
+    app.state.service = service
+    app.state.registry = CollectorRegistry()
+    app.state.registry.register(EstimatorCollector(service))
+    for router in (health, robots, service_routes):
+        app.include_router(router)
+    return app

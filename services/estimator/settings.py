@@ -1,0 +1,62 @@
+"""The estimator's settings (``PCSA_ESTIMATOR_*``, ``[estimator]`` in a config file)."""
+
+from __future__ import annotations
+
+import enum
+from typing import Any, ClassVar
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from pcsa_link.algorithms import SLAMAlgorithm
+from pcsa_link.fastslam import Association
+from services.settings import ScenarioName, WritableDirectory, ZenohSettings
+
+__all__ = ["EstimatorSettings"]
+
+
+class EstimatorSettings(ZenohSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_ESTIMATOR_", extra="forbid")
+    section: ClassVar[str] = "estimator"
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+    scenario: ScenarioName = "bailey-webmap"
+    algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
+    particles: int = Field(100, ge=1, le=100_000)
+    seed: int = Field(0, ge=0)
+    association: Association = Association.KNOWN
+    max_robots: int = Field(16, ge=1)
+    max_observations: int = Field(
+        256, ge=1, le=4096, description="observations per scan; a larger scan is refused"
+    )
+    max_landmarks: int = Field(
+        2048, ge=1, description="landmark ids per robot; observations of new ids past it dropped"
+    )
+    trajectory_limit: int = Field(200_000, ge=1, description="poses kept per robot")
+    queue_limit: int = Field(50_000, ge=1, description="messages waiting for the filter")
+    publish_estimates: bool = True
+    publish_rate: float = Field(20.0, gt=0.0, description="estimate poses per wall s per robot")
+    state_dir: WritableDirectory | None = Field(
+        None, description="checkpoint the filters here and resume from them after a restart"
+    )
+    checkpoint_every: float = Field(2.0, gt=0.0, description="wall s between checkpoints")
+    log_level: str = "info"
+    access_log: bool = Field(False, description="log every HTTP request")
+
+    # what decides the estimates: a replay needs these, a checkpoint must match them
+    IDENTITY_FIELDS: ClassVar[tuple[str, ...]] = (
+        "scenario",
+        "algorithm",
+        "particles",
+        "seed",
+        "association",
+    )
+
+    def identity(self) -> dict[str, Any]:
+        """The settings that decide the estimates, as plain JSON values."""
+        return {
+            name: str(value) if isinstance(value, enum.Enum) else value
+            for name in self.IDENTITY_FIELDS
+            for value in [getattr(self, name)]
+        }

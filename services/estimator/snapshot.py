@@ -1,0 +1,133 @@
+"""What the HTTP handlers read: one immutable snapshot per robot, swapped whole.
+
+The worker thread builds a new ``RobotSnapshot`` after each message that changed the
+estimate and replaces the robot's entry in an immutable mapping with one assignment; a
+handler takes the mapping once and reads only that, so it never sees half an update and never
+waits for the filter. The trajectory is kept in immutable chunks, so a snapshot shares all but
+the newest chunk with the one before it (no copy of 200,000 poses per message).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from pydantic import BaseModel
+
+from protocols.messages import LandmarkMap, PoseEstimate
+
+__all__ = [
+    "LatencySummary",
+    "RobotSnapshot",
+    "RobotStats",
+    "StreamCountsModel",
+    "TrajectoryBuffer",
+    "TrajectoryView",
+    "empty_snapshots",
+]
+
+TrajectoryPoint = tuple[float, float, float, float]  # stamp, x, y, heading
+CHUNK = 1024
+
+
+@dataclass(frozen=True)
+class TrajectoryView:
+    """The poses of a trajectory at one moment: full chunks, then the newest partial one."""
+
+    chunks: tuple[tuple[TrajectoryPoint, ...], ...] = ()
+    skip: int = 0  # poses of the first chunk past the limit, not served
+
+    def __iter__(self) -> Iterator[TrajectoryPoint]:
+        for index, chunk in enumerate(self.chunks):
+            yield from (chunk[self.skip :] if index == 0 else chunk)
+
+    def __len__(self) -> int:
+        return sum(len(chunk) for chunk in self.chunks) - self.skip
+
+
+@dataclass
+class TrajectoryBuffer:
+    """The worker's side: poses appended, at most ``limit`` kept, viewed as immutable chunks."""
+
+    limit: int
+    _chunks: deque[tuple[TrajectoryPoint, ...]] = field(default_factory=deque)
+    _current: list[TrajectoryPoint] = field(default_factory=list)
+    _size: int = 0
+
+    def append(self, point: TrajectoryPoint) -> None:
+        self._current.append(point)
+        self._size += 1
+        if len(self._current) == CHUNK:
+            self._chunks.append(tuple(self._current))
+            self._current = []
+        while self._chunks and self._size - len(self._chunks[0]) >= self.limit:
+            self._size -= len(self._chunks.popleft())
+
+    def last_stamp(self) -> float | None:
+        if self._current:
+            return self._current[-1][0]
+        return self._chunks[-1][-1][0] if self._chunks else None
+
+    def clear(self) -> None:
+        self._chunks.clear()
+        self._current = []
+        self._size = 0
+
+    def view(self) -> TrajectoryView:
+        chunks = (*self._chunks, tuple(self._current)) if self._current else tuple(self._chunks)
+        return TrajectoryView(chunks, max(0, self._size - self.limit))
+
+
+class StreamCountsModel(BaseModel):
+    received: int
+    applied: int
+    lost: int
+    late: int
+    duplicate: int
+    implausible: int
+
+
+class LatencySummary(BaseModel):
+    p50: float | None = None  # ms
+    p99: float | None = None
+    count: int = 0
+
+
+class RobotStats(BaseModel):
+    """``GET /robots/{id}/stats``: the filter and its telemetry, as of the snapshot."""
+
+    robot_id: str
+    algorithm: str
+    particles: int
+    association: str
+    effective_sample_size: float | None
+    stamp: float | None
+    update_latency_ms: LatencySummary
+    real_time_factor: float | None
+    messages: dict[str, StreamCountsModel]
+    bridged_steps: int
+    pending_scans: int
+    restarts: int
+    joined_mid_run: bool
+    restored: bool
+    landmarks: int
+    observations_refused: int = 0  # over the per-scan or per-robot landmark caps
+
+
+@dataclass(frozen=True)
+class RobotSnapshot:
+    """One robot as the API serves it; never changed once published."""
+
+    robot_id: str
+    version: int
+    pose: PoseEstimate | None
+    landmarks: LandmarkMap | None
+    trajectory: TrajectoryView
+    stats: RobotStats
+    update_p99_seconds: float | None  # for the metrics
+
+
+def empty_snapshots() -> MappingProxyType[str, RobotSnapshot]:
+    return MappingProxyType({})

@@ -1,0 +1,105 @@
+"""The core behind a queue and one worker thread: Zenoh callbacks never wait for the filter.
+
+The worker is supervised: a message whose processing raises is logged with its key, counted
+(``worker_errors``) and skipped, and the worker goes on with the next. ``state`` says whether
+it has started, runs, has stopped or has died, and ``/healthz`` and ``/readyz`` report it as
+it is (a worker that never started is not alive).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import queue
+import threading
+import time
+
+from services.estimator.core import EstimatorCore
+
+__all__ = ["EstimatorService", "WorkerState"]
+
+log = logging.getLogger("pcsa_link.estimator")
+
+
+class WorkerState(enum.StrEnum):
+    NOT_STARTED = "not started"
+    RUNNING = "running"
+    STOPPED = "stopped"
+    DIED = "died"
+
+
+class EstimatorService:
+    def __init__(self, core: EstimatorCore) -> None:
+        self.core = core
+        self.queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(core.settings.queue_limit)
+        self.overflow = 0
+        self.worker_errors = 0
+        self.last_error: str | None = None
+        self._state = WorkerState.NOT_STARTED
+        self._thread = threading.Thread(target=self._run, name="estimator", daemon=True)
+
+    @property
+    def state(self) -> WorkerState:
+        if self._state is WorkerState.RUNNING and not self._thread.is_alive():
+            return WorkerState.DIED
+        return self._state
+
+    @property
+    def alive(self) -> bool:
+        return self.state is WorkerState.RUNNING
+
+    def start(self) -> None:
+        if self._state is WorkerState.NOT_STARTED:
+            self._state = WorkerState.RUNNING
+            self._thread.start()
+
+    def submit(self, key: str, payload: bytes) -> None:
+        try:
+            self.queue.put_nowait((key, payload))
+        except queue.Full:
+            self.overflow += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self.queue.get()
+            try:
+                if item is None:
+                    self._state = WorkerState.STOPPED
+                    return
+                self._step(*item)
+            finally:
+                self.queue.task_done()
+
+    def _step(self, key: str, payload: bytes) -> None:
+        try:
+            self.core.process(key, payload)
+            self.core.checkpoint()
+        except Exception as error:  # one message must not stop the estimator
+            self.worker_errors += 1
+            self.last_error = f"{type(error).__name__}: {error}"
+            log.exception(
+                "processing a message on %s failed (%d so far); skipped", key, self.worker_errors
+            )
+
+    def wait_idle(self, timeout: float) -> bool:
+        """True once every queued message has been processed (for tests and replay)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.queue.unfinished_tasks == 0:
+                return True
+            time.sleep(0.005)
+        return False
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Process what is queued, stop the worker, then write the final checkpoint; if the
+        worker does not stop within ``timeout`` no checkpoint is written (it would race the
+        filter), and the last periodic one stands."""
+        if self._thread.is_alive():
+            self.queue.put(None)
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                log.warning(
+                    "the filter worker did not stop within %.0f s: no final checkpoint", timeout
+                )
+                return
+        self.core.checkpoint(force=True)

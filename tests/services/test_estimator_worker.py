@@ -1,0 +1,150 @@
+"""The estimator's worker, snapshots and caps: what issue 14 asked of the package."""
+
+import threading
+
+import pytest
+from fastapi.testclient import TestClient
+
+from protocols.codec import encode
+from protocols.messages import LandmarkScan, Observation
+from services.estimator import EstimatorCore, EstimatorService, create_app
+from services.estimator.snapshot import TrajectoryBuffer
+from tests.services.test_estimator_api import settings, telemetry
+
+
+def test_a_worker_that_never_started_is_not_healthy_nor_ready():
+    service = EstimatorService(EstimatorCore(settings()))
+    client = TestClient(create_app(service.core.settings, service))  # no lifespan: not started
+    for key, payload in telemetry(60)[1]:
+        service.core.process(key, payload)
+    health = client.get("/healthz")
+    assert health.status_code == 503 and health.json()["worker"] == "not started"
+    ready = client.get("/readyz")
+    assert ready.status_code == 503 and ready.json()["robots"] == ["r1"]
+
+
+def test_the_lifespan_owns_the_worker_and_a_stopped_worker_reads_stopped():
+    service = EstimatorService(EstimatorCore(settings()))
+    with TestClient(create_app(service.core.settings, service)) as client:
+        assert client.get("/healthz").json() == {
+            "status": "ok",
+            "worker": "running",
+            "worker_errors": 0,
+            "last_error": None,
+        }
+    assert service.state == "stopped"
+    assert TestClient(create_app(service.core.settings, service)).get("/healthz").status_code == 503
+
+
+def test_a_message_that_raises_is_counted_and_the_worker_goes_on(monkeypatch):
+    core = EstimatorCore(settings())
+    service = EstimatorService(core)
+    real = core.process
+    calls = []
+
+    def flaky(key, payload):
+        calls.append(key)
+        if len(calls) == 3:
+            raise FloatingPointError("boom")
+        real(key, payload)
+
+    monkeypatch.setattr(core, "process", flaky)
+    with TestClient(create_app(core.settings, service)) as client:
+        for key, payload in telemetry(40)[1]:
+            service.submit(key, payload)
+        assert service.wait_idle(10.0)
+        health = client.get("/healthz").json()
+        assert health["status"] == "ok" and health["worker_errors"] == 1
+        assert "FloatingPointError: boom" in health["last_error"]
+        stats = client.get("/robots/r1/stats").json()
+        assert stats["messages"]["odom"]["applied"] == 39  # all but the one that raised
+        assert client.get("/stats").json()["worker_errors"] == 1
+
+
+def test_stop_writes_no_checkpoint_while_the_worker_is_still_busy(tmp_path):
+    core = EstimatorCore(settings(state_dir=tmp_path))
+    service = EstimatorService(core)
+    release = threading.Event()
+    real = core.process
+
+    def stuck(key, payload):
+        release.wait(30)
+        real(key, payload)
+
+    core.process = stuck
+    service.start()
+    service.submit(*telemetry(1)[1][0])
+    service.stop(timeout=0.2)
+    assert not (tmp_path / "estimator-state.pkl").exists()
+    release.set()
+    assert service.wait_idle(10.0)
+    service.stop()
+    assert (tmp_path / "estimator-state.pkl").exists()
+
+
+def test_snapshots_are_never_torn_while_the_worker_updates():
+    core = EstimatorCore(settings())
+    service = EstimatorService(core)
+    torn = []
+    done = threading.Event()
+
+    def reader():
+        while not done.is_set():
+            snapshot = core.snapshots.get("r1")
+            if snapshot is None or snapshot.pose is None:
+                continue
+            poses = list(snapshot.trajectory)
+            if poses[-1][0] != snapshot.pose.stamp or snapshot.stats.stamp != snapshot.pose.stamp:
+                torn.append(snapshot.version)
+
+    thread = threading.Thread(target=reader)
+    with TestClient(create_app(core.settings, service)):
+        thread.start()
+        for key, payload in telemetry(400)[1]:
+            service.submit(key, payload)
+        assert service.wait_idle(20.0)
+        done.set()
+        thread.join()
+    assert core.snapshots["r1"].version > 100
+    assert torn == []
+
+
+def test_the_trajectory_buffer_keeps_exactly_the_newest_poses():
+    buffer = TrajectoryBuffer(limit=2500)
+    views = []
+    for k in range(6000):
+        buffer.append((float(k), 0.0, 0.0, 0.0))
+        if k in (10, 2600, 5999):
+            views.append(buffer.view())
+    assert [p[0] for p in views[0]] == [float(k) for k in range(11)]
+    assert [p[0] for p in views[1]] == [float(k) for k in range(101, 2601)]
+    assert [p[0] for p in views[2]] == [float(k) for k in range(3500, 6000)]
+    assert len(views[2]) == 2500
+    assert [p[0] for p in views[0]] == [float(k) for k in range(11)]  # an old view unchanged
+
+
+def scan(seq, ids, stamp, robot_id="r1"):
+    observations = [Observation(landmark_id=i, range=5.0, bearing=0.1) for i in ids]
+    message = LandmarkScan(
+        robot_id=robot_id, session=1, seq=seq, stamp=stamp, observations=observations
+    )
+    return f"pcsa/{robot_id}/ground/scan", encode(message)
+
+
+@pytest.mark.parametrize("max_landmarks", [30, 2048])
+def test_a_flood_of_made_up_landmark_ids_cannot_grow_the_map_past_the_caps(max_landmarks):
+    core = EstimatorCore(settings(max_landmarks=max_landmarks))
+    for key, payload in telemetry(40)[1]:  # a real start
+        core.process(key, payload)
+    before = core.snapshots["r1"].stats
+    seq, now = before.messages["scan"].applied, before.stamp  # at the filter's time: applied
+    core.process(*scan(seq, range(10_000, 10_000 + 4096), now))  # one scan of 4,096 ids: refused
+    assert core.robots["r1"].estimator.slam.landmark_means.shape[1] < 4096
+    stats = core.snapshots["r1"].stats
+    assert stats.observations_refused == 4096
+    assert core.malformed.counts["scan"] == 1
+    for k in range(1, 40):  # scans of 200 new ids each, within the per-scan cap
+        core.process(*scan(seq + k, range(20_000 + 200 * k, 20_200 + 200 * k), now))
+    assert core.robots["r1"].estimator.pending_scans == 0
+    assert len(core.robots["r1"].estimator.slam.known_slots) == max_landmarks
+    assert core.snapshots["r1"].stats.observations_refused > 4096
