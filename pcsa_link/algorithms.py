@@ -2,11 +2,11 @@
 
 A row says what the algorithm is made of: for SLAM the proposal (FastSLAM 1.0's motion model
 or FastSLAM 2.0's refined Gaussian), the move step (PCSA, GFA, resample-move or none) and the
-resampling policy; for the 1-D particle filter the move step and the resampling policy; and
-the colour it has in every figure. ``make_slam`` and ``make_filter`` build a filter from its
-row, so the benchmarks, the figures, the reports, the live estimator and replay all take an
-algorithm by name from here. A new algorithm is its move (or proposal) class, a member of the
-enum and one row.
+resampling policy; for the 1-D particle filter the move step and the resampling policy; the
+colour it has in every figure, and any speed aim the benchmarks report against. ``make_slam``
+and ``make_filter`` build a filter from its row, so the benchmarks, the figures, the reports,
+the live estimator and replay all take an algorithm by name from here. A new algorithm is its
+move (or proposal) class, a member of the enum and one row.
 
 Unknown names raise ``ValueError`` naming the valid ones (``parse_enum``).
 """
@@ -68,6 +68,7 @@ class SLAMAlgorithmSpec:
     move: Callable[[], MoveStep | None]
     resampling: ResamplingPolicy  # ESS: Bailey's stratified resampling when N_eff < 0.75·N
     colour: str  # in every figure
+    speed_aim: float | None = None  # real-time factor at N = 100 on bailey-webmap (issue 3)
 
 
 @dataclass(frozen=True)
@@ -82,11 +83,11 @@ _FS1, _FS2 = Proposal.FASTSLAM1, Proposal.FASTSLAM2
 
 # fmt: off
 SLAM_ALGORITHMS: Mapping[SLAMAlgorithm, SLAMAlgorithmSpec] = {
-    #                                            proposal  move         resampling  colour
+    #                                            proposal  move         resampling  colour  aim
     SLAMAlgorithm.FASTSLAM1:     SLAMAlgorithmSpec(_FS1, _no_move,       _ESS,   "tab:purple"),
-    SLAMAlgorithm.FASTSLAM2:     SLAMAlgorithmSpec(_FS2, _no_move,       _ESS,   "tab:blue"),
+    SLAMAlgorithm.FASTSLAM2:     SLAMAlgorithmSpec(_FS2, _no_move,       _ESS,   "tab:blue", 200),
     SLAMAlgorithm.GFA:           SLAMAlgorithmSpec(_FS2, GFAMove,        _ESS,   "tab:orange"),
-    SLAMAlgorithm.PCSA:          SLAMAlgorithmSpec(_FS2, PCSAMove,       _ESS,   "tab:green"),
+    SLAMAlgorithm.PCSA:          SLAMAlgorithmSpec(_FS2, PCSAMove,       _ESS,   "tab:green", 100),
     SLAMAlgorithm.PCSA_NEVER:    SLAMAlgorithmSpec(_FS2, PCSAMove,       _NEVER, "tab:olive"),
     SLAMAlgorithm.RESAMPLE_MOVE: SLAMAlgorithmSpec(_FS2, MetropolisMove, _ESS,   "tab:red"),
 }

@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable
 from typing import Annotated, Any, ClassVar
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Response
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
 from pydantic_settings import SettingsConfigDict
@@ -146,109 +146,148 @@ def _merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
     return merged
 
 
+class LinkHealth(BaseModel):
+    status: str
+    workers: list[str] = []  # the background workers that stopped
+
+
+class OutageWindow(BaseModel):
+    start: float  # service clock, s
+    end: float
+
+
+class OutagesEnded(BaseModel):
+    ended: int
+
+
+# -- dependencies -------------------------------------------------------------------------
+def get_state(request: Request) -> LinkState:
+    state: LinkState = request.app.state.link
+    return state
+
+
+State = Annotated[LinkState, Depends(get_state)]
+
+
+def require_token(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+    """401 unless the request carries the configured token (none configured: open)."""
+    token = request.app.state.settings.token
+    if token is None:
+        return
+    # compared in constant time: the reply's timing says nothing of the token
+    if not hmac.compare_digest((authorization or "").encode(), f"Bearer {token}".encode()):
+        raise HTTPException(
+            401,
+            "this request changes the link: send Authorization: Bearer <token>",
+            headers={"WWW-Authenticate": 'Bearer realm="pcsa-link link"'},
+        )
+
+
+# -- routes -------------------------------------------------------------------------------
+health = APIRouter(tags=["health"])
+
+
+@health.get("/healthz")
+def healthz(state: State, response: Response) -> LinkHealth:
+    """ok while every background worker runs; 503 naming the ones that stopped."""
+    stopped = sorted(name for name, running in state.workers.items() if not running())
+    if stopped:
+        response.status_code = 503
+        return LinkHealth(status="worker stopped", workers=stopped)
+    return LinkHealth(status="ok")
+
+
+reading = APIRouter(tags=["links"])
+changing = APIRouter(tags=["links"], dependencies=[Depends(require_token)])
+
+
+@reading.get("/links")
+def links(state: State) -> dict[Direction, LinkProfile]:
+    with state.lock:
+        return {d: e.profile for d, e in state.emulators.items()}
+
+
+@reading.get("/links/{direction}")
+def get_link(direction: Direction, state: State) -> LinkProfile:
+    with state.lock:
+        return state.emulators[direction].profile
+
+
+@changing.put("/links/{direction}")
+def put_link(direction: Direction, profile: LinkProfile, state: State) -> LinkProfile:
+    with state.lock:
+        state.emulators[direction].set_profile(profile)
+        return profile
+
+
+@changing.patch("/links/{direction}")
+def patch_link(direction: Direction, changes: dict[str, Any], state: State) -> LinkProfile:
+    with state.lock:
+        emulator = state.emulators[direction]
+        profile = _validated(_merge(emulator.profile.model_dump(mode="json"), changes))
+        emulator.set_profile(profile)
+        return profile
+
+
+@changing.post("/links/{direction}/outage")
+def start_outage(direction: Direction, request: OutageRequest, state: State) -> OutageWindow:
+    with state.lock:
+        emulator = state.emulators[direction]
+        start = state.now()
+        end = start + request.seconds
+        # windows already over can never drop a message again: kept out of the bound
+        outages = [(s, e) for s, e in emulator.profile.outages if e > start]
+        changed = {**emulator.profile.model_dump(mode="json"), "outages": [*outages, (start, end)]}
+        emulator.set_profile(_validated(changed))
+        return OutageWindow(start=start, end=end)
+
+
+@changing.delete("/links/{direction}/outage")
+def end_outage(direction: Direction, state: State) -> OutagesEnded:
+    with state.lock:
+        emulator = state.emulators[direction]
+        now = state.now()
+        kept = [(s, min(e, now)) for s, e in emulator.profile.outages if s < now]
+        kept = [(s, e) for s, e in kept if e > s]
+        ended = sum(1 for _, e in emulator.profile.outages if e > now)
+        emulator.set_profile(emulator.profile.model_copy(update={"outages": kept}))
+        return OutagesEnded(ended=ended)
+
+
+@reading.get("/links/{direction}/stats")
+def link_stats(direction: Direction, state: State) -> dict[str, Any]:
+    """The direction's counts; messages of a kind with its own profile under ``kinds``."""
+    with state.lock:
+        now = state.now()
+        emulator = state.emulators[direction]
+        stats = emulator.stats.to_dict(emulator.queue_depth(now))
+        stats["kinds"] = {
+            kind: e.stats.to_dict(e.queue_depth(now))
+            for (d, kind), e in state.kind_emulators.items()
+            if d == direction
+        }
+        return stats
+
+
+@changing.post("/reset")
+def reset(state: State) -> dict[Direction, LinkProfile]:
+    with state.lock:
+        for emulator in state.emulators.values():
+            emulator.set_profile(preset("perfect"))
+            emulator.reset()
+        state.kind_emulators.clear()
+        state.generation += 1  # messages in flight are flushed
+        return {d: e.profile for d, e in state.emulators.items()}
+
+
 def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
     app = api_app(
         title="pcsa-link link emulator",
         description="Impairment profiles of the simulated wireless link, per direction.",
     )
-
-    def require_token(authorization: Annotated[str | None, Header()] = None) -> None:
-        if settings.token is None:
-            return
-        expected = f"Bearer {settings.token}".encode()
-        # compared in constant time: the reply's timing says nothing of the token
-        if not hmac.compare_digest((authorization or "").encode(), expected):
-            raise HTTPException(
-                401,
-                "this request changes the link: send Authorization: Bearer <token>",
-                headers={"WWW-Authenticate": 'Bearer realm="pcsa-link link"'},
-            )
-
-    authorised = [Depends(require_token)]
-
-    @app.get("/healthz")
-    def healthz(response: Response) -> dict[str, Any]:
-        """ok while every background worker runs; 503 naming the ones that stopped."""
-        stopped = sorted(name for name, running in state.workers.items() if not running())
-        if stopped:
-            response.status_code = 503
-            return {"status": "worker stopped", "workers": stopped}
-        return {"status": "ok"}
-
-    @app.get("/links")
-    def links() -> dict[Direction, LinkProfile]:
-        with state.lock:
-            return {d: e.profile for d, e in state.emulators.items()}
-
-    @app.get("/links/{direction}")
-    def get_link(direction: Direction) -> LinkProfile:
-        with state.lock:
-            return state.emulators[direction].profile
-
-    @app.put("/links/{direction}", dependencies=authorised)
-    def put_link(direction: Direction, profile: LinkProfile) -> LinkProfile:
-        with state.lock:
-            state.emulators[direction].set_profile(profile)
-            return profile
-
-    @app.patch("/links/{direction}", dependencies=authorised)
-    def patch_link(direction: Direction, changes: dict[str, Any]) -> LinkProfile:
-        with state.lock:
-            emulator = state.emulators[direction]
-            profile = _validated(_merge(emulator.profile.model_dump(mode="json"), changes))
-            emulator.set_profile(profile)
-            return profile
-
-    @app.post("/links/{direction}/outage", dependencies=authorised)
-    def start_outage(direction: Direction, request: OutageRequest) -> dict[str, float]:
-        with state.lock:
-            emulator = state.emulators[direction]
-            start = state.now()
-            end = start + request.seconds
-            # windows already over can never drop a message again: kept out of the bound
-            outages = [(s, e) for s, e in emulator.profile.outages if e > start]
-            changed = {
-                **emulator.profile.model_dump(mode="json"),
-                "outages": [*outages, (start, end)],
-            }
-            emulator.set_profile(_validated(changed))
-            return {"start": start, "end": end}
-
-    @app.delete("/links/{direction}/outage", dependencies=authorised)
-    def end_outage(direction: Direction) -> dict[str, int]:
-        with state.lock:
-            emulator = state.emulators[direction]
-            now = state.now()
-            kept = [(s, min(e, now)) for s, e in emulator.profile.outages if s < now]
-            kept = [(s, e) for s, e in kept if e > s]
-            ended = sum(1 for _, e in emulator.profile.outages if e > now)
-            emulator.set_profile(emulator.profile.model_copy(update={"outages": kept}))
-            return {"ended": ended}
-
-    @app.get("/links/{direction}/stats")
-    def link_stats(direction: Direction) -> dict[str, Any]:
-        """The direction's counts; messages of a kind with its own profile under ``kinds``."""
-        with state.lock:
-            now = state.now()
-            emulator = state.emulators[direction]
-            stats = emulator.stats.to_dict(emulator.queue_depth(now))
-            stats["kinds"] = {
-                kind: e.stats.to_dict(e.queue_depth(now))
-                for (d, kind), e in state.kind_emulators.items()
-                if d == direction
-            }
-            return stats
-
-    @app.post("/reset", dependencies=authorised)
-    def reset() -> dict[Direction, LinkProfile]:
-        with state.lock:
-            for emulator in state.emulators.values():
-                emulator.set_profile(preset("perfect"))
-                emulator.reset()
-            state.kind_emulators.clear()
-            state.generation += 1  # messages in flight are flushed
-            return {d: e.profile for d, e in state.emulators.items()}
-
+    app.state.link, app.state.settings = state, settings
+    for router in (health, reading, changing):
+        app.include_router(router)
     return app
 
 

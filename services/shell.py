@@ -137,7 +137,7 @@ def serve_http(app: Any, host: str, port: int, log_level: str, access_log: bool)
             port=port,
             log_level=log_level,
             access_log=access_log,
-            lifespan="off",
+            lifespan="on",  # the estimator's lifespan owns its worker
         )
     ).run()
 

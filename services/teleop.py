@@ -44,16 +44,18 @@ from protocols.messages import (
     TeleopStatus,
 )
 from services.settings import ScenarioName, ZenohSettings
-from services.shell import MalformedLog, sleep_until, stop_event
+from services.shell import MalformedLog, Publishers, sleep_until, stop_event
 
 __all__ = [
     "Autopilot",
     "Drive",
     "KeyboardDriver",
     "ScriptedDriver",
+    "TeleopNode",
     "TeleopSettings",
     "load_script",
     "main",
+    "make_driver",
 ]
 
 log = logging.getLogger("pcsa_link.teleop")
@@ -212,15 +214,6 @@ class KeyboardDriver:
         return drive
 
 
-class _RobotView:
-    """What the teleop knows of the robot from its status."""
-
-    def __init__(self) -> None:
-        self.status: RobotStatus | None = None
-        self.received = 0
-        self.lock = threading.Lock()
-
-
 def _read_keys(driver: KeyboardDriver, stop: threading.Event) -> None:
     import select
     import sys
@@ -239,65 +232,183 @@ def _read_keys(driver: KeyboardDriver, stop: threading.Event) -> None:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
 
 
-def main(settings: TeleopSettings) -> int:
+class TeleopNode:
+    """The teleop's logic, apart from Zenoh and the clock: feed it the robot's status and the
+    pose with ``on_status`` / ``on_pose`` (payload bytes; malformed ones counted), and call
+    ``tick(now, wall)`` at the control rate for the messages to publish, as (key, bytes):
+    the command on ``pcsa/{id}/ground/cmd`` when the driver has one, and the teleop's
+    progress on ``pcsa/{id}/teleop/status`` at ``status_rate``. ``now`` is monotonic seconds,
+    ``wall`` Unix seconds (the commands' stamp)."""
+
+    def __init__(
+        self, settings: TeleopSettings, driver: Driver, session_id: int, start: float
+    ) -> None:
+        self.settings = settings
+        self.driver = driver
+        self.session_id = session_id
+        self.start = start
+        self.seq = self.status_seq = 0
+        self.status: RobotStatus | None = None
+        self.statuses_received = 0
+        self.malformed = MalformedLog(log)
+        self.rearming = False  # re-arming a robot that reported comms lost (--auto-rearm)
+        self.done_logged = False
+        self._lock = threading.Lock()  # status arrives on a Zenoh thread
+        self._next_status = self._next_report = start
+        self._control_period = load_scenario(settings.scenario).control_period
+
+    @property
+    def robot_id(self) -> str:
+        return self.settings.robot_id
+
+    def on_pose(self, payload: bytes) -> None:
+        if not isinstance(self.driver, Autopilot):
+            return
+        pose: GroundTruth | PoseEstimate
+        try:
+            if self.settings.pose_source == "truth":
+                pose = decode(payload, GroundTruth)
+            else:
+                pose = decode(payload, PoseEstimate)
+        except DecodeError as error:
+            self.malformed.drop(self.settings.pose_source, str(error))
+            return
+        self.driver.set_pose(pose.x, pose.y, pose.heading)
+
+    def on_status(self, payload: bytes) -> None:
+        try:
+            status = decode(payload, RobotStatus)
+        except DecodeError as error:
+            self.malformed.drop("status", str(error))
+            return
+        with self._lock:
+            previous = self.status
+            self.status, self.statuses_received = status, self.statuses_received + 1
+        if previous is None or previous.state != status.state:
+            log.info("robot %s is %s", self.robot_id, status.state)
+
+    def tick(self, now: float, wall: float) -> list[tuple[str, bytes]]:
+        """One control period: what to publish now."""
+        settings = self.settings
+        sim_time = (now - self.start) * settings.time_scale
+        drive = self.driver.command(sim_time, self._control_period)
+        with self._lock:
+            status = self.status
+        rearm = self._auto_rearm(status)
+        out = []
+        if drive is not None:
+            command = MotionCommand(
+                robot_id=self.robot_id,
+                session=self.session_id,
+                seq=self.seq,
+                stamp=wall,
+                speed=max(-20.0, min(20.0, drive.speed)),
+                steer=max(-1.5, min(1.5, drive.steer)),
+                max_age=settings.max_age,
+                estop=drive.estop,
+                rearm=drive.rearm or rearm,
+            )
+            out.append((ground_key(self.robot_id, "cmd"), encode(command)))
+            self.seq += 1
+        if now >= self._next_status:
+            out.append((teleop_key(self.robot_id), encode(self._progress(status, wall))))
+            self.status_seq += 1
+            self._next_status = now + 1.0 / settings.status_rate
+        if now >= self._next_report:
+            self._next_report = now + settings.report_every
+            self._report(status)
+        if self.driver.done and not self.done_logged:
+            self.done_logged = True
+            log.info("course done after %d commands", self.seq)
+        return out
+
+    @property
+    def finished(self) -> bool:
+        """The course is done and the settings say to exit then."""
+        return self.driver.done and self.settings.exit_when_done
+
+    def _auto_rearm(self, status: RobotStatus | None) -> bool:
+        rearm = (
+            self.settings.auto_rearm
+            and status is not None
+            and status.state is RobotState.COMMS_LOST
+        )
+        if rearm and not self.rearming:
+            log.warning("robot %s reports comms lost: re-arming it (--auto-rearm)", self.robot_id)
+        elif self.rearming and not rearm and status is not None:
+            log.info("robot %s re-armed: %s", self.robot_id, status.state.value)
+        self.rearming = rearm
+        return rearm
+
+    def _progress(self, status: RobotStatus | None, wall: float) -> TeleopStatus:
+        follower = self.driver.follower if isinstance(self.driver, Autopilot) else None
+        return TeleopStatus(
+            robot_id=self.robot_id,
+            session=self.session_id,
+            seq=self.status_seq,
+            wall_time=wall,
+            mode=self.settings.mode,
+            commands_sent=self.seq,
+            waypoint=follower.index if follower else 0,
+            loops_done=follower.loops_done if follower else 0,
+            done=self.driver.done,
+            robot_state=status.state if status else None,
+            link_quality=status.link_quality if status else None,
+        )
+
+    def _report(self, status: RobotStatus | None) -> None:
+        if status is None:
+            log.info("no status from robot %s yet (downlink silent)", self.robot_id)
+            return
+        log.info(
+            "robot %s %s · link quality %.0f%% · %d commands applied, %d duplicates, "
+            "%d out of order, %d stale dropped",
+            self.robot_id,
+            status.state,
+            100 * status.link_quality,
+            status.commands_applied,
+            status.dropped_duplicate,
+            status.dropped_out_of_order,
+            status.dropped_stale,
+        )
+
+
+def make_driver(
+    settings: TeleopSettings, scenario: Scenario, stop: threading.Event
+) -> Autopilot | ScriptedDriver | KeyboardDriver:
+    """The driver the mode names; the keyboard's reads keys on a thread until ``stop``."""
     import sys
 
-    import zenoh
+    if settings.mode == "autopilot":
+        return Autopilot(scenario, settings.loops)
+    if settings.mode == "scripted":
+        if settings.script is None:
+            raise ValueError("script: scripted mode needs --script FILE")
+        return ScriptedDriver(load_script(settings.script))
+    if not sys.stdin.isatty():
+        raise ValueError("mode: keyboard mode needs a terminal on standard input")
+    driver = KeyboardDriver(scenario.speed * 2, scenario.max_steer)
+    threading.Thread(target=_read_keys, args=(driver, stop), daemon=True).start()
+    print(__doc__.split("- ``keyboard``: ")[1].split("\n")[0], file=sys.stderr)
+    return driver
 
+
+def main(settings: TeleopSettings) -> int:
     stop = stop_event()
     scenario = load_scenario(settings.scenario)
     rid = settings.robot_id
-    driver: Autopilot | ScriptedDriver | KeyboardDriver
-    if settings.mode == "autopilot":
-        driver = Autopilot(scenario, settings.loops)
-    elif settings.mode == "scripted":
-        if settings.script is None:
-            raise ValueError("script: scripted mode needs --script FILE")
-        driver = ScriptedDriver(load_script(settings.script))
-    else:
-        if not sys.stdin.isatty():
-            raise ValueError("mode: keyboard mode needs a terminal on standard input")
-        driver = KeyboardDriver(scenario.speed * 2, scenario.max_steer)
-        threading.Thread(target=_read_keys, args=(driver, stop), daemon=True).start()
-        print(__doc__.split("- ``keyboard``: ")[1].split("\n")[0], file=sys.stderr)
-    malformed = MalformedLog(log)
-    view = _RobotView()
-    session_id = time.time_ns()
+    start = time.monotonic()
+    node = TeleopNode(settings, make_driver(settings, scenario, stop), time.time_ns(), start)
     period = scenario.control_period / settings.time_scale
-
-    def on_pose(sample: zenoh.Sample) -> None:
-        if not isinstance(driver, Autopilot):
-            return
-        try:
-            if settings.pose_source == "truth":
-                truth = decode(sample.payload.to_bytes(), GroundTruth)
-                driver.set_pose(truth.x, truth.y, truth.heading)
-            else:
-                estimate = decode(sample.payload.to_bytes(), PoseEstimate)
-                driver.set_pose(estimate.x, estimate.y, estimate.heading)
-        except DecodeError as error:
-            malformed.drop(settings.pose_source, str(error))
-
-    def on_status(sample: zenoh.Sample) -> None:
-        try:
-            status = decode(sample.payload.to_bytes(), RobotStatus)
-        except DecodeError as error:
-            malformed.drop("status", str(error))
-            return
-        with view.lock:
-            previous = view.status
-            view.status, view.received = status, view.received + 1
-        if previous is None or previous.state != status.state:
-            log.info("robot %s is %s", rid, status.state)
-
     pose_key = truth_key(rid) if settings.pose_source == "truth" else estimate_key(rid, "pose")
     with settings.open_session() as session:
         subscribers: list[Any] = [
-            session.declare_subscriber(pose_key, on_pose),
-            session.declare_subscriber(ground_key(rid, "status"), on_status),
+            session.declare_subscriber(pose_key, lambda s: node.on_pose(s.payload.to_bytes())),
+            session.declare_subscriber(
+                ground_key(rid, "status"), lambda s: node.on_status(s.payload.to_bytes())
+            ),
         ]
-        commands = session.declare_publisher(ground_key(rid, "cmd"))
-        progress = session.declare_publisher(teleop_key(rid))
+        publishers = Publishers(session)
         log.info(
             "teleop %s: %s (pose from %s), %.0f commands/s to %s",
             rid,
@@ -306,87 +417,13 @@ def main(settings: TeleopSettings) -> int:
             1.0 / period,
             ground_key(rid, "cmd"),
         )
-        start = next_tick = next_status = next_report = time.monotonic()
-        seq = status_seq = 0
-        done_logged = False
-        rearming = False  # the autopilot is re-arming a robot that reported comms lost
+        next_tick = start
         try:
             while not stop.is_set():
                 now = time.monotonic()
-                sim_time = (now - start) * settings.time_scale
-                drive = driver.command(sim_time, scenario.control_period)
-                with view.lock:
-                    status = view.status
-                rearm = False
-                if (
-                    settings.auto_rearm
-                    and status is not None
-                    and status.state is RobotState.COMMS_LOST
-                ):
-                    rearm = True
-                if rearm and not rearming:
-                    log.warning("robot %s reports comms lost: re-arming it (--auto-rearm)", rid)
-                elif rearming and not rearm and status is not None:
-                    log.info("robot %s re-armed: %s", rid, status.state.value)
-                rearming = rearm
-                if drive is not None:
-                    commands.put(
-                        encode(
-                            MotionCommand(
-                                robot_id=rid,
-                                session=session_id,
-                                seq=seq,
-                                stamp=time.time(),
-                                speed=max(-20.0, min(20.0, drive.speed)),
-                                steer=max(-1.5, min(1.5, drive.steer)),
-                                max_age=settings.max_age,
-                                estop=drive.estop,
-                                rearm=drive.rearm or rearm,
-                            )
-                        )
-                    )
-                    seq += 1
-                if now >= next_status:
-                    follower = driver.follower if isinstance(driver, Autopilot) else None
-                    progress.put(
-                        encode(
-                            TeleopStatus(
-                                robot_id=rid,
-                                session=session_id,
-                                seq=status_seq,
-                                wall_time=time.time(),
-                                mode=settings.mode,
-                                commands_sent=seq,
-                                waypoint=follower.index if follower else 0,
-                                loops_done=follower.loops_done if follower else 0,
-                                done=driver.done,
-                                robot_state=status.state if status else None,
-                                link_quality=status.link_quality if status else None,
-                            )
-                        )
-                    )
-                    status_seq += 1
-                    next_status = now + 1.0 / settings.status_rate
-                if now >= next_report:
-                    next_report = now + settings.report_every
-                    if status is None:
-                        log.info("no status from robot %s yet (downlink silent)", rid)
-                    else:
-                        log.info(
-                            "robot %s %s · link quality %.0f%% · %d commands applied, %d "
-                            "duplicates, %d out of order, %d stale dropped",
-                            rid,
-                            status.state,
-                            100 * status.link_quality,
-                            status.commands_applied,
-                            status.dropped_duplicate,
-                            status.dropped_out_of_order,
-                            status.dropped_stale,
-                        )
-                if driver.done and not done_logged:
-                    done_logged = True
-                    log.info("course done after %d commands", seq)
-                if driver.done and settings.exit_when_done and now - start > 0:
+                for key, payload in node.tick(now, time.time()):
+                    publishers.put(key, payload)
+                if node.finished and now - start > 0:
                     break
                 next_tick += period
                 if now - next_tick > 0.25:
@@ -396,5 +433,5 @@ def main(settings: TeleopSettings) -> int:
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
-    log.info("teleop %s stopped after %d commands", rid, seq)
+    log.info("teleop %s stopped after %d commands", rid, node.seq)
     return 0

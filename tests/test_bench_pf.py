@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import PFAlgorithm
-from pcsa_link.bench_pf import PFBenchConfig, run_pf_benchmark
+from pcsa_link.bench.pf import PFBenchConfig, run_pf_benchmark
 from pcsa_link.io import to_jsonable
-from pcsa_link.reports import pf_sentence
+from pcsa_link.present.pf_page import pf_sentence
 
 SMALL = PFBenchConfig(
     runs=4,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
-from pcsa_link.bench_scale import ScaleConfig, generated_map, profile_run, run_scale_benchmark
+from pcsa_link.bench.scale import ScaleConfig, generated_map, profile_run, run_scale_benchmark
 from pcsa_link.io import load_scenario, to_jsonable
 from pcsa_link.simulation import simulate_run
 from services.cli import main

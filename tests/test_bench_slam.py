@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import SLAMAlgorithm
-from pcsa_link.bench_slam import SLAMBenchConfig, run_slam_seed, summarise
+from pcsa_link.bench.slam import SLAMBenchConfig, run_slam_seed, summarise
 from pcsa_link.io import load_scenario, to_jsonable
 from services.cli import main
 

@@ -134,3 +134,31 @@ def test_up_help_lists_the_valid_names(capsys):
     for name in ("bailey-webmap", "paper-table4", "yard-loop", "wifi-edge", "satellite"):
         assert name in text
     assert "pcsa-fastslam2" in text and "rm-fastslam2" in text
+
+
+@pytest.mark.parametrize(
+    "kind, config",
+    [
+        ("pf", "pcsa_link.bench.pf:PFBenchConfig"),
+        ("slam", "pcsa_link.bench.slam:SLAMBenchConfig"),
+        ("scale", "pcsa_link.bench.scale:ScaleConfig"),
+    ],
+)
+def test_bench_options_are_generated_from_their_config_dataclass(kind, config):
+    """Every config field is an option; parsing no option gives the dataclass's own defaults,
+    and an option reaches its field."""
+    import dataclasses
+    import importlib
+
+    from services.cli import build_parser
+    from services.options import config_from_args
+
+    module, name = config.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    parser = build_parser(["bench", kind])
+    args = parser.parse_args(["bench", kind])
+    assert config_from_args(cls, args) == cls()
+    for field in dataclasses.fields(cls):
+        assert hasattr(args, field.name), f"bench {kind} lacks --{field.name.replace('_', '-')}"
+    changed = parser.parse_args(["bench", kind, "--seed", "12345"])
+    assert config_from_args(cls, changed) == dataclasses.replace(cls(), seed=12345)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
-from pcsa_link.bench_slam import filter_run
-from pcsa_link.consistency import pose_anees
+from pcsa_link.bench.consistency import pose_anees
+from pcsa_link.bench.slam import filter_run
 from pcsa_link.fastslam import FastSLAM, FastSLAMConfig
 from pcsa_link.io import load_scenario
 from pcsa_link.moves import PCSAMove

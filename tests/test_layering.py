@@ -20,9 +20,14 @@ FORBIDDEN_IN_LIBRARY = {
     "datetime",
     "prometheus_client",
 }
-# file formats and figures live in these modules; algorithms never import them
-PRESENTATION_MODULES = {"pcsa_link.io", "pcsa_link.plots", "pcsa_link.reports"}
+# file formats (pcsa_link.io) and presentation (pcsa_link.present: tables, pages, figures)
+# live in these modules; the algorithms and the benchmark harness never import them
+PRESENTATION_MODULES = {"pcsa_link.io", "pcsa_link.present"}
 PRESENTATION_ONLY = {"mcap", "matplotlib"}
+
+
+def is_presentation(name: str) -> bool:
+    return any(name == m or name.startswith(m + ".") for m in PRESENTATION_MODULES)
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -56,11 +61,25 @@ def test_library_never_imports_transport_web_clock_or_services(path):
 
 @pytest.mark.parametrize("path", LIBRARY, ids=lambda p: p.name)
 def test_algorithms_never_import_file_formats_or_plotting(path):
-    if module_name(path) in PRESENTATION_MODULES:
+    if is_presentation(module_name(path)):
         return
     imports = imported_modules(path)
-    bad = {m for m in imports if top(m) in PRESENTATION_ONLY or m in PRESENTATION_MODULES}
+    bad = {m for m in imports if top(m) in PRESENTATION_ONLY or is_presentation(m)}
     assert not bad, f"{path.name} imports {sorted(bad)}"
+
+
+SERVICES = sorted((ROOT / "services").rglob("*.py"))
+TABLE_MARKERS = ("|---", ".ljust(", ".rjust(")  # Markdown tables and text-table columns
+
+
+@pytest.mark.parametrize("path", LIBRARY + SERVICES, ids=lambda p: p.name)
+def test_tables_and_pages_are_rendered_only_in_the_presentation_package(path):
+    """One place renders results: pcsa_link/present. No Markdown table or padded text-table
+    column is built anywhere else in the library or the services."""
+    if is_presentation(module_name(path)):
+        return
+    found = [m for m in TABLE_MARKERS if m in path.read_text()]
+    assert not found, f"{path.relative_to(ROOT)} renders a table ({found}): use pcsa_link.present"
 
 
 @pytest.mark.parametrize("path", LIBRARY, ids=lambda p: p.name)

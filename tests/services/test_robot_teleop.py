@@ -179,3 +179,36 @@ def test_up_refuses_a_bad_preset_before_starting_anything():
         timeout=60,
     )
     assert result.returncode == 2 and "unknown link preset 'nonsense'" in result.stderr
+
+
+def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
+    from protocols.codec import decode, encode
+    from protocols.messages import GroundTruth, MotionCommand, RobotState, RobotStatus
+    from protocols.messages import TeleopStatus as Progress
+    from services.teleop import TeleopNode, TeleopSettings
+
+    settings = TeleopSettings(scenario="yard-loop", auto_rearm=True, status_rate=5.0)
+    scenario = load_scenario("yard-loop")
+    node = TeleopNode(settings, Autopilot(scenario), session_id=7, start=100.0)
+    first = dict(node.tick(100.0, 1.7e9))
+    command = decode(first["pcsa/r1/ground/cmd"], MotionCommand)
+    assert (command.seq, command.session, command.speed, command.rearm) == (0, 7, 0.0, False)
+    assert decode(first["pcsa/r1/teleop/status"], Progress).commands_sent == 1
+    start = scenario.start
+    truth = GroundTruth(robot_id="r1", session=1, seq=0, stamp=0.0, wall_time=1.7e9,
+                        x=float(start[0]), y=float(start[1]), heading=float(start[2]),
+                        speed=0.0, steer=0.0)  # fmt: skip
+    node.on_pose(encode(truth))
+    second = dict(node.tick(100.05, 1.7e9 + 0.05))
+    assert "pcsa/r1/teleop/status" not in second  # 5 Hz: not due 50 ms later
+    command = decode(second["pcsa/r1/ground/cmd"], MotionCommand)
+    assert command.seq == 1 and command.speed == scenario.speed  # the pose came: it drives
+    node.on_status(b"not json")
+    lost = RobotStatus(robot_id="r1", session=1, seq=0, stamp=1.0, wall_time=1.7e9,
+                       state=RobotState.COMMS_LOST, link_quality=0.0)  # fmt: skip
+    node.on_status(encode(lost))
+    third = dict(node.tick(100.3, 1.7e9 + 0.3))
+    assert decode(third["pcsa/r1/ground/cmd"], MotionCommand).rearm  # --auto-rearm
+    progress = decode(third["pcsa/r1/teleop/status"], Progress)
+    assert progress.robot_state is RobotState.COMMS_LOST and progress.commands_sent == 3
+    assert node.malformed.counts == {"status": 1} and node.statuses_received == 1

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -111,14 +111,22 @@ def generated_map(scenario: Scenario, landmarks: int, rng: np.random.Generator) 
 
 @dataclass(frozen=True)
 class ScaleConfig:
-    algorithms: tuple[SLAMAlgorithm, ...] = tuple(SLAMAlgorithm)
-    particles: int = 100
-    repeats: int = 3  # real-time factor: median over this many runs
-    n_sweep: tuple[int, ...] = (100, 300, 1000, 3000, 5000)
-    m_sweep: tuple[int, ...] = (35, 100, 300, 1000)
-    sweep_algorithms: tuple[SLAMAlgorithm, ...] = (SLAMAlgorithm.FASTSLAM2, SLAMAlgorithm.PCSA)
-    sweep_duration: float = 60.0  # simulated seconds of the course for the sweeps
-    seed: int = 7100
+    # the text beside each type is its --help in ``pcsa-link bench scale``
+    algorithms: Annotated[tuple[SLAMAlgorithm, ...], "algorithms for the real-time factor"] = tuple(
+        SLAMAlgorithm
+    )
+    particles: Annotated[int, "particles N for the real-time factor"] = 100
+    repeats: Annotated[int, "runs per real-time factor (the median is reported)"] = 3
+    n_sweep: Annotated[tuple[int, ...], "particle counts"] = (100, 300, 1000, 3000, 5000)
+    m_sweep: Annotated[tuple[int, ...], "landmark counts of the generated maps"] = (
+        35, 100, 300, 1000,
+    )  # fmt: skip
+    sweep_algorithms: Annotated[tuple[SLAMAlgorithm, ...], "algorithms of the sweeps"] = (
+        SLAMAlgorithm.FASTSLAM2,
+        SLAMAlgorithm.PCSA,
+    )
+    sweep_duration: Annotated[float, "simulated seconds of the course for the sweeps"] = 60.0
+    seed: Annotated[int, "master seed"] = 7100
 
     def __post_init__(self) -> None:
         require_at_least(self.repeats, 1, "repeats")

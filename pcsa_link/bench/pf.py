@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,18 +45,27 @@ PAPER_ALGORITHMS = (PFAlgorithm.PF, PFAlgorithm.GFA, PFAlgorithm.PCSA, PFAlgorit
 
 @dataclass(frozen=True)
 class PFBenchConfig:
-    form: GrowthForm = GrowthForm.STANDARD
-    runs: int = 200  # Monte Carlo runs per Table 1 cell
-    particles: tuple[int, ...] = (30, 50, 80, 100)  # Table 1 columns
-    curve_particles: tuple[int, ...] = (10, 30, 50, 80, 100, 200, 300, 500)  # Fig. 2
-    curve_runs: int = 50  # runs for the Fig. 2 points not in Table 1
-    steps: int = 100  # T
-    seed: int = 20240
-    algorithms: tuple[PFAlgorithm, ...] = tuple(PFAlgorithm)
-    curve_algorithms: tuple[PFAlgorithm, ...] = PAPER_ALGORITHMS
-    ess_particles: int = 100  # Table 3: N for the effective particle number
-    snapshot_particles: int = 80  # Fig. 5: N for the particle spread
-    snapshot_times: tuple[int, ...] = (10, 40, 75)
+    # the text beside each type is its --help in ``pcsa-link bench pf``
+    form: Annotated[
+        GrowthForm, "growth model: the standard one or eq. 15 as the paper prints it"
+    ] = GrowthForm.STANDARD
+    runs: Annotated[int, "Monte Carlo runs per Table 1 cell"] = 200
+    particles: Annotated[tuple[int, ...], "particle counts of Table 1"] = (30, 50, 80, 100)
+    curve_particles: Annotated[tuple[int, ...], "particle counts of Fig. 2 (RMSE against N)"] = (
+        10, 30, 50, 80, 100, 200, 300, 500,
+    )  # fmt: skip
+    curve_runs: Annotated[int, "runs for the Fig. 2 points not in Table 1"] = 50
+    steps: Annotated[int, "time steps T per run"] = 100
+    seed: Annotated[int, "master seed"] = 20240
+    algorithms: Annotated[tuple[PFAlgorithm, ...], "algorithms (pf is the baseline)"] = tuple(
+        PFAlgorithm
+    )
+    curve_algorithms: Annotated[tuple[PFAlgorithm, ...], "algorithms of Fig. 2"] = PAPER_ALGORITHMS
+    ess_particles: Annotated[int, "N for Table 3 (effective particle number)"] = 100
+    snapshot_particles: Annotated[int, "N for Fig. 5 (particle spread)"] = 80
+    snapshot_times: Annotated[tuple[int, ...], "time steps at which Fig. 5 shows them"] = (
+        10, 40, 75,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "form", parse_enum(GrowthForm, self.form, "form"))

@@ -14,10 +14,10 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from pcsa_link.algorithms import colour_of
-from pcsa_link.bench_pf import PFBenchResult
-from pcsa_link.bench_scale import ScaleResult
-from pcsa_link.bench_slam import SeedResult, SLAMBenchResult
-from pcsa_link.consistency import ConsistencyResult
+from pcsa_link.bench.consistency import ConsistencyResult
+from pcsa_link.bench.pf import PFBenchResult
+from pcsa_link.bench.scale import ScaleResult
+from pcsa_link.bench.slam import SeedResult, SLAMBenchResult
 from pcsa_link.scenario import Scenario
 
 __all__ = ["plot_anees", "plot_pf_benchmark", "plot_scale_benchmark", "plot_slam_benchmark"]

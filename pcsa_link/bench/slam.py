@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -139,18 +139,24 @@ def filter_run(
 
 @dataclass(frozen=True)
 class SLAMBenchConfig:
-    scenarios: tuple[str, ...] = ("bailey-webmap", "paper-table4")
-    seeds: int = 30
-    particles: int = 100
-    algorithms: tuple[SLAMAlgorithm, ...] = tuple(SLAMAlgorithm)
-    sweep_particles: tuple[int, ...] = (10, 30, 100, 300, 1000)
-    sweep_seeds: int = 5
-    sweep_algorithms: tuple[SLAMAlgorithm, ...] = (
+    # the text beside each type is its --help in ``pcsa-link bench slam``
+    scenarios: Annotated[tuple[str, ...], "scenario names or JSON files"] = (
+        "bailey-webmap",
+        "paper-table4",
+    )
+    seeds: Annotated[int, "seeds per scenario"] = 30
+    particles: Annotated[int, "particles N"] = 100
+    algorithms: Annotated[tuple[SLAMAlgorithm, ...], "algorithms"] = tuple(SLAMAlgorithm)
+    sweep_particles: Annotated[tuple[int, ...], "particle counts of the accuracy sweep"] = (
+        10, 30, 100, 300, 1000,
+    )  # fmt: skip
+    sweep_seeds: Annotated[int, "seeds of the accuracy sweep (0 to skip it)"] = 5
+    sweep_algorithms: Annotated[tuple[SLAMAlgorithm, ...], "algorithms of the sweep"] = (
         SLAMAlgorithm.FASTSLAM2,
         SLAMAlgorithm.PCSA,
     )
-    association: Association = Association.KNOWN
-    seed: int = 52000
+    association: Annotated[Association, "data association"] = Association.KNOWN
+    seed: Annotated[int, "master seed"] = 52000
 
     def __post_init__(self) -> None:
         require_at_least(self.seeds, 2, "seeds")
