@@ -2,13 +2,16 @@
 
 Order of one step at time t (bootstrap proposal q = p(x_t | x_{t-1})):
 1. propagate every particle through the transition;
-2. weight: log w_i ← log w_i + log p(y_t | x_i) (eq. 2 with q = prior), normalise (eq. 3);
-3. a move step that acts on the weighted set (PCSA, GFA), if configured;
+2. weight: log w_i ← log w_i + log p(y_t | x_i) (eq. 2 with q = prior);
+3. a move step that acts on the weighted set (PCSA, GFA), if configured: it compares the weight
+   at a moved state with the current one on the same (unnormalised) scale; then normalise
+   (eq. 3);
 4. estimate x̂_t = Σ w_i x_i (eq. 5) and the effective sample size (eq. 4);
 5. resample according to the policy (always / N_eff < threshold·N / never);
 6. a move step that follows resampling (resample-move), if configured.
 
-The filter does not log, time or plot itself: callers watch it through ``StepRecord`` and an
+Steps 3–6 are ``moves.move_and_resample``, the schedule FastSLAM follows too. The filter
+does not log, time or plot itself: callers watch it through ``StepRecord`` and an
 optional observer (``particles``' collectors in spirit).
 """
 
@@ -21,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.models import StateSpaceModel
-from pcsa_link.moves import MoveContext, MoveStage, MoveStep
+from pcsa_link.moves import MoveContext, MoveStep, move_and_resample
 from pcsa_link.resampling import ResamplingRule
 from pcsa_link.validation import require_at_least
 from pcsa_link.weights import ess_of_weights, normalise
@@ -67,57 +70,67 @@ class ParticleFilter:
         self.log_weights: FloatArray = np.full(n_particles, -np.log(n_particles))
 
     def step(self, t: int, observation: FloatArray) -> StepRecord:
+        """Propagate, weight, move and resample (``moves.move_and_resample``) for y_t."""
         model, rng = self.model, self.rng
         previous = self.states
         prior_log_weights = self.log_weights
         states = model.sample_transition(t, previous, rng)
-        log_weights, weights = normalise(
-            prior_log_weights + model.log_likelihood(t, states, observation)
-        )
-        ess_before_move = ess = ess_of_weights(weights)
-        accepted = proposed = 0
+        scores = prior_log_weights + model.log_likelihood(t, states, observation)
+        ess_before_move = ess_of_weights(normalise(scores)[1])
+        summary: dict[str, FloatArray] = {}
 
-        if self.move is not None and self.move.stage is MoveStage.BEFORE_RESAMPLING:
+        def weight_at(candidates: FloatArray) -> FloatArray:
+            # on the scale of ``scores``: a move compares a candidate with the current weight
+            result: FloatArray = prior_log_weights + model.log_likelihood(
+                t, candidates, observation
+            )
+            return result
 
-            def weight_at(candidates: FloatArray) -> FloatArray:
-                scores: FloatArray = prior_log_weights + model.log_likelihood(
-                    t, candidates, observation
-                )
-                return scores
+        def redraw(slots: IndexArray, generator: np.random.Generator) -> FloatArray:
+            return model.sample_transition(t, previous[slots], generator)
 
-            def redraw(slots: IndexArray, generator: np.random.Generator) -> FloatArray:
-                return model.sample_transition(t, previous[slots], generator)
+        def posterior_at(ancestors: IndexArray | None) -> MoveContext:
+            parents = previous if ancestors is None else previous[ancestors]
 
-            result = self.move(states, log_weights, MoveContext(weight_at, redraw), rng)
-            states = result.states
-            log_weights, weights = normalise(result.log_weights)
-            ess = ess_of_weights(weights)
-            accepted, proposed = result.accepted, result.proposed
-
-        estimate = weights @ states
-        spread = np.sqrt(weights @ (states - estimate) ** 2)
-
-        resampled = self.resampling.should_resample(ess, self.n_particles)
-        if resampled:
-            ancestors = self.resampling.resampler(weights, self.n_particles, rng)
-            states, previous = states[ancestors], previous[ancestors]
-            log_weights = np.full(self.n_particles, -np.log(self.n_particles))
-
-        if self.move is not None and self.move.stage is MoveStage.AFTER_RESAMPLING:
-            parents = previous
-
-            def posterior_at(candidates: FloatArray) -> FloatArray:
-                scores: FloatArray = model.log_likelihood(
+            def log_target(candidates: FloatArray) -> FloatArray:
+                result: FloatArray = model.log_likelihood(
                     t, candidates, observation
                 ) + model.log_transition_density(t, parents, candidates)
-                return scores
+                return result
 
-            result = self.move(states, log_weights, MoveContext(posterior_at), rng)
-            states = result.states
-            accepted, proposed = result.accepted, result.proposed
+            return MoveContext(log_target)
 
-        self.states, self.log_weights = states, log_weights
-        return StepRecord(t, estimate, ess_before_move, ess, spread, resampled, accepted, proposed)
+        def resample(weights: FloatArray, ess: float) -> IndexArray | None:
+            if not self.resampling.should_resample(ess, self.n_particles):
+                return None
+            ancestors: IndexArray = self.resampling.resampler(weights, self.n_particles, rng)
+            return ancestors
+
+        def estimate(moved: FloatArray, weights: FloatArray) -> None:
+            summary["estimate"] = mean = weights @ moved
+            summary["spread"] = np.sqrt(weights @ (moved - mean) ** 2)
+
+        scheduled = move_and_resample(
+            self.move,
+            states,
+            scores,
+            rng,
+            weighted=lambda: MoveContext(weight_at, redraw),
+            resample=resample,
+            resampled=posterior_at,
+            before_resampling=estimate,
+        )
+        self.states, self.log_weights = scheduled.states, scheduled.log_weights
+        return StepRecord(
+            t,
+            summary["estimate"],
+            ess_before_move,
+            scheduled.ess,
+            summary["spread"],
+            scheduled.ancestors is not None,
+            scheduled.accepted,
+            scheduled.proposed,
+        )
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.validation import parse_enum, require_at_least, require_in_range, require_positive
-from pcsa_link.weights import normalise, normalised_weights
+from pcsa_link.weights import ess_of_weights, normalise, normalised_weights
 
 __all__ = [
     "EuclideanSpace",
@@ -55,7 +55,9 @@ __all__ = [
     "MoveStage",
     "MoveStep",
     "PCSAMove",
+    "Scheduled",
     "StateSpace",
+    "move_and_resample",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -353,3 +355,53 @@ class MetropolisMove:
             current[accept] = candidate[accept]
             accepted += int(accept.sum())
         return MoveResult(states, log_weights.copy(), accepted, self.steps * n, 0)
+
+
+@dataclass(frozen=True)
+class Scheduled:
+    """What ``move_and_resample`` did to a weighted particle set."""
+
+    states: FloatArray
+    log_weights: FloatArray  # normalised (uniform after resampling)
+    weights: FloatArray  # normalised, after any move and before resampling
+    ess: float  # of ``weights``
+    ancestors: IndexArray | None  # None: not resampled
+    accepted: int
+    proposed: int
+
+
+def move_and_resample(
+    move: MoveStep | None,
+    states: FloatArray,
+    scores: FloatArray,
+    rng: np.random.Generator,
+    weighted: Callable[[], MoveContext],
+    resample: Callable[[FloatArray, float], IndexArray | None],
+    resampled: Callable[[IndexArray | None], MoveContext],
+    before_resampling: Callable[[FloatArray, FloatArray], None] | None = None,
+) -> Scheduled:
+    """The order every filter here follows, once per observation: a move step of the
+    ``BEFORE_RESAMPLING`` stage (PCSA, GFA) acts on the weighted set, its targets on the scale
+    of ``scores`` (the particles' unnormalised log-weights); the weights are normalised;
+    ``before_resampling(states, weights)`` sees the set as it is then; ``resample(weights,
+    ess)`` decides and returns the ancestors (reordering the caller's other per-particle
+    arrays); a move of the ``AFTER_RESAMPLING`` stage (resample-move) then acts on the
+    resampled set with the context ``resampled(ancestors)`` gives."""
+    accepted = proposed = 0
+    stage = None if move is None else move.stage
+    if move is not None and stage is MoveStage.BEFORE_RESAMPLING:
+        result = move(states, scores, weighted(), rng)
+        states, scores = result.states, result.log_weights
+        accepted, proposed = result.accepted, result.proposed
+    log_weights, weights = normalise(scores)
+    ess = ess_of_weights(weights)
+    if before_resampling is not None:
+        before_resampling(states, weights)
+    ancestors = resample(weights, ess)
+    if ancestors is not None:
+        n = states.shape[0]
+        states, log_weights = states[ancestors], np.full(n, -math.log(n))
+    if move is not None and stage is MoveStage.AFTER_RESAMPLING:
+        result = move(states, log_weights, resampled(ancestors), rng)
+        states, accepted, proposed = result.states, result.accepted, result.proposed
+    return Scheduled(states, log_weights, weights, ess, ancestors, accepted, proposed)

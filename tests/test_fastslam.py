@@ -35,7 +35,7 @@ def test_batched_covariance_propagation_equals_the_per_step_recursion(q):
         expected = gv @ expected @ gv.transpose(0, 2, 1) + gu @ q @ gu.transpose(0, 2, 1)
         poses = vehicle_step(poses, v, g, dt, 4.0)
         slam.predict(v, g, dt)
-    slam._flush_covariance()
+    slam.flush_prediction()
     np.testing.assert_allclose(slam.pose_covariances, expected, atol=1e-14)
     np.testing.assert_allclose(slam.poses, poses)
 
@@ -58,7 +58,7 @@ def planted_filter(proposal, n):
 def test_one_update_matches_the_exact_ekf_posterior(proposal, tolerance):
     """The weighted particles after one scan have the EKF's posterior mean and spread."""
     slam = planted_filter(proposal, 100_000)
-    slam._flush_covariance()
+    slam.flush_prediction()
     if proposal == "fastslam2":
         prior_mean, prior_cov = slam.poses[0].copy(), slam.pose_covariances[0].copy()
     else:
@@ -221,7 +221,7 @@ def test_cholesky_landmark_update_equals_the_kalman_update():
     """Bailey's KF_cholesky_update gives the textbook EKF posterior, covariance still SPD."""
     slam = planted_filter("fastslam2", 30)
     slam.landmark_covariances[:, 0] = np.diag([0.5, 0.2])
-    slam._flush_covariance()
+    slam.flush_prediction()
     z = np.array([[9.0, 0.3]])
     slam.update(z, np.array([7]))
     # recompute the textbook update at the final poses from the prior landmark

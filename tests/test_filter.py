@@ -6,7 +6,7 @@ import pytest
 from pcsa_link.algorithms import PFAlgorithm, make_filter
 from pcsa_link.filter import ParticleFilter, run_filter
 from pcsa_link.models import GrowthModel, LinearGaussianModel, kalman_filter, simulate
-from pcsa_link.moves import MetropolisMove, PCSAMove
+from pcsa_link.moves import MetropolisMove, MoveResult, MoveStage, PCSAMove
 from pcsa_link.resampling import ResamplingRule
 from pcsa_link.weights import log_sum_exp
 
@@ -85,3 +85,40 @@ def test_pcsa_filter_reports_move_statistics():
 def test_particle_count_below_one_is_rejected(n):
     with pytest.raises(ValueError, match="n_particles must be an integer ≥ 1"):
         ParticleFilter(GrowthModel(), n, np.random.default_rng(0))
+
+
+class _ScaleSpy:
+    """A move that does nothing but check the weights it is given against its target."""
+
+    stage = MoveStage.BEFORE_RESAMPLING
+    name = "spy"
+
+    def __init__(self):
+        self.gaps = []
+
+    def __call__(self, states, log_weights, context, rng):
+        self.gaps.append(np.max(np.abs(context.log_target(states) - log_weights)))
+        return MoveResult(states, log_weights, 0, 0, 0)
+
+
+def test_a_weighted_move_sees_current_weights_on_its_targets_scale():
+    """PCSA keeps a moved state when its weight beats the current one (eq. 12–13): both must
+    be the same unnormalised log-weight, or every comparison is biased by the normaliser
+    (it was, before the schedule was shared: the current weights came normalised)."""
+    from pcsa_link.algorithms import SLAMAlgorithm, make_slam
+    from pcsa_link.io import load_scenario
+    from pcsa_link.runs import step_through
+    from pcsa_link.simulation import simulate_run
+
+    spy = _ScaleSpy()
+    model = GrowthModel()
+    _, y = simulate(model, 30, np.random.default_rng(0))
+    run_filter(ParticleFilter(model, 50, np.random.default_rng(1), move=spy), y)
+    assert len(spy.gaps) == 30 and max(spy.gaps) < 1e-9
+    slam_spy = _ScaleSpy()
+    scenario = load_scenario("yard-loop")
+    slam = make_slam(SLAMAlgorithm.FASTSLAM2, scenario, 20, np.random.default_rng(2))
+    slam.config.__dict__["move"] = slam_spy  # the same filter, the spy as its move step
+    for _ in step_through(slam, simulate_run(scenario, np.random.default_rng(3)), 200):
+        pass
+    assert len(slam_spy.gaps) > 10 and max(slam_spy.gaps) < 1e-9

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from pcsa_link import kernels
+from pcsa_link import kernels, sensor_model, vehicle_model
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.vehicle import (
     inverse_observation,
@@ -81,7 +81,7 @@ def test_sample_gaussian_is_mean_plus_cholesky_times_noise():
 def test_move_poses_is_the_vehicle_model():
     rng = np.random.default_rng(3)
     poses = rng.normal(size=(N, 3))
-    moved = kernels.move_poses(poses, 3.0 * 0.025, 0.2, 4.0)
+    moved = vehicle_model.move_poses(poses, 3.0 * 0.025, 0.2, 4.0)
     expected = vehicle_step(poses, 3.0, 0.2, 0.025, 4.0)
     np.testing.assert_allclose(moved[:, :2], expected[:, :2], atol=1e-14)
     np.testing.assert_allclose(wrap_angle(moved[:, 2]), expected[:, 2], atol=1e-14)
@@ -101,7 +101,7 @@ def test_propagate_covariances_is_the_ekf_recursion_with_a_full_q():
         gv, gu = motion_jacobians(poses, v, g, dt, 4.0)
         expected = gv @ expected @ gv.transpose(0, 2, 1) + gu @ q @ gu.transpose(0, 2, 1)
         poses = vehicle_step(poses, v, g, dt, 4.0)
-    got = kernels.propagate_covariances(p, speeds, steers, dts, np.stack(headings), q, 4.0)
+    got = vehicle_model.propagate_covariances(p, speeds, steers, dts, np.stack(headings), q, 4.0)
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(got, got.transpose(0, 2, 1))
 
@@ -109,7 +109,7 @@ def test_propagate_covariances_is_the_ekf_recursion_with_a_full_q():
 def test_scan_log_likelihood_sums_the_innovation_densities_of_the_used_landmarks():
     rng = np.random.default_rng(5)
     poses, means, covs, slots, use, z = landmark_setup(rng)
-    got = kernels.scan_log_likelihood(poses, z, slots, use, means, covs, R)
+    got = sensor_model.scan_log_likelihood(poses, z, slots, use, means, covs, R)
     for i in range(N):
         expected = 0.0
         for j in np.flatnonzero(use[i]):
@@ -127,7 +127,9 @@ def test_refine_proposal_is_the_sequential_information_form_update():
     poses, means, covs, slots, use, z = landmark_setup(rng)
     pose_covs = spd(rng, N, 3, 0.01)
     mean_in, cov_in = poses.copy(), pose_covs.copy()
-    got_mean, got_cov = kernels.refine_proposal(poses, pose_covs, z, slots, use, means, covs, R)
+    got_mean, got_cov = sensor_model.refine_proposal(
+        poses, pose_covs, z, slots, use, means, covs, R
+    )
     np.testing.assert_array_equal(poses, mean_in)  # inputs untouched
     np.testing.assert_array_equal(pose_covs, cov_in)
     for i in range(N):
@@ -153,7 +155,7 @@ def test_update_landmarks_is_the_textbook_ekf_and_bailey_add_feature():
     new = ~matched & (rng.random(matched.shape) < 0.5)
     valid = np.zeros(means.shape[:2], dtype=bool)
     got_means, got_covs, got_valid = means.copy(), covs.copy(), valid.copy()
-    kernels.update_landmarks(poses, z, slots, matched, new, got_means, got_covs, got_valid, R)
+    sensor_model.update_landmarks(poses, z, slots, matched, new, got_means, got_covs, got_valid, R)
     for i in range(N):
         for j in range(z.shape[0]):
             m = slots[i, j]
@@ -197,14 +199,14 @@ def test_weighted_pose_mean_is_the_weighted_mean_with_a_circular_heading():
 COVERAGE_CHECK = """
 import sys
 import numpy as np
-from pcsa_link import kernels
+from pcsa_link import jit, kernels
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.io import load_scenario
 from pcsa_link.simulation import simulate_run
 
 kernels.compile_all()
-names = [name for name in kernels.__all__ if name != "compile_all"]
-compiled = {name: list(getattr(kernels, name).signatures) for name in names}
+compiled = {name: list(d.signatures) for name, d in jit.public_kernels().items()}
+assert len(compiled) >= 9, sorted(compiled)
 scenario = load_scenario("bailey-webmap").model_copy(update={"max_duration": 20.0})
 run = simulate_run(scenario, np.random.default_rng(0))
 scans = run.scans_by_step()
@@ -217,7 +219,8 @@ for association in ("known", "unknown"):
             if scan is not None:
                 slam.update(scan.measurements, scan.landmark_ids)
             slam.pose_mean()
-added = [n for n in names if list(getattr(kernels, n).signatures) != compiled[n]]
+now = jit.public_kernels()
+added = [n for n in now if list(now[n].signatures) != compiled.get(n)]
 print("compiled after start-up:", added)
 sys.exit(1 if added else 0)
 """
