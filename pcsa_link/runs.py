@@ -1,23 +1,32 @@
-"""Stepping a SLAM filter through a simulated run: the one run loop.
+"""Stepping a SLAM filter through a simulated run: the one run loop, with collectors.
 
 ``step_through(slam, run)`` yields one ``Step`` per control step after the filter has taken it
 (prediction with the measured control, then the update with the scan released at that step,
-if any), so the benchmark, the consistency check and the cost profile each consume the same
-loop and collect what they need (estimates, NEES, timings) outside it. With a clock, each step
-carries the time its prediction and its update took.
+if any); with a clock, each step carries the time its prediction and its update took.
+``drive(slam, run, *collectors)`` runs the loop and hands every step to each collector, in
+the spirit of nchopin/particles' collectors: ``Estimates`` (the pose estimate per step),
+``ScanNEES`` (the pose NEES after each scan), ``Costs`` (time in prediction, updates and
+estimates). The benchmark, the consistency check and the cost profile are each a choice of
+collectors over this same loop.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
 
 from pcsa_link.fastslam import FastSLAM, UpdateReport
+from pcsa_link.metrics import pose_nees
 from pcsa_link.simulation import Scan, SimulatedRun
 
-__all__ = ["Step", "step_through"]
+__all__ = ["Collector", "Costs", "Estimates", "ScanNEES", "Step", "drive", "step_through"]
 
 Clock = Callable[[], float]
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -47,3 +56,72 @@ def step_through(
         report = None if scan is None else slam.update(scan.measurements, scan.landmark_ids)
         t2 = clock() if clock else 0.0
         yield Step(k, (k + 1) * run.dt, scan, report, t1 - t0, t2 - t1)
+
+
+class Collector(Protocol):
+    def __call__(self, slam: FastSLAM, step: Step) -> None: ...
+
+
+def drive(
+    slam: FastSLAM,
+    run: SimulatedRun,
+    *collectors: Collector,
+    steps: int | None = None,
+    clock: Clock | None = None,
+) -> None:
+    """Run ``slam`` over ``run``, every step handed to each collector in turn."""
+    for step in step_through(slam, run, steps, clock):
+        for collector in collectors:
+            collector(slam, step)
+
+
+@dataclass
+class Estimates:
+    """The filter's pose estimate (``pose_mean``) after every step: ``poses`` (steps, 3)."""
+
+    steps: int
+    poses: FloatArray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.poses = np.empty((self.steps, 3))
+
+    def __call__(self, slam: FastSLAM, step: Step) -> None:
+        self.poses[step.index] = slam.pose_mean()
+
+
+@dataclass
+class ScanNEES:
+    """The pose NEES after each scan against the true poses (run.true_poses, step k at k+1)."""
+
+    truth: FloatArray
+    values: list[float] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+
+    def __call__(self, slam: FastSLAM, step: Step) -> None:
+        if step.scan is None:
+            return
+        estimate = slam.pose_estimate()
+        self.values.append(
+            pose_nees(estimate.mean, estimate.covariance, self.truth[step.index + 1])
+        )
+        self.times.append(step.time)
+
+
+@dataclass
+class Costs:
+    """Wall time spent in prediction, scan updates and the estimate (timed with ``clock``;
+    ``drive`` must be given the same clock for the first two)."""
+
+    clock: Clock
+    predict_seconds: float = 0.0
+    update_seconds: float = 0.0
+    estimate_seconds: float = 0.0
+    updates: int = 0
+
+    def __call__(self, slam: FastSLAM, step: Step) -> None:
+        start = self.clock()
+        slam.pose_mean()
+        self.estimate_seconds += self.clock() - start
+        self.predict_seconds += step.predict_seconds
+        self.update_seconds += step.update_seconds
+        self.updates += step.scan is not None

@@ -36,7 +36,8 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
 from pydantic_settings import SettingsConfigDict
 
-from pcsa_link.link import LinkEmulator, LinkProfile, preset
+from pcsa_link.link import LinkEmulator
+from pcsa_link.link_profile import LinkProfile, preset
 from protocols.keys import (
     DOWNLINK_KINDS,
     UPLINK_KINDS,

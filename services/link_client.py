@@ -16,7 +16,7 @@ from typing import Any
 
 import httpx2
 
-from pcsa_link.link import LinkProfile, preset
+from pcsa_link.link_profile import LinkProfile, preset
 
 __all__ = ["LinkControl", "LinkControlError"]
 

@@ -54,7 +54,7 @@ def _scenario(name: str) -> str:
 
 
 def _link_preset(name: str) -> str:
-    from pcsa_link.link import preset
+    from pcsa_link.link_profile import preset
 
     preset(name)
     return name
@@ -77,7 +77,7 @@ def _scenario_help() -> str:
 
 
 def _preset_help() -> str:
-    from pcsa_link.link import PRESETS
+    from pcsa_link.link_profile import PRESETS
 
     return f"a link preset: {', '.join(PRESETS)}"
 

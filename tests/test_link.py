@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from pcsa_link.link import (
+from pcsa_link.link import DropCause, LinkEmulator
+from pcsa_link.link_profile import (
     PRESETS,
-    DropCause,
     FourStateLoss,
     GilbertElliottLoss,
-    LinkEmulator,
     LinkProfile,
     RandomLoss,
     preset,

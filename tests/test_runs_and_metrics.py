@@ -83,3 +83,25 @@ def test_pose_nees_is_the_squared_error_in_standard_deviations_heading_wrapped()
         np.array([0.0, 0.0, math.pi - 0.05]), covariance, np.array([0, 0, -math.pi + 0.05])
     )
     assert wrapped == pytest.approx(1.0)
+
+
+def test_drive_hands_every_step_to_each_collector():
+    import time as clock_module
+
+    from pcsa_link.algorithms import make_slam
+    from pcsa_link.io import load_scenario
+    from pcsa_link.runs import Costs, Estimates, ScanNEES, drive, step_through
+    from pcsa_link.simulation import simulate_run
+
+    scenario = load_scenario("yard-loop")
+    run = simulate_run(scenario, np.random.default_rng(0))
+    by_hand = make_slam("fastslam2", scenario, 20, np.random.default_rng(1))
+    poses = np.array([by_hand.pose_mean() for _ in step_through(by_hand, run, 300)])
+    slam = make_slam("fastslam2", scenario, 20, np.random.default_rng(1))
+    estimates, nees = Estimates(300), ScanNEES(run.true_poses)
+    costs = Costs(clock_module.perf_counter)
+    drive(slam, run, estimates, nees, costs, steps=300, clock=clock_module.perf_counter)
+    np.testing.assert_array_equal(estimates.poses, poses)
+    scans = sum(1 for k in run.scans_by_step() if 1 <= k <= 300)
+    assert len(nees.values) == len(nees.times) == scans == costs.updates
+    assert all(v >= 0 for v in nees.values) and costs.update_seconds > 0

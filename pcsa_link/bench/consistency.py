@@ -14,8 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
-from pcsa_link.metrics import pose_nees
-from pcsa_link.runs import step_through
+from pcsa_link.runs import ScanNEES, drive
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import simulate_run
@@ -61,17 +60,10 @@ def pose_anees(
             n_particles,
             rng_for(seed, r, 1),
         )
-        nees, stamps = [], []
-        for step in step_through(slam, run, steps=round(horizon / run.dt)):
-            if step.scan is None:
-                continue
-            estimate = slam.pose_estimate()
-            nees.append(
-                pose_nees(estimate.mean, estimate.covariance, run.true_poses[step.index + 1])
-            )
-            stamps.append(step.time)
-        values.append(nees)
-        times = stamps
+        nees = ScanNEES(run.true_poses)
+        drive(slam, run, nees, steps=round(horizon / run.dt))
+        values.append(nees.values)
+        times = nees.times
     length = min(len(v) for v in values)
     anees = np.mean([v[:length] for v in values], axis=0)
     tail = (1.0 - level) / 2.0

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import FastSLAM
-from pcsa_link.runs import step_through
+from pcsa_link.runs import Costs, drive
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
@@ -81,16 +81,16 @@ class CostBreakdown:
 
 def profile_run(slam: FastSLAM, run: SimulatedRun, clock: Clock) -> CostBreakdown:
     """Step ``slam`` through ``run``, timing prediction, scan updates and estimates apart."""
-    predict_s = update_s = estimate_s = 0.0
-    updates = 0
-    for step in step_through(slam, run, clock=clock):
-        t2 = clock()
-        slam.pose_mean()
-        estimate_s += clock() - t2
-        predict_s += step.predict_seconds
-        update_s += step.update_seconds
-        updates += step.scan is not None
-    return CostBreakdown(predict_s, update_s, estimate_s, run.steps, updates, run.duration)
+    costs = Costs(clock)
+    drive(slam, run, costs, clock=clock)
+    return CostBreakdown(
+        costs.predict_seconds,
+        costs.update_seconds,
+        costs.estimate_seconds,
+        run.steps,
+        costs.updates,
+        run.duration,
+    )
 
 
 def generated_map(scenario: Scenario, landmarks: int, rng: np.random.Generator) -> Scenario:
@@ -119,8 +119,11 @@ class ScaleConfig:
     repeats: Annotated[int, "runs per real-time factor (the median is reported)"] = 3
     n_sweep: Annotated[tuple[int, ...], "particle counts"] = (100, 300, 1000, 3000, 5000)
     m_sweep: Annotated[tuple[int, ...], "landmark counts of the generated maps"] = (
-        35, 100, 300, 1000,
-    )  # fmt: skip
+        35,
+        100,
+        300,
+        1000,
+    )
     sweep_algorithms: Annotated[tuple[SLAMAlgorithm, ...], "algorithms of the sweeps"] = (
         SLAMAlgorithm.FASTSLAM2,
         SLAMAlgorithm.PCSA,

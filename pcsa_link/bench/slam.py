@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.fastslam import Association, FastSLAM
 from pcsa_link.metrics import landmark_rmse_by_id, landmark_rmse_nearest, position_errors, rmse
-from pcsa_link.runs import step_through
+from pcsa_link.runs import Estimates, drive
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
@@ -107,11 +107,11 @@ def filter_run(
     slam: FastSLAM, run: SimulatedRun, scenario: Scenario, clock: Clock
 ) -> tuple[RunMetrics, TrajectoryTrace]:
     """Step ``slam`` through a simulated run; time the filter, then score it."""
-    estimates = np.empty((run.steps, 3))
+    collected = Estimates(run.steps)
     start = clock()
-    for step in step_through(slam, run):
-        estimates[step.index] = slam.pose_mean()
+    drive(slam, run, collected)
     seconds = clock() - start
+    estimates = collected.poses
     truth = run.true_poses[1:]
     errors = position_errors(estimates, truth)
     landmarks = slam.landmark_estimates()

@@ -1,7 +1,7 @@
 import pytest
 from fastapi.testclient import TestClient
 
-from pcsa_link.link import LinkProfile
+from pcsa_link.link_profile import LinkProfile
 from services.link import LinkSettings, LinkState, create_link_app
 from services.link_client import LinkControl, LinkControlError
 
