@@ -125,8 +125,9 @@ def scale_results_markdown(
     lines += [
         "",
         "Where the cost goes: an update calls one compiled kernel per stage "
-        "(`pcsa_link/kernels.py`: covariance propagation, sequential proposal refinement "
-        "over the k landmarks in view, sampling, prior/proposal densities, scan likelihood, "
+        "(`pcsa_link/vehicle_model.py` and `sensor_model.py`: covariance propagation, "
+        "sequential proposal refinement over the k landmarks in view, sampling, "
+        "prior/proposal densities, scan likelihood, "
         "landmark updates), each a loop over the N particles, so its arithmetic grows with "
         "N·k; at small N the fixed cost of the Python around the calls dominates, which is "
         "why the time grows far slower than N at first. PCSA and GFA add their move steps, "

@@ -97,26 +97,31 @@ def _findings(result: PFBenchResult, add: Add) -> None:
     add("")
 
 
+def _by_particle_count(add: Add, ns: Sequence[int], rows: Mapping[str, Sequence[str]]) -> None:
+    """A table with one column per particle count and one row per name."""
+    add("| algorithm | " + " | ".join(f"N = {n}" for n in ns) + " |")
+    add("|---|" + "---|" * len(ns))
+    for name, cells in rows.items():
+        add(f"| {name} | " + " | ".join(cells) + " |")
+    add("")
+
+
+def _paper_rows(
+    table: Mapping[PFAlgorithm, Mapping[int, float]], ns: Sequence[int], digits: int
+) -> dict[str, list[str]]:
+    return {
+        f"*paper: {a.value}*": [f"*{row[n]:.{digits}f}*" if n in row else "" for n in ns]
+        for a, row in table.items()
+    }
+
+
 def _table1(result: PFBenchResult, add: Add) -> None:
     cfg = result.config
     ns = list(cfg.particles)
     add("## Table 1: RMSE (eq. 16), mean ± 95% CI")
     add("")
-    add("| algorithm | " + " | ".join(f"N = {n}" for n in ns) + " |")
-    add("|---|" + "---|" * len(ns))
-    for algorithm in cfg.algorithms:
-        add(
-            f"| {algorithm.value} | "
-            + " | ".join(str(result.rmse(algorithm, n)) for n in ns)
-            + " |"
-        )
-    for algorithm, row in PAPER_PF_RMSE.items():
-        add(
-            f"| *paper: {algorithm.value}* | "
-            + " | ".join(f"*{row[n]:.2f}*" if n in row else "" for n in ns)
-            + " |"
-        )
-    add("")
+    rows = {a.value: [str(result.rmse(a, n)) for n in ns] for a in cfg.algorithms}
+    _by_particle_count(add, ns, {**rows, **_paper_rows(PAPER_PF_RMSE, ns, 2)})
 
 
 def _paired(result: PFBenchResult, add: Add) -> None:
@@ -124,17 +129,12 @@ def _paired(result: PFBenchResult, add: Add) -> None:
     ns = list(cfg.particles)
     add("## Paired differences against PF (candidate − PF, negative is better)")
     add("")
-    add("| algorithm | " + " | ".join(f"N = {n}" for n in ns) + " |")
-    add("|---|" + "---|" * len(ns))
+    rows = {}
     for algorithm in cfg.algorithms:
-        if algorithm is PFAlgorithm.PF:
-            continue
-        cells = []
-        for n in ns:
-            c = result.versus_pf(algorithm, n)
-            cells.append(f"{c.difference} (p = {fmt_p(c.t_pvalue)})")
-        add(f"| {algorithm.value} | " + " | ".join(cells) + " |")
-    add("")
+        if algorithm is not PFAlgorithm.PF:
+            paired = [result.versus_pf(algorithm, n) for n in ns]
+            rows[algorithm.value] = [f"{c.difference} (p = {fmt_p(c.t_pvalue)})" for c in paired]
+    _by_particle_count(add, ns, rows)
 
 
 def _table2(result: PFBenchResult, add: Add) -> None:
@@ -144,21 +144,8 @@ def _table2(result: PFBenchResult, add: Add) -> None:
     add("")
     add("Ours: Python/NumPy on one core; the paper's: MATLAB 2016b on an Intel Core i5.")
     add("")
-    add("| algorithm | " + " | ".join(f"N = {n}" for n in ns) + " |")
-    add("|---|" + "---|" * len(ns))
-    for algorithm in cfg.algorithms:
-        add(
-            f"| {algorithm.value} | "
-            + " | ".join(f"{result.median_ms(algorithm, n):.1f}" for n in ns)
-            + " |"
-        )
-    for algorithm, row in PAPER_PF_TIME_MS.items():
-        add(
-            f"| *paper: {algorithm.value}* | "
-            + " | ".join(f"*{row[n]:.1f}*" if n in row else "" for n in ns)
-            + " |"
-        )
-    add("")
+    rows = {a.value: [f"{result.median_ms(a, n):.1f}" for n in ns] for a in cfg.algorithms}
+    _by_particle_count(add, ns, {**rows, **_paper_rows(PAPER_PF_TIME_MS, ns, 1)})
 
 
 def _table3(result: PFBenchResult, add: Add) -> None:
