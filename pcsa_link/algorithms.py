@@ -146,12 +146,14 @@ def make_filter(
     n_particles: int,
     rng: np.random.Generator,
     threshold: float = 0.5,
+    runs: int | None = None,
 ) -> ParticleFilter:
     """The filter that ``algorithm`` names, with the parameters of the paper where it gives
-    them (resampling on N_eff when N_eff < ``threshold``·N)."""
+    them (resampling on N_eff when N_eff < ``threshold``·N); ``runs`` particle sets at once
+    (one per observation sequence) when given."""
     spec = PF_ALGORITHMS[parse_enum(PFAlgorithm, algorithm, "algorithm")]
     if spec.resampling is ResamplingPolicy.ESS:
         rule = ResamplingRule(ResamplingPolicy.ESS, threshold)
     else:
         rule = ResamplingRule(spec.resampling)
-    return ParticleFilter(model, n_particles, rng, rule, spec.move())
+    return ParticleFilter(model, n_particles, rng, rule, spec.move(), runs)

@@ -193,8 +193,8 @@ class FastSLAM:
             dropped=dropped,
             ess=scheduled.ess,
             resampled=scheduled.ancestors is not None,
-            moves_accepted=scheduled.accepted,
-            moves_proposed=scheduled.proposed,
+            moves_accepted=int(scheduled.accepted),
+            moves_proposed=int(scheduled.proposed),
         )
 
     def _usable(

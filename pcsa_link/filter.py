@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +28,7 @@ from pcsa_link.models import StateSpaceModel
 from pcsa_link.moves import MoveContext, MoveStep, move_and_resample
 from pcsa_link.resampling import ResamplingRule
 from pcsa_link.validation import require_at_least
-from pcsa_link.weights import ess_of_weights, normalise
+from pcsa_link.weights import ess_of_rows, ess_of_weights, normalise, weighted_mean
 
 __all__ = ["FilterRun", "ParticleFilter", "StepObserver", "StepRecord", "run_filter"]
 
@@ -37,14 +38,16 @@ IndexArray = NDArray[np.intp]
 
 @dataclass(frozen=True)
 class StepRecord:
+    """One step; with R particle sets every field has a leading (R,) axis."""
+
     t: int
     estimate: FloatArray  # (d,), eq. 5
-    ess_before_move: float  # after weighting
-    ess: float  # after the pre-resampling move, before resampling
+    ess_before_move: Any  # after weighting
+    ess: Any  # after the pre-resampling move, before resampling
     spread: FloatArray  # (d,) weighted standard deviation of the particles
-    resampled: bool
-    moves_accepted: int
-    moves_proposed: int
+    resampled: Any
+    moves_accepted: Any
+    moves_proposed: Any
 
 
 StepObserver = Callable[[int, FloatArray, FloatArray], None]  # (t, states, log_weights)
@@ -60,14 +63,17 @@ class ParticleFilter:
         rng: np.random.Generator,
         resampling: ResamplingRule | None = None,
         move: MoveStep | None = None,
+        runs: int | None = None,
     ) -> None:
         self.model = model
         self.n_particles = require_at_least(n_particles, 1, "n_particles")
+        self.runs = None if runs is None else require_at_least(runs, 1, "runs")
         self.rng = rng
         self.resampling = resampling if resampling is not None else ResamplingRule()
         self.move = move
-        self.states: FloatArray = model.sample_initial(n_particles, rng)
-        self.log_weights: FloatArray = np.full(n_particles, -np.log(n_particles))
+        self.states: FloatArray = model.sample_initial(n_particles, rng, runs)
+        shape = (n_particles,) if runs is None else (runs, n_particles)
+        self.log_weights: FloatArray = np.full(shape, -np.log(n_particles))
 
     def step(self, t: int, observation: FloatArray) -> StepRecord:
         """Propagate, weight, move and resample (``moves.move_and_resample``) for y_t."""
@@ -76,7 +82,7 @@ class ParticleFilter:
         prior_log_weights = self.log_weights
         states = model.sample_transition(t, previous, rng)
         scores = prior_log_weights + model.log_likelihood(t, states, observation)
-        ess_before_move = ess_of_weights(normalise(scores)[1])
+        ess_before_move = _ess(normalise(scores)[1])
         summary: dict[str, FloatArray] = {}
 
         def weight_at(candidates: FloatArray) -> FloatArray:
@@ -90,7 +96,13 @@ class ParticleFilter:
             return model.sample_transition(t, previous[slots], generator)
 
         def posterior_at(ancestors: IndexArray | None) -> MoveContext:
-            parents = previous if ancestors is None else previous[ancestors]
+            parents = previous
+            if ancestors is not None:
+                parents = (
+                    np.take_along_axis(previous, ancestors[..., None], axis=-2)
+                    if previous.ndim > 2
+                    else previous[ancestors]
+                )
 
             def log_target(candidates: FloatArray) -> FloatArray:
                 result: FloatArray = model.log_likelihood(
@@ -100,15 +112,25 @@ class ParticleFilter:
 
             return MoveContext(log_target)
 
-        def resample(weights: FloatArray, ess: float) -> IndexArray | None:
-            if not self.resampling.should_resample(ess, self.n_particles):
+        def resample(
+            weights: FloatArray, ess: Any
+        ) -> IndexArray | tuple[IndexArray, NDArray[np.bool_]] | None:
+            n, rule = self.n_particles, self.resampling
+            if self.runs is None:
+                if not rule.should_resample(ess, n):
+                    return None
+                ancestors: IndexArray = rule.resampler(weights, n, rng)
+                return ancestors
+            rows = rule.rows_to_resample(ess, n)
+            if not rows.any():
                 return None
-            ancestors: IndexArray = self.resampling.resampler(weights, self.n_particles, rng)
-            return ancestors
+            every = np.broadcast_to(np.arange(n), weights.shape).copy()
+            every[rows] = rule.resampler(weights[rows], n, rng)
+            return every, rows
 
         def estimate(moved: FloatArray, weights: FloatArray) -> None:
-            summary["estimate"] = mean = weights @ moved
-            summary["spread"] = np.sqrt(weights @ (moved - mean) ** 2)
+            summary["estimate"] = mean = weighted_mean(weights, moved)
+            summary["spread"] = np.sqrt(weighted_mean(weights, (moved - mean[..., None, :]) ** 2))
 
         scheduled = move_and_resample(
             self.move,
@@ -127,7 +149,7 @@ class ParticleFilter:
             ess_before_move,
             scheduled.ess,
             summary["spread"],
-            scheduled.ancestors is not None,
+            scheduled.resampled,
             scheduled.accepted,
             scheduled.proposed,
         )
@@ -135,11 +157,13 @@ class ParticleFilter:
 
 @dataclass(frozen=True)
 class FilterRun:
+    """A run's records; with R particle sets every field has a leading (R,) axis."""
+
     estimates: FloatArray  # (T, d)
     ess: FloatArray  # (T,)
     spread: FloatArray  # (T, d)
-    resample_count: int
-    acceptance: float  # fraction of proposed moves kept (nan without a move step)
+    resample_count: Any  # int
+    acceptance: Any  # float: fraction of proposed moves kept (nan without a move step)
 
 
 def run_filter(
@@ -147,18 +171,35 @@ def run_filter(
     observations: FloatArray,
     observer: StepObserver | None = None,
 ) -> FilterRun:
-    """Step the filter over y_1..y_T (shape (T, k)); the observer sees each step's particles."""
+    """Step the filter over y_1..y_T (shape (T, k); (R, T, k) for a filter of R particle
+    sets); the observer sees each step's particles."""
+    batched = particle_filter.runs is not None
+    sequence = np.swapaxes(observations, 0, 1) if batched else observations
     records = []
-    for t, observation in enumerate(observations, start=1):
+    for t, observation in enumerate(sequence, start=1):
         records.append(particle_filter.step(t, observation))
         if observer is not None:
             observer(t, particle_filter.states, particle_filter.log_weights)
-    proposed = sum(r.moves_proposed for r in records)
-    accepted = sum(r.moves_accepted for r in records)
+    axis = 1 if batched else 0
+    lead = (particle_filter.runs,) if particle_filter.runs is not None else ()
+
+    def total(values: list[Any]) -> Any:
+        return np.sum([np.broadcast_to(v, lead) for v in values], axis=0)
+
+    proposed = total([r.moves_proposed for r in records])
+    accepted = total([r.moves_accepted for r in records])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        acceptance = np.where(proposed > 0, accepted / np.maximum(proposed, 1), np.nan)
     return FilterRun(
-        estimates=np.stack([r.estimate for r in records]),
-        ess=np.array([r.ess for r in records]),
-        spread=np.stack([r.spread for r in records]),
-        resample_count=sum(r.resampled for r in records),
-        acceptance=accepted / proposed if proposed else float("nan"),
+        estimates=np.stack([r.estimate for r in records], axis=axis),
+        ess=np.stack([np.asarray(r.ess, dtype=float) for r in records], axis=axis),
+        spread=np.stack([r.spread for r in records], axis=axis),
+        resample_count=total([r.resampled for r in records])
+        if batched
+        else int(sum(bool(r.resampled) for r in records)),
+        acceptance=acceptance if batched else float(acceptance),
     )
+
+
+def _ess(weights: FloatArray) -> Any:
+    return ess_of_weights(weights) if weights.ndim == 1 else ess_of_rows(weights)

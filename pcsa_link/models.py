@@ -32,12 +32,16 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 class StateSpaceModel(Protocol):
-    """What a filter needs of a model. States (N, d); ``t`` counts steps from 1."""
+    """What a filter needs of a model. States (N, d), or (R, N, d) for R particle sets
+    filtering R observation sequences at once (observations then (R, k)); ``t`` counts steps
+    from 1. ``sample_initial(n, rng, runs)`` gives (n, d), or (runs, n, d)."""
 
     @property
     def state_dim(self) -> int: ...
 
-    def sample_initial(self, n: int, rng: np.random.Generator) -> FloatArray: ...
+    def sample_initial(
+        self, n: int, rng: np.random.Generator, runs: int | None = None
+    ) -> FloatArray: ...
 
     def sample_transition(
         self, t: int, previous: FloatArray, rng: np.random.Generator
@@ -110,9 +114,12 @@ class GrowthModel:
             mean = 0.5 * x + 2.5 * x / (1.0 + x * x) + 8.0 * np.cos(1.2 * x)
         return mean
 
-    def sample_initial(self, n: int, rng: np.random.Generator) -> FloatArray:
+    def sample_initial(
+        self, n: int, rng: np.random.Generator, runs: int | None = None
+    ) -> FloatArray:
         sd = math.sqrt(self.initial_variance)
-        return self.initial_mean + sd * rng.standard_normal((n, 1))
+        shape = (n, 1) if runs is None else (runs, n, 1)
+        return self.initial_mean + sd * rng.standard_normal(shape)
 
     def sample_transition(
         self, t: int, previous: FloatArray, rng: np.random.Generator
@@ -123,11 +130,11 @@ class GrowthModel:
     def log_transition_density(
         self, t: int, previous: FloatArray, states: FloatArray
     ) -> FloatArray:
-        residual = (states - self.transition_mean(t, previous))[:, 0]
+        residual = (states - self.transition_mean(t, previous))[..., 0]
         return _gaussian_log_density_1d(residual, self.process_variance)
 
     def log_likelihood(self, t: int, states: FloatArray, observation: FloatArray) -> FloatArray:
-        residual = observation[0] - states[:, 0] ** 2 / 20.0
+        residual = observation[..., None, 0] - states[..., 0] ** 2 / 20.0
         return _gaussian_log_density_1d(residual, self.observation_variance)
 
     def sample_observation(self, t: int, state: FloatArray, rng: np.random.Generator) -> FloatArray:
@@ -179,14 +186,17 @@ class LinearGaussianModel:
     def state_dim(self) -> int:
         return int(self.transition.shape[0])
 
-    def sample_initial(self, n: int, rng: np.random.Generator) -> FloatArray:
-        return rng.multivariate_normal(self.initial_mean, self.initial_covariance, size=n)
+    def sample_initial(
+        self, n: int, rng: np.random.Generator, runs: int | None = None
+    ) -> FloatArray:
+        size = n if runs is None else (runs, n)
+        return rng.multivariate_normal(self.initial_mean, self.initial_covariance, size=size)
 
     def sample_transition(
         self, t: int, previous: FloatArray, rng: np.random.Generator
     ) -> FloatArray:
         noise = rng.multivariate_normal(
-            np.zeros(self.state_dim), self.process_covariance, size=previous.shape[0]
+            np.zeros(self.state_dim), self.process_covariance, size=previous.shape[:-1]
         )
         return previous @ self.transition.T + noise
 
@@ -196,7 +206,7 @@ class LinearGaussianModel:
         return _gaussian_log_density(states - previous @ self.transition.T, self.process_covariance)
 
     def log_likelihood(self, t: int, states: FloatArray, observation: FloatArray) -> FloatArray:
-        residual = observation[None, :] - states @ self.observation.T
+        residual = observation[..., None, :] - states @ self.observation.T
         return _gaussian_log_density(residual, self.observation_covariance)
 
     def sample_observation(self, t: int, state: FloatArray, rng: np.random.Generator) -> FloatArray:
@@ -207,12 +217,13 @@ class LinearGaussianModel:
 
 
 def _gaussian_log_density(residuals: FloatArray, covariance: FloatArray) -> FloatArray:
-    """log N(r; 0, Σ) for each row of residuals (N, k)."""
+    """log N(r; 0, Σ) for each row of residuals (..., N, k)."""
     chol = np.linalg.cholesky(covariance)
-    solved = np.linalg.solve(chol, residuals.T)
+    solved = np.linalg.solve(chol, np.moveaxis(residuals, -1, 0).reshape(chol.shape[0], -1))
     log_det = 2.0 * float(np.sum(np.log(np.diag(chol))))
     k = covariance.shape[0]
-    result: FloatArray = -0.5 * (k * _LOG_2PI + log_det + np.sum(solved * solved, axis=0))
+    mahalanobis = np.sum(solved * solved, axis=0).reshape(residuals.shape[:-1])
+    result: FloatArray = -0.5 * (k * _LOG_2PI + log_det + mahalanobis)
     return result
 
 

@@ -38,13 +38,19 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.validation import parse_enum, require_at_least, require_in_range, require_positive
-from pcsa_link.weights import ess_of_weights, normalise, normalised_weights
+from pcsa_link.weights import (
+    ess_of_rows,
+    ess_of_weights,
+    normalise,
+    normalised_weights,
+    weighted_mean,
+)
 
 __all__ = [
     "EuclideanSpace",
@@ -97,11 +103,13 @@ class MoveContext:
     PCSA and GFA steps the unnormalised log-weight a particle would have there
     (log w_{t-1,i} + log p(y_t | x)); for the Metropolis step the log-density of its own target
     (log p(y_t | x) + log p(x | x_{t-1,i})). ``redraw(slots, rng)`` draws fresh states from the
-    proposal for the given slots (shape (k,) → (k, d)).
+    proposal for the given slots (shape (k,) → (k, d); for R particle sets, the tuple of row
+    and slot indices). Every move also takes R particle sets at once: states (R, N, d),
+    log-weights (R, N), its counts then (R,).
     """
 
     log_target: Callable[[FloatArray], FloatArray]
-    redraw: Callable[[IndexArray, np.random.Generator], FloatArray] | None = None
+    redraw: Callable[[Any, np.random.Generator], FloatArray] | None = None
     space: StateSpace = EUCLIDEAN
 
 
@@ -109,8 +117,8 @@ class MoveContext:
 class MoveResult:
     states: FloatArray
     log_weights: FloatArray
-    accepted: int  # moves kept, summed over iterations
-    proposed: int  # moves tried, summed over iterations
+    accepted: Any  # moves kept, summed over iterations (per particle set: (R,) for R sets)
+    proposed: Any  # moves tried, summed over iterations
     redrawn: int  # dead cells re-drawn from the proposal
 
 
@@ -198,9 +206,9 @@ class PCSAMove:
         can_die = math.isfinite(self.gamma)
         for _ in range(self.iterations):
             _, light = normalise(log_weights)  # P_i
-            sun = int(light.argmax())
-            toward_sun = context.space.difference(states[sun], states)  # (N, d)
-            distance = np.sqrt((toward_sun * toward_sun).sum(axis=1))  # L_i, eq. 9
+            sun = _take(states, light.argmax(axis=-1))  # X_sun, (..., 1, d)
+            toward_sun = context.space.difference(sun, states)  # (..., N, d)
+            distance = np.sqrt((toward_sun * toward_sun).sum(axis=-1))  # L_i, eq. 9
             auxin = 1.0 + distance / (1.0 + light)  # Q_i, eq. 10
             cap = self.max_step_fraction * distance
             speed = np.maximum(np.minimum(self.growth_speed(auxin, distance), cap), -cap)
@@ -208,22 +216,23 @@ class PCSAMove:
             growing = (distance > 0.0) & (speed != 0.0) & ~dead
             # V_i along the unit vector toward X_sun (eq. 12); zero where the cell does not grow
             factor = np.divide(speed, distance, out=np.zeros_like(speed), where=growing)
-            candidates = context.space.retract(states, factor[:, None] * toward_sun)
+            candidates = context.space.retract(states, factor[..., None] * toward_sun)
             candidate_log_weights = context.log_target(candidates)  # eq. 13
             improved = growing & (candidate_log_weights > log_weights)
-            states = np.where(improved[:, None], candidates, states)
+            states = np.where(improved[..., None], candidates, states)
             log_weights = np.where(improved, candidate_log_weights, log_weights)
-            accepted += int(improved.sum())
-            proposed += int(growing.sum())
+            accepted += improved.sum(axis=-1)
+            proposed += growing.sum(axis=-1)
 
             if can_die and self.dead_cell is DeadCell.REDRAW and context.redraw is not None:
-                slots = np.flatnonzero(dead).astype(np.intp)
-                if slots.size:
+                slots = np.nonzero(dead)  # one index array per axis of the particle sets
+                if slots[0].size:
                     states = states.copy()
                     log_weights = log_weights.copy()
-                    states[slots] = context.redraw(slots, rng)
+                    chosen = slots[0] if dead.ndim == 1 else slots
+                    states[slots] = context.redraw(chosen, rng)
                     log_weights[slots] = context.log_target(states)[slots]
-                    redrawn += int(slots.size)
+                    redrawn += int(slots[0].size)
         return MoveResult(states, log_weights, accepted, proposed, redrawn)
 
 
@@ -268,41 +277,50 @@ class GFAMove:
     ) -> MoveResult:
         states = states.copy()
         log_weights = log_weights.copy()
-        n = states.shape[0]
+        lead, n = states.shape[:-2], states.shape[-2]
+        rows = np.arange(n)
         accepted = proposed = 0
         for _ in range(self.iterations):
-            centre = int(np.argmax(log_weights))
-            toward_centre = context.space.difference(states[centre], states)
-            pairwise = _pairwise_differences(states, context.space)  # (N, N, d): x_j − x_i
-            gaps = np.linalg.norm(pairwise, axis=2)
-            np.fill_diagonal(gaps, np.inf)
-            nearest = np.argmin(gaps, axis=1)
-            away_from_nearest = -pairwise[np.arange(n), nearest]
-            u_attract = rng.random((n, 1))
-            u_repel = rng.random((n, 1))
+            centre = np.argmax(log_weights, axis=-1)  # (...)
+            toward_centre = context.space.difference(_take(states, centre), states)
+            pairwise = _pairwise_differences(states, context.space)  # (..., N, N, d): x_j − x_i
+            gaps = np.linalg.norm(pairwise, axis=-1)
+            gaps[..., rows, rows] = np.inf
+            nearest = np.argmin(gaps, axis=-1)  # (..., N)
+            away_from_nearest = -np.take_along_axis(pairwise, nearest[..., None, None], axis=-2)[
+                ..., 0, :
+            ]
+            u_attract = rng.random((*lead, n, 1))
+            u_repel = rng.random((*lead, n, 1))
             steps = (
                 self.attraction * u_attract * toward_centre
                 + self.repulsion * u_repel * away_from_nearest
             )
-            steps[centre] = 0.0
+            np.put_along_axis(steps, np.asarray(centre)[..., None, None], 0.0, axis=-2)
             candidates = context.space.retract(states, steps)
             candidate_log_weights = context.log_target(candidates)
-            moving = np.ones(n, dtype=bool)
-            moving[centre] = False
+            moving = np.ones((*lead, n), dtype=bool)
+            np.put_along_axis(moving, np.asarray(centre)[..., None], False, axis=-1)
             keep = moving & (candidate_log_weights > log_weights) if self.greedy else moving
             states[keep] = candidates[keep]
             log_weights[keep] = candidate_log_weights[keep]
-            accepted += int(keep.sum())
+            accepted += keep.sum(axis=-1)
             proposed += n - 1
         return MoveResult(states, log_weights, accepted, proposed, 0)
 
 
 def _pairwise_differences(states: FloatArray, space: StateSpace) -> FloatArray:
-    """D[i, j] = x_j − x_i in the state space, shape (N, N, d)."""
-    n, d = states.shape
-    targets = np.repeat(states[None, :, :], n, axis=0).reshape(n * n, d)
-    sources = np.repeat(states, n, axis=0)
-    return space.difference(targets, sources).reshape(n, n, d)
+    """D[..., i, j] = x_j − x_i in the state space, shape (..., N, N, d)."""
+    *lead, n, d = states.shape
+    targets = np.repeat(states[..., None, :, :], n, axis=-3).reshape(*lead, n * n, d)
+    sources = np.repeat(states, n, axis=-2)
+    return space.difference(targets, sources).reshape(*lead, n, n, d)
+
+
+def _take(states: FloatArray, index: Any) -> FloatArray:
+    """states[..., index, :] for one index per particle set, shape (..., 1, d)."""
+    taken: FloatArray = np.take_along_axis(states, np.asarray(index)[..., None, None], axis=-2)
+    return taken
 
 
 @dataclass(frozen=True)
@@ -341,33 +359,37 @@ class MetropolisMove:
     ) -> MoveResult:
         states = states.copy()
         weights = normalised_weights(log_weights)
-        mean = weights @ states
-        spread = np.sqrt(weights @ (states - mean) ** 2)
-        step_sd = self.scale * np.maximum(spread, self.min_scale)
+        mean = weighted_mean(weights, states)
+        spread = np.sqrt(weighted_mean(weights, (states - mean[..., None, :]) ** 2))
+        step_sd = self.scale * np.maximum(spread, self.min_scale)[..., None, :]
         current = context.log_target(states)
         accepted = 0
-        n = states.shape[0]
         for _ in range(self.steps):
             candidates = context.space.retract(states, step_sd * rng.standard_normal(states.shape))
             candidate = context.log_target(candidates)
-            accept = np.log(rng.random(n)) < candidate - current
+            accept = np.log(rng.random(log_weights.shape)) < candidate - current
             states[accept] = candidates[accept]
             current[accept] = candidate[accept]
-            accepted += int(accept.sum())
+            accepted += accept.sum(axis=-1)
+        n = states.shape[-2]
         return MoveResult(states, log_weights.copy(), accepted, self.steps * n, 0)
 
 
 @dataclass(frozen=True)
 class Scheduled:
-    """What ``move_and_resample`` did to a weighted particle set."""
+    """What ``move_and_resample`` did to a weighted particle set (or to R of them)."""
 
     states: FloatArray
-    log_weights: FloatArray  # normalised (uniform after resampling)
+    log_weights: FloatArray  # normalised (uniform where resampled)
     weights: FloatArray  # normalised, after any move and before resampling
-    ess: float  # of ``weights``
+    ess: Any  # of ``weights``: a float, or (R,)
     ancestors: IndexArray | None  # None: not resampled
-    accepted: int
-    proposed: int
+    resampled: Any  # bool, or (R,) which sets were resampled
+    accepted: Any
+    proposed: Any
+
+
+Resample = Callable[[FloatArray, Any], "IndexArray | tuple[IndexArray, NDArray[np.bool_]] | None"]
 
 
 def move_and_resample(
@@ -376,7 +398,7 @@ def move_and_resample(
     scores: FloatArray,
     rng: np.random.Generator,
     weighted: Callable[[], MoveContext],
-    resample: Callable[[FloatArray, float], IndexArray | None],
+    resample: Resample,
     resampled: Callable[[IndexArray | None], MoveContext],
     before_resampling: Callable[[FloatArray, FloatArray], None] | None = None,
 ) -> Scheduled:
@@ -385,23 +407,32 @@ def move_and_resample(
     of ``scores`` (the particles' unnormalised log-weights); the weights are normalised;
     ``before_resampling(states, weights)`` sees the set as it is then; ``resample(weights,
     ess)`` decides and returns the ancestors (reordering the caller's other per-particle
-    arrays); a move of the ``AFTER_RESAMPLING`` stage (resample-move) then acts on the
+    arrays), or for R sets (states (R, N, d)) the ancestors (R, N) and which rows it
+    resampled; a move of the ``AFTER_RESAMPLING`` stage (resample-move) then acts on the
     resampled set with the context ``resampled(ancestors)`` gives."""
-    accepted = proposed = 0
+    accepted: Any = 0
+    proposed: Any = 0
     stage = None if move is None else move.stage
     if move is not None and stage is MoveStage.BEFORE_RESAMPLING:
         result = move(states, scores, weighted(), rng)
         states, scores = result.states, result.log_weights
         accepted, proposed = result.accepted, result.proposed
     log_weights, weights = normalise(scores)
-    ess = ess_of_weights(weights)
+    ess: Any = ess_of_weights(weights) if weights.ndim == 1 else ess_of_rows(weights)
     if before_resampling is not None:
         before_resampling(states, weights)
-    ancestors = resample(weights, ess)
-    if ancestors is not None:
-        n = states.shape[0]
-        states, log_weights = states[ancestors], np.full(n, -math.log(n))
+    chosen = resample(weights, ess)
+    ancestors = None if chosen is None else chosen[0] if isinstance(chosen, tuple) else chosen
+    rows: Any = chosen is not None
+    if chosen is not None and ancestors is not None:
+        n = states.shape[-2]
+        if isinstance(chosen, tuple):  # R sets: only the rows resampled start uniform
+            rows = chosen[1]
+            states = np.take_along_axis(states, ancestors[..., None], axis=-2)
+            log_weights = np.where(rows[:, None], -math.log(n), log_weights)
+        else:
+            states, log_weights = states[ancestors], np.full(n, -math.log(n))
     if move is not None and stage is MoveStage.AFTER_RESAMPLING:
         result = move(states, log_weights, resampled(ancestors), rng)
         states, accepted, proposed = result.states, result.accepted, result.proposed
-    return Scheduled(states, log_weights, weights, ess, ancestors, accepted, proposed)
+    return Scheduled(states, log_weights, weights, ess, ancestors, rows, accepted, proposed)

@@ -1,7 +1,8 @@
 """Resampling schemes and the policy that decides when to resample.
 
 Each scheme is a pure function ``scheme(weights, m, rng) -> indices`` of normalised weights
-(shape (N,)), the number of draws ``m`` and a ``numpy.random.Generator``. Every scheme is
+(shape (N,), or (R, N) for R particle sets resampled row by row, indices (R, m)), the number of
+draws ``m`` and a ``numpy.random.Generator``. Every scheme is
 unbiased: the expected number of copies of particle i is m·w_i (Douc, Cappé & Moulines 2005,
 "Comparison of resampling schemes for particle filtering").
 """
@@ -36,6 +37,8 @@ Resampler = Callable[[FloatArray, int, np.random.Generator], IndexArray]
 
 def _inverse_cdf(weights: FloatArray, uniforms: FloatArray) -> IndexArray:
     """Indices i with CDF(i-1) ≤ u < CDF(i) for sorted uniforms in [0, 1)."""
+    if weights.ndim > 1:
+        return np.stack([_inverse_cdf(w, u) for w, u in zip(weights, uniforms, strict=True)])
     cdf = np.cumsum(weights)
     cdf[-1] = 1.0  # guard against round-off leaving the last bin short
     indices: IndexArray = np.searchsorted(cdf, uniforms, side="right").astype(np.intp)
@@ -45,24 +48,27 @@ def _inverse_cdf(weights: FloatArray, uniforms: FloatArray) -> IndexArray:
 
 def multinomial(weights: FloatArray, m: int, rng: np.random.Generator) -> IndexArray:
     """m independent draws from the categorical distribution of ``weights``."""
-    uniforms = np.sort(rng.random(m))
+    uniforms = np.sort(rng.random((*weights.shape[:-1], m)), axis=-1)
     return _inverse_cdf(weights, uniforms)
 
 
 def stratified(weights: FloatArray, m: int, rng: np.random.Generator) -> IndexArray:
     """One uniform in each stratum [k/m, (k+1)/m) (Kitagawa 1996)."""
-    uniforms = (np.arange(m) + rng.random(m)) / m
+    uniforms = (np.arange(m) + rng.random((*weights.shape[:-1], m))) / m
     return _inverse_cdf(weights, uniforms)
 
 
 def systematic(weights: FloatArray, m: int, rng: np.random.Generator) -> IndexArray:
     """One uniform shifted across all strata (Carpenter, Clifford & Fearnhead 1999)."""
-    uniforms = (np.arange(m) + rng.random()) / m
+    shift = rng.random() if weights.ndim == 1 else rng.random((weights.shape[0], 1))
+    uniforms = (np.arange(m) + shift) / m
     return _inverse_cdf(weights, uniforms)
 
 
 def residual(weights: FloatArray, m: int, rng: np.random.Generator) -> IndexArray:
     """⌊m·w_i⌋ copies, the remainder multinomial on the residuals (Liu & Chen 1998)."""
+    if weights.ndim > 1:
+        return np.stack([residual(w, m, rng) for w in weights])
     scaled = m * weights
     copies = np.floor(scaled).astype(np.intp)
     deterministic = np.repeat(np.arange(weights.shape[0]), copies)
@@ -121,6 +127,12 @@ class ResamplingRule:
         if self.policy is ResamplingPolicy.NEVER:
             return False
         return ess < self.threshold * n_particles
+
+    def rows_to_resample(self, ess: FloatArray, n_particles: int) -> NDArray[np.bool_]:
+        """``should_resample`` for each of R particle sets, given their N_eff (R,)."""
+        if self.policy is ResamplingPolicy.ESS:
+            return np.asarray(ess < self.threshold * n_particles)
+        return np.full(ess.shape, self.policy is ResamplingPolicy.ALWAYS)
 
     @property
     def resampler(self) -> Resampler:

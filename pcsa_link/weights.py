@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "effective_sample_size",
+    "ess_of_rows",
     "ess_of_weights",
     "log_sum_exp",
     "normalise",
@@ -35,8 +36,11 @@ def normalise(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(normalised log-weights, linear weights summing to one) in one pass (eq. 3).
 
     If every weight is zero or NaN (an observation no particle explains) the result is uniform:
-    the filter carries on with its prior rather than producing NaN.
+    the filter carries on with its prior rather than producing NaN. Log-weights (R, N) of R
+    particle sets are normalised row by row.
     """
+    if log_weights.ndim > 1:
+        return _normalise_rows(log_weights)
     peak = float(log_weights.max())
     n = log_weights.shape[0]
     if not math.isfinite(peak):
@@ -44,6 +48,19 @@ def normalise(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
     shifted = np.exp(log_weights - peak)
     total = float(shifted.sum())
     return log_weights - (peak + math.log(total)), shifted / total
+
+
+def _normalise_rows(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+    peak = log_weights.max(axis=-1, keepdims=True)
+    dead = ~np.isfinite(peak)
+    peak = np.where(dead, 0.0, peak)
+    shifted = np.exp(log_weights - peak)
+    total = shifted.sum(axis=-1, keepdims=True)
+    n = log_weights.shape[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_w = np.where(dead, -math.log(n), log_weights - (peak + np.log(total)))
+        w = np.where(dead, 1.0 / n, shifted / total)
+    return log_w, w
 
 
 def normalise_log_weights(log_weights: FloatArray) -> FloatArray:
@@ -61,6 +78,21 @@ def ess_of_weights(weights: FloatArray) -> float:
     return 1.0 / float(weights @ weights)
 
 
+def ess_of_rows(weights: FloatArray) -> FloatArray:
+    """N_eff of each row of weights (R, N) that already sum to one: (R,)."""
+    result: FloatArray = 1.0 / np.einsum("...n,...n->...", weights, weights)
+    return result
+
+
 def effective_sample_size(log_weights: FloatArray) -> float:
     """N_eff = 1 / Σ w_i² of the normalised weights (eq. 4); in [1, N]."""
     return ess_of_weights(normalised_weights(log_weights))
+
+
+def weighted_mean(weights: FloatArray, values: FloatArray) -> FloatArray:
+    """Σ_i w_i·x_i (eq. 5) per particle set: (N,), (N, d) → (d,); (R, N), (R, N, d) → (R, d)."""
+    if weights.ndim == 1:
+        mean: FloatArray = weights @ values
+        return mean
+    batched: FloatArray = np.einsum("...n,...nd->...d", weights, values)
+    return batched

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import PFAlgorithm
-from pcsa_link.bench.pf import PFBenchConfig, run_pf_benchmark
+from pcsa_link.bench.pf import PFBenchConfig, batch_size, run_pf_benchmark
 from pcsa_link.io import to_jsonable
 from pcsa_link.present.pf_page import pf_sentence
 
@@ -43,9 +43,11 @@ def test_every_cell_has_its_runs_and_finite_metrics(small_result):
 
 
 def test_timings_come_from_the_injected_clock(small_result):
-    # the fake clock advances one tick per call and is read twice per run
-    for cell in small_result.cells.values():
-        np.testing.assert_allclose(cell.seconds, 0.001)
+    # the fake clock advances one tick per call and is read twice per batch of runs; a run's
+    # time is its batch's divided by the runs in it (one batch per cell at these sizes)
+    for (_, n), cell in small_result.cells.items():
+        assert batch_size(n) >= SMALL.runs_for(n)
+        np.testing.assert_allclose(cell.seconds, 0.001 / SMALL.runs_for(n))
 
 
 def test_snapshots_cover_every_algorithm_and_time(small_result):

@@ -122,3 +122,49 @@ def test_a_weighted_move_sees_current_weights_on_its_targets_scale():
     for _ in step_through(slam, simulate_run(scenario, np.random.default_rng(3)), 200):
         pass
     assert len(slam_spy.gaps) > 10 and max(slam_spy.gaps) < 1e-9
+
+
+@pytest.mark.parametrize("algorithm", list(PFAlgorithm))
+def test_one_particle_set_stepped_as_a_batch_is_the_single_filter(algorithm):
+    """R particle sets step as one array (the benchmark's speed); with R = 1 the batch draws
+    the same numbers in the same order as the single filter, so it gives the same run."""
+    model = GrowthModel()
+    _, y = simulate(model, 30, np.random.default_rng(5))
+    single = run_filter(make_filter(algorithm, model, 40, np.random.default_rng(6)), y)
+    batch = run_filter(make_filter(algorithm, model, 40, np.random.default_rng(6), runs=1), y[None])
+    np.testing.assert_allclose(batch.estimates[0], single.estimates, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(batch.ess[0], single.ess, rtol=1e-9)
+    assert batch.resample_count[0] == single.resample_count
+
+
+@pytest.mark.parametrize(
+    "algorithm", [PFAlgorithm.PF, PFAlgorithm.PCSA, PFAlgorithm.GFA, PFAlgorithm.RESAMPLE_MOVE]
+)
+def test_a_batch_of_runs_filters_as_well_as_the_runs_one_by_one(algorithm):
+    """Each row of a batch is its own filter: on 60 simulated runs the batched RMSE and the
+    one-by-one RMSE agree within their standard errors (different draws, same law)."""
+    model = GrowthModel()
+    data = [simulate(model, 40, np.random.default_rng(100 + r)) for r in range(60)]
+    truth = np.stack([d[0][1:, 0] for d in data])
+    y = np.stack([d[1] for d in data])
+    batch = run_filter(make_filter(algorithm, model, 50, np.random.default_rng(1), runs=60), y)
+    batched = np.sqrt(np.mean((batch.estimates[..., 0] - truth) ** 2, axis=1))
+    one_by_one = np.array(
+        [
+            np.sqrt(
+                np.mean(
+                    (
+                        run_filter(
+                            make_filter(algorithm, model, 50, np.random.default_rng(r)), y[r]
+                        ).estimates[:, 0]
+                        - truth[r]
+                    )
+                    ** 2
+                )
+            )
+            for r in range(60)
+        ]
+    )
+    assert len(set(np.round(batched, 9))) > 50  # the rows are not copies of one another
+    se = np.hypot(batched.std(ddof=1), one_by_one.std(ddof=1)) / np.sqrt(60)
+    assert abs(batched.mean() - one_by_one.mean()) < 4 * se

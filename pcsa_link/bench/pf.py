@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.algorithms import PFAlgorithm, make_filter
-from pcsa_link.filter import run_filter
+from pcsa_link.filter import FilterRun, run_filter
 from pcsa_link.models import GrowthForm, GrowthModel, simulate
 from pcsa_link.seeding import rng_for
 from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
@@ -32,6 +32,7 @@ __all__ = [
     "PFBenchConfig",
     "PFBenchResult",
     "Snapshot",
+    "batch_size",
     "run_pf_benchmark",
 ]
 
@@ -52,8 +53,15 @@ class PFBenchConfig:
     runs: Annotated[int, "Monte Carlo runs per Table 1 cell"] = 200
     particles: Annotated[tuple[int, ...], "particle counts of Table 1"] = (30, 50, 80, 100)
     curve_particles: Annotated[tuple[int, ...], "particle counts of Fig. 2 (RMSE against N)"] = (
-        10, 30, 50, 80, 100, 200, 300, 500,
-    )  # fmt: skip
+        10,
+        30,
+        50,
+        80,
+        100,
+        200,
+        300,
+        500,
+    )
     curve_runs: Annotated[int, "runs for the Fig. 2 points not in Table 1"] = 50
     steps: Annotated[int, "time steps T per run"] = 100
     seed: Annotated[int, "master seed"] = 20240
@@ -64,8 +72,10 @@ class PFBenchConfig:
     ess_particles: Annotated[int, "N for Table 3 (effective particle number)"] = 100
     snapshot_particles: Annotated[int, "N for Fig. 5 (particle spread)"] = 80
     snapshot_times: Annotated[tuple[int, ...], "time steps at which Fig. 5 shows them"] = (
-        10, 40, 75,
-    )  # fmt: skip
+        10,
+        40,
+        75,
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "form", parse_enum(GrowthForm, self.form, "form"))
@@ -216,52 +226,70 @@ class PFBenchResult:
 def run_pf_benchmark(
     config: PFBenchConfig, clock: Clock, progress: Progress | None = None
 ) -> PFBenchResult:
-    """Every cell of ``config.cells()``, each over its runs, on common random numbers."""
+    """Every cell of ``config.cells()``, each over its runs, on common random numbers.
+
+    The runs of a cell are filtered together, as one array of particle sets (in batches of
+    at most ``batch_size`` runs): every run has its own simulated data (the same for every
+    algorithm) and its own particles; the filter's draws come from one generator per batch,
+    seeded by the batch and N (the same for every algorithm). A run's time is its batch's wall
+    time divided by the runs in it."""
     model = GrowthModel(form=config.form)
     cells = config.cells()
     total = sum(config.runs_for(n) for _, n in cells)
     max_runs = max(config.runs_for(n) for _, n in cells)
     datasets = [simulate(model, config.steps, rng_for(config.seed, r, 0)) for r in range(max_runs)]
+    truths = np.stack([d[0][1:, 0] for d in datasets])  # (runs, T)
+    observations = np.stack([d[1] for d in datasets])  # (runs, T, k)
     done = 0
     results: dict[tuple[PFAlgorithm, int], CellResult] = {}
     snapshots: list[Snapshot] = []
     for algorithm, n in cells:
         runs = config.runs_for(n)
-        rmse, seconds, mean_ess = np.empty(runs), np.empty(runs), np.empty(runs)
-        ess_sum, spread_sum = np.zeros(config.steps), np.zeros(config.steps)
-        resamples = 0
-        accept_sum, accept_count = 0.0, 0
-        for r in range(runs):
-            truth, observations = datasets[r]
-            rng = rng_for(config.seed, r, 1, n)
-            particle_filter = make_filter(algorithm, model, n, rng)
+        seconds = np.empty(runs)
+        outcomes = []
+        for first in range(0, runs, batch_size(n)):
+            last = min(runs, first + batch_size(n))
+            rng = rng_for(config.seed, first, 1, n)
+            particle_filter = make_filter(algorithm, model, n, rng, runs=last - first)
             observer = None
-            if r == 0 and n == config.snapshot_particles:
-                observer = _snapshot_observer(algorithm, truth, config.snapshot_times, snapshots)
+            if first == 0 and n == config.snapshot_particles:
+                observer = _snapshot_observer(
+                    algorithm, datasets[0][0], config.snapshot_times, snapshots
+                )
             start = clock()
-            run = run_filter(particle_filter, observations, observer)
-            seconds[r] = clock() - start
-            rmse[r] = float(np.sqrt(np.mean((run.estimates[:, 0] - truth[1:, 0]) ** 2)))  # eq. 16
-            mean_ess[r] = float(run.ess.mean())
-            ess_sum += run.ess
-            spread_sum += run.spread[:, 0]
-            resamples += run.resample_count
-            if np.isfinite(run.acceptance):
-                accept_sum += run.acceptance
-                accept_count += 1
-            done += 1
+            outcomes.append(run_filter(particle_filter, observations[first:last], observer))
+            seconds[first:last] = (clock() - start) / (last - first)
+            done += last - first
             if progress is not None:
                 progress(done, total)
-        results[(algorithm, n)] = CellResult(
-            rmse=rmse,
-            seconds=seconds,
-            mean_ess=mean_ess,
-            ess_curve=ess_sum / runs,
-            spread_curve=spread_sum / runs,
-            resample_rate=resamples / (runs * config.steps),
-            acceptance=accept_sum / accept_count if accept_count else float("nan"),
-        )
+        results[(algorithm, n)] = _cell(outcomes, truths[:runs], seconds, config.steps)
     return PFBenchResult(config, results, snapshots)
+
+
+def batch_size(n_particles: int) -> int:
+    """Runs filtered at once: as many as keep a batch near 20,000 particles (and GFA's
+    pairwise distances, runs·N², near 5 million)."""
+    return max(1, min(20_000 // n_particles, 5_000_000 // n_particles**2))
+
+
+def _cell(
+    outcomes: list[FilterRun], truths: FloatArray, seconds: FloatArray, steps: int
+) -> CellResult:
+    estimates = np.concatenate([o.estimates[..., 0] for o in outcomes])  # (runs, T)
+    ess = np.concatenate([o.ess for o in outcomes])  # (runs, T)
+    spread = np.concatenate([o.spread[..., 0] for o in outcomes])
+    resamples = np.concatenate([o.resample_count for o in outcomes])
+    acceptance = np.concatenate([o.acceptance for o in outcomes])
+    finite = acceptance[np.isfinite(acceptance)]
+    return CellResult(
+        rmse=np.sqrt(np.mean((estimates - truths) ** 2, axis=1)),  # eq. 16
+        seconds=seconds,
+        mean_ess=ess.mean(axis=1),
+        ess_curve=ess.mean(axis=0),
+        spread_curve=spread.mean(axis=0),
+        resample_rate=float(resamples.sum() / (estimates.shape[0] * steps)),
+        acceptance=float(finite.mean()) if finite.size else float("nan"),
+    )
 
 
 def _snapshot_observer(
@@ -274,7 +302,7 @@ def _snapshot_observer(
 
     def observe(t: int, states: FloatArray, log_weights: FloatArray) -> None:
         if t in wanted:
-            weights = normalised_weights(log_weights)
-            sink.append(Snapshot(algorithm, t, float(truth[t, 0]), states[:, 0].copy(), weights))
+            weights = normalised_weights(log_weights[0])  # the batch's first run
+            sink.append(Snapshot(algorithm, t, float(truth[t, 0]), states[0, :, 0].copy(), weights))
 
     return observe
