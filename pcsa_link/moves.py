@@ -278,18 +278,13 @@ class GFAMove:
         states = states.copy()
         log_weights = log_weights.copy()
         lead, n = states.shape[:-2], states.shape[-2]
-        rows = np.arange(n)
         accepted = proposed = 0
         for _ in range(self.iterations):
             centre = np.argmax(log_weights, axis=-1)  # (...)
             toward_centre = context.space.difference(_take(states, centre), states)
-            pairwise = _pairwise_differences(states, context.space)  # (..., N, N, d): x_j − x_i
-            gaps = np.linalg.norm(pairwise, axis=-1)
-            gaps[..., rows, rows] = np.inf
-            nearest = np.argmin(gaps, axis=-1)  # (..., N)
-            away_from_nearest = -np.take_along_axis(pairwise, nearest[..., None, None], axis=-2)[
-                ..., 0, :
-            ]
+            nearest = _nearest_neighbours(states, context.space)  # (..., N)
+            neighbours = np.take_along_axis(states, nearest[..., None], axis=-2)
+            away_from_nearest = -context.space.difference(neighbours, states)
             u_attract = rng.random((*lead, n, 1))
             u_repel = rng.random((*lead, n, 1))
             steps = (
@@ -309,12 +304,29 @@ class GFAMove:
         return MoveResult(states, log_weights, accepted, proposed, 0)
 
 
-def _pairwise_differences(states: FloatArray, space: StateSpace) -> FloatArray:
-    """D[..., i, j] = x_j − x_i in the state space, shape (..., N, N, d)."""
-    *lead, n, d = states.shape
-    targets = np.repeat(states[..., None, :, :], n, axis=-3).reshape(*lead, n * n, d)
-    sources = np.repeat(states, n, axis=-2)
-    return space.difference(targets, sources).reshape(*lead, n, n, d)
+def _nearest_neighbours(states: FloatArray, space: StateSpace) -> IndexArray:
+    """Each particle's nearest other particle, (..., N). Scalar Euclidean states are sorted
+    (O(N log N): neighbours are adjacent); any other state space compares all pairs (O(N²))."""
+    n = states.shape[-2]
+    if n == 1:
+        return np.zeros(states.shape[:-1], dtype=np.intp)
+    if states.shape[-1] == 1 and isinstance(space, EuclideanSpace):
+        x = states[..., 0]
+        order = np.argsort(x, axis=-1, kind="stable")
+        ordered = np.take_along_axis(x, order, axis=-1)
+        step = np.diff(ordered, axis=-1)  # gaps between sorted neighbours
+        inf = np.full((*x.shape[:-1], 1), np.inf)
+        left, right = np.concatenate([inf, step], -1), np.concatenate([step, inf], -1)
+        position = np.arange(n) + np.where(left <= right, -1, 1)
+        nearest = np.empty_like(order)
+        np.put_along_axis(nearest, order, np.take_along_axis(order, position, axis=-1), axis=-1)
+        return nearest
+    pairwise = space.difference(states[..., None, :, :], states[..., :, None, :])  # x_j − x_i
+    gaps = (pairwise * pairwise).sum(axis=-1)  # squared: the same nearest neighbour
+    rows = np.arange(n)
+    gaps[..., rows, rows] = np.inf
+    found: IndexArray = np.argmin(gaps, axis=-1)
+    return found
 
 
 def _take(states: FloatArray, index: Any) -> FloatArray:

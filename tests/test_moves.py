@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pcsa_link.moves import GFAMove, MetropolisMove, MoveContext, PCSAMove
+from pcsa_link.moves import EuclideanSpace, GFAMove, MetropolisMove, MoveContext, PCSAMove
 from pcsa_link.weights import normalise
 
 
@@ -167,3 +167,22 @@ def test_metropolis_move_converges_toward_its_target_from_elsewhere():
         states, np.zeros(5000), MoveContext(log_target), rng
     )
     assert abs(result.states.mean() - 1.0) < 0.08
+
+
+def test_the_sorted_nearest_neighbour_search_agrees_with_all_pairs():
+    """GFA's nearest neighbour: scalar Euclidean states are sorted, any other space compares
+    all pairs; on states without ties both find the same neighbour (batches too)."""
+    from pcsa_link.geometry import PoseSpace
+    from pcsa_link.moves import _nearest_neighbours
+
+    rng = np.random.default_rng(3)
+    states = rng.normal(size=(7, 60, 1)) * 10
+    sorted_search = _nearest_neighbours(states, EuclideanSpace())
+    all_pairs = _nearest_neighbours(
+        np.concatenate([states, np.zeros_like(states), np.zeros_like(states)], -1), PoseSpace()
+    )
+    np.testing.assert_array_equal(sorted_search, all_pairs)
+    gaps = np.abs(states[..., 0][..., None, :] - states[..., 0][..., :, None])
+    gaps[..., np.arange(60), np.arange(60)] = np.inf
+    np.testing.assert_array_equal(sorted_search, gaps.argmin(-1))
+    assert _nearest_neighbours(states[:, :1], EuclideanSpace()).tolist() == [[0]] * 7
