@@ -181,6 +181,28 @@ def _feature_innovation_covariance(
 
 
 @kernel
+def _observed(
+    x0: float,
+    x1: float,
+    x2: float,
+    landmark_means: FloatArray,
+    landmark_covariances: FloatArray,
+    i: int,
+    m: int,
+    z: FloatArray,
+    j: int,
+    r: FloatArray,
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """Observation j of landmark m of particle i seen from pose (x0, x1, x2): the innovation
+    ν and Hf of ``_innovation``, then S = Hf·Pf·Hfᵀ + R: (v0, v1, a, b, c, e, s00, s01, s11)."""
+    v0, v1, a, b, c, e = _innovation(
+        x0, x1, x2, landmark_means[i, m, 0], landmark_means[i, m, 1], z[j, 0], z[j, 1]
+    )
+    s00, s01, s11 = _feature_innovation_covariance(a, b, c, e, landmark_covariances[i, m], r)
+    return v0, v1, a, b, c, e, s00, s01, s11
+
+
+@kernel
 def scan_log_likelihood(
     poses: FloatArray,
     z: FloatArray,
@@ -201,19 +223,10 @@ def scan_log_likelihood(
         for j in range(k):
             if not use[i, j]:
                 continue
-            m = slots[i, j]
-            v0, v1, a, b, c, e = _innovation(
-                poses[i, 0],
-                poses[i, 1],
-                poses[i, 2],
-                landmark_means[i, m, 0],
-                landmark_means[i, m, 1],
-                z[j, 0],
-                z[j, 1],
-            )
-            s00, s01, s11 = _feature_innovation_covariance(
-                a, b, c, e, landmark_covariances[i, m], r
-            )
+            v0, v1, _, _, _, _, s00, s01, s11 = _observed(
+                poses[i, 0], poses[i, 1], poses[i, 2], landmark_means, landmark_covariances,
+                i, slots[i, j], z, j, r,
+            )  # fmt: skip
             det = s00 * s11 - s01 * s01
             maha = (v0 * v0 * s11 - 2 * v0 * v1 * s01 + v1 * v1 * s00) / det
             total += -0.5 * (maha + math.log(det)) - _LOG_2PI
@@ -252,12 +265,8 @@ def refine_proposal(
         for j in range(k):
             if not use[i, j]:
                 continue
-            m = slots[i, j]
-            v0, v1, a, b, c, e = _innovation(
-                x0, x1, x2, landmark_means[i, m, 0], landmark_means[i, m, 1], z[j, 0], z[j, 1]
-            )
-            sf00, sf01, sf11 = _feature_innovation_covariance(
-                a, b, c, e, landmark_covariances[i, m], r
+            v0, v1, a, b, c, e, sf00, sf01, sf11 = _observed(
+                x0, x1, x2, landmark_means, landmark_covariances, i, slots[i, j], z, j, r
             )
             # Pv·Hvᵀ, Hv rows (−a, −b, 0) and (−c, −e, −1)
             for row in range(3):
@@ -317,8 +326,9 @@ def update_landmarks(
         for j in range(k):
             m = slots[i, j]
             if matched[i, j]:
-                mx, my = landmark_means[i, m, 0], landmark_means[i, m, 1]
-                v0, v1, a, b, c, e = _innovation(x0, x1, x2, mx, my, z[j, 0], z[j, 1])
+                v0, v1, a, b, c, e, s00, s01, s11 = _observed(
+                    x0, x1, x2, landmark_means, landmark_covariances, i, m, z, j, r
+                )
                 f00 = landmark_covariances[i, m, 0, 0]
                 f01 = landmark_covariances[i, m, 0, 1]
                 f10 = landmark_covariances[i, m, 1, 0]
@@ -326,9 +336,6 @@ def update_landmarks(
                 # P·Hfᵀ
                 g00, g01 = f00 * a + f01 * b, f00 * c + f01 * e
                 g10, g11 = f10 * a + f11 * b, f10 * c + f11 * e
-                s00, s01, s11 = _feature_innovation_covariance(
-                    a, b, c, e, landmark_covariances[i, m], r
-                )
                 # L⁻¹ of S = L·Lᵀ in closed form
                 l00 = math.sqrt(s00)
                 l10 = s01 / l00
@@ -340,8 +347,8 @@ def update_landmarks(
                 # L⁻¹·ν
                 u0 = i00 * v0
                 u1 = i10 * v0 + i11 * v1
-                landmark_means[i, m, 0] = mx + w00 * u0 + w01 * u1
-                landmark_means[i, m, 1] = my + w10 * u0 + w11 * u1
+                landmark_means[i, m, 0] = landmark_means[i, m, 0] + w00 * u0 + w01 * u1
+                landmark_means[i, m, 1] = landmark_means[i, m, 1] + w10 * u0 + w11 * u1
                 c00 = f00 - (w00 * w00 + w01 * w01)
                 c01 = f01 - (w00 * w10 + w01 * w11)
                 c10 = f10 - (w10 * w00 + w11 * w01)
