@@ -3,8 +3,13 @@
 Starts a Zenoh hub on loopback, then the link emulator, the robot simulator, the estimator and
 the teleop autopilot, each as its own process running the same ``pcsa-link <service>`` code
 that docker compose runs. Their logs are merged, each line prefixed with the service's name.
-Ctrl-C (or SIGTERM) stops them all, the operator's side first. If any service dies, the rest
-are stopped and ``up`` exits non-zero.
+Ctrl-C (or SIGTERM) stops them all, the operator's side first (teleop, then the robot, then
+the rest together, the hub last).
+
+The robot is kept safe first: an estimator or a recorder that dies is restarted (after 1, 2,
+4 … s, at most ``max_restarts`` times in a minute): the estimator resumes from its checkpoint
+(``--state-dir``, a directory of this run by default), the recorder starts a new file. Any other
+service that dies, or one restarted too often, stops the stack and ``up`` exits non-zero.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -30,7 +36,14 @@ from pcsa_link.algorithms import SLAMAlgorithm
 from services.settings import LinkPresetName, ScenarioName, ServiceSettings
 from services.shell import stop_event
 
-__all__ = ["UpSettings", "add_up_parser", "busy_ports", "main", "service_commands"]
+__all__ = [
+    "RESTARTABLE",
+    "UpSettings",
+    "add_up_parser",
+    "busy_ports",
+    "main",
+    "service_commands",
+]
 
 log = logging.getLogger("pcsa_link.up")
 
@@ -55,10 +68,23 @@ class UpSettings(ServiceSettings):
     auto_rearm: bool = Field(True, description="the autopilot re-arms after comms lost")
     exit_when_done: bool = Field(False, description="stop the stack when the course is done")
     record: Path | None = Field(None, description="record every message into MCAP files here")
+    state_dir: Path | None = Field(
+        None, description="estimator checkpoints (default: a temporary directory of this run)"
+    )
+    max_restarts: int = Field(
+        5, ge=0, le=100, description="restarts of the estimator or recorder within a minute"
+    )
 
 
-def service_commands(settings: UpSettings) -> list[tuple[str, list[str]]]:
+RESTARTABLE = ("estimator", "recorder")  # the robot and the operator do not depend on them
+
+
+def service_commands(
+    settings: UpSettings, state_dir: Path | None = None
+) -> list[tuple[str, list[str]]]:
     """(name, pcsa-link arguments) of each service, in start order."""
+    state = state_dir or settings.state_dir
+    checkpoints = ["--state-dir", str(state)] if state is not None else []
     hub = f"tcp/127.0.0.1:{settings.hub_port}"
     connect = ["--zenoh-connect", hub]
     common = ["--robot-id", settings.robot_id, "--scenario", settings.scenario]
@@ -73,11 +99,18 @@ def service_commands(settings: UpSettings) -> list[tuple[str, list[str]]]:
         recorder = [
             (
                 "recorder",
-                ["record", "--output", str(settings.record), *connect,
-                 "--estimator-url", f"http://127.0.0.1:{settings.api_port}",
-                 "--link-url", f"http://127.0.0.1:{settings.link_port}"],
+                [
+                    "record",
+                    "--output",
+                    str(settings.record),
+                    *connect,
+                    "--estimator-url",
+                    f"http://127.0.0.1:{settings.api_port}",
+                    "--link-url",
+                    f"http://127.0.0.1:{settings.link_port}",
+                ],
             )
-        ]  # fmt: skip
+        ]
     return [
         ("hub", ["hub", "--listen", hub]),
         (
@@ -111,6 +144,7 @@ def service_commands(settings: UpSettings) -> list[tuple[str, list[str]]]:
                 str(settings.particles),
                 "--seed",
                 str(settings.seed),
+                *checkpoints,
                 *connect,
             ],
         ),
@@ -178,11 +212,20 @@ def _wait_for_file(directory: Path, since: float, timeout: float, child: _Child)
 
 
 def _stop(children: list[_Child]) -> None:
-    for child in reversed(children):  # the operator first, the hub last
-        if child.process.poll() is None:
+    """SIGTERM in stages, each awaited (SIGKILL after 10 s): the operator, then the robot, then
+    the estimator, recorder and link together, the hub last."""
+    order = ["teleop", "robot"]
+    stages = [[c for c in children if c.name == name] for name in order]
+    stages.append([c for c in children if c.name not in (*order, "hub")])
+    stages.append([c for c in children if c.name == "hub"])
+    for stage in stages:
+        running = [c for c in stage if c.process.poll() is None]
+        for child in running:
             child.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10.0
+        for child in running:
             try:
-                child.process.wait(timeout=10)
+                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning("%s did not stop in 10 s: killed", child.name)
                 child.process.kill()
@@ -212,6 +255,107 @@ def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
     return busy
 
 
+class _Stack:
+    """The services of one ``up``: started in order, watched, restarted or stopped."""
+
+    def __init__(self, settings: UpSettings, state_dir: Path) -> None:
+        self.settings = settings
+        self.commands = dict(service_commands(settings, state_dir))
+        self.children: list[_Child] = []
+        self.lock = threading.Lock()
+        self.restarts: dict[str, list[float]] = {name: [] for name in RESTARTABLE}
+        self._die_with_parent = _die_with_parent()
+        self._env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def launch(self, name: str) -> _Child:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", *self.commands[name]],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=self._env,
+            start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
+            preexec_fn=self._die_with_parent,
+        )
+        child = _Child(name, process)
+        assert process.stdout is not None
+        child.reader = threading.Thread(
+            target=_pump, args=(name, process.stdout, sys.stdout, self.lock), daemon=True
+        )
+        child.reader.start()
+        return child
+
+    def start(self) -> None:
+        """Every service in order, each ready before the next starts: the robot's first
+        message finds the link, the estimator and the recorder listening."""
+        s, launched = self.settings, time.time()
+        ports = {"hub": s.hub_port, "link": s.link_port, "estimator": s.api_port}
+        for name in self.commands:
+            child = self.launch(name)
+            self.children.append(child)
+            if name in ports:
+                _wait_for_port(ports[name], 30.0, child)
+            elif name == "recorder" and s.record is not None:
+                _wait_for_file(s.record, launched, 30.0, child)
+
+    def watch(self, stop: threading.Event) -> int:
+        """Until Ctrl-C or a failure: restart what may be restarted; the exit code."""
+        pending: dict[str, float] = {}  # restartable service → when to start it again
+        while not stop.wait(0.2):
+            now = time.monotonic()
+            for name, when in list(pending.items()):
+                if now >= when:
+                    del pending[name]
+                    index = next(i for i, c in enumerate(self.children) if c.name == name)
+                    self.children[index] = self.launch(name)
+            for child in self.children:
+                code = child.process.poll()
+                if code is None or child.name in pending:
+                    continue
+                if child.name == "teleop" and self.settings.exit_when_done and code == 0:
+                    log.info("the course is done: stopping the stack")
+                    return 0
+                if not self._may_restart(child.name, now):
+                    log.error("%s exited with %s: stopping the stack", child.name, code)
+                    return 1
+                delay = 2.0 ** (len(self.restarts[child.name]) - 1)
+                log.error(
+                    "%s exited with %s: restarting it in %.0f s (%d in the last minute)",
+                    child.name,
+                    code,
+                    delay,
+                    len(self.restarts[child.name]),
+                )
+                pending[child.name] = now + delay
+        return 0
+
+    def _may_restart(self, name: str, now: float) -> bool:
+        if name not in self.restarts:
+            return False
+        recent = [t for t in self.restarts[name] if now - t < 60.0]
+        if len(recent) >= self.settings.max_restarts:
+            log.error("%s was restarted %d times in a minute: giving up", name, len(recent))
+            return False
+        self.restarts[name] = [*recent, now]
+        return True
+
+    def announce(self) -> None:
+        s = self.settings
+        base = f"http://{s.host}:{s.api_port}"
+        with self.lock:
+            print(
+                "\npcsa-link is up:\n"
+                f"  pose       curl {base}/robots/{s.robot_id}/pose\n"
+                f"  map        curl {base}/robots/{s.robot_id}/map\n"
+                f"  stats      curl {base}/robots/{s.robot_id}/stats\n"
+                f"  API docs   {base}/docs\n"
+                f"  link       curl http://{s.host}:{s.link_port}/links\n"
+                f"  Zenoh hub  tcp/127.0.0.1:{s.hub_port}\n"
+                "Ctrl-C stops everything.\n",
+                flush=True,
+            )
+
+
 def main(settings: UpSettings) -> int:
     # the scenario and the presets were checked when the settings were built
     busy = busy_ports(settings)
@@ -220,74 +364,24 @@ def main(settings: UpSettings) -> int:
             log.error(
                 "port %d on %s (%s) is in use: another pcsa-link stack or another program holds "
                 "it; stop it or choose another port with %s",
-                port, host, what, option,
-            )  # fmt: skip
+                port,
+                host,
+                what,
+                option,
+            )
         return 2
-    die_with_parent = _die_with_parent()
     stop = stop_event()
-    lock = threading.Lock()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    children: list[_Child] = []
-    code = 0
-    launched = time.time()
-    try:
-        for name, args in service_commands(settings):
-            process = subprocess.Popen(
-                [sys.executable, "-m", "services.cli", *args],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,
-                env=env,
-                start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
-                preexec_fn=die_with_parent,
-            )
-            child = _Child(name, process)
-            assert process.stdout is not None
-            child.reader = threading.Thread(
-                target=_pump, args=(name, process.stdout, sys.stdout, lock), daemon=True
-            )
-            child.reader.start()
-            children.append(child)
-            # each service is ready before the next starts: the robot's first message finds
-            # the link, the estimator and the recorder listening
-            ports = {"hub": settings.hub_port, "link": settings.link_port,
-                     "estimator": settings.api_port}  # fmt: skip
-            if name in ports:
-                _wait_for_port(ports[name], 30.0, child)
-            elif name == "recorder" and settings.record is not None:
-                _wait_for_file(settings.record, launched, 30.0, child)
-        base = f"http://{settings.host}:{settings.api_port}"
-        with lock:
-            print(
-                "\npcsa-link is up:\n"
-                f"  pose       curl {base}/robots/{settings.robot_id}/pose\n"
-                f"  map        curl {base}/robots/{settings.robot_id}/map\n"
-                f"  stats      curl {base}/robots/{settings.robot_id}/stats\n"
-                f"  API docs   {base}/docs\n"
-                f"  link       curl http://{settings.host}:{settings.link_port}/links\n"
-                f"  Zenoh hub  tcp/127.0.0.1:{settings.hub_port}\n"
-                "Ctrl-C stops everything.\n",
-                flush=True,
-            )
-        teleop = children[-1]
-        while not stop.wait(0.2):
-            dead = [c for c in children if c.process.poll() is not None]
-            if not dead:
-                continue
-            if dead == [teleop] and settings.exit_when_done and teleop.process.returncode == 0:
-                log.info("the course is done: stopping the stack")
-                break
-            for child in dead:
-                log.error(
-                    "%s exited with %s: stopping the stack", child.name, child.process.returncode
-                )
-            code = 1
-            break
-    except RuntimeError as error:
-        log.error("%s: stopping the stack", error)
+    with tempfile.TemporaryDirectory(prefix="pcsa-link-up-") as run_dir:
+        stack = _Stack(settings, settings.state_dir or Path(run_dir))
         code = 1
-    finally:
-        _stop(children)
+        try:
+            stack.start()
+            stack.announce()
+            code = stack.watch(stop)
+        except RuntimeError as error:
+            log.error("%s: stopping the stack", error)
+        finally:
+            _stop(stack.children)
     log.info("stopped")
     return code
 

@@ -1,6 +1,7 @@
 """``pcsa-link up`` itself: one command, the whole stack, a clean stop."""
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -20,8 +21,16 @@ pytestmark = pytest.mark.integration
 
 def up(*args):
     ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
-    command = [sys.executable, "-m", "services.cli", "up", "--scenario", "yard-loop",
-               *[str(v) for pair in ports.items() for v in pair], *args]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "services.cli",
+        "up",
+        "--scenario",
+        "yard-loop",
+        *[str(v) for pair in ports.items() for v in pair],
+        *args,
+    ]
     log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed by the caller)
     process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, text=True)
     return process, log, ports
@@ -63,10 +72,20 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     topics = {m.topic for m in read_recording(files[0])}
     assert {"pcsa/r1/ground/odom", "pcsa/r1/truth/pose", "pcsa/r1/estimate/pose"} <= topics
     replay = subprocess.run(
-        [sys.executable, "-m", "services.cli", "replay", str(files[0]), "--no-progress",
-         "--json", str(tmp_path / "replay.json")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "replay",
+            str(files[0]),
+            "--no-progress",
+            "--json",
+            str(tmp_path / "replay.json"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert replay.returncode == 0, replay.stderr
     summary = json.loads((tmp_path / "replay.json").read_text())["robots"]["r1"]
     assert summary["live_reproduced"] == summary["live_estimates"] > 0
@@ -92,8 +111,9 @@ def test_ctrl_c_stops_every_service_cleanly():
     text = output(log)
     log.close()
     for name in ("teleop", "robot", "estimator", "link", "hub"):
-        assert any(line.startswith(f"{name:<9} | ") and "stopped" in line
-                   for line in text.splitlines()), (name, text[-2000:])  # fmt: skip
+        assert any(
+            line.startswith(f"{name:<9} | ") and "stopped" in line for line in text.splitlines()
+        ), (name, text[-2000:])
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline:
         try:
@@ -113,8 +133,15 @@ def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(opti
         taken = squatter.getsockname()[1]
         ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
         ports[option] = taken
-        command = [sys.executable, "-m", "services.cli", "up", "--scenario", "yard-loop",
-                   *[str(v) for pair in ports.items() for v in pair]]  # fmt: skip
+        command = [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "up",
+            "--scenario",
+            "yard-loop",
+            *[str(v) for pair in ports.items() for v in pair],
+        ]
         result = subprocess.run(command, capture_output=True, text=True, timeout=30)
     assert result.returncode == 2
     text = result.stdout + result.stderr
@@ -159,6 +186,69 @@ def test_no_service_outlives_up_killed_with_sigkill():
         with socket.socket() as probe:  # nothing listens on the hub's port any more
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
             probe.bind(("127.0.0.1", ports["--hub-port"]))
+    finally:
+        if process.poll() is None:
+            process.kill()
+        log.close()
+
+
+def _child_pid(parent, service):
+    """The pid of ``up``'s child running ``pcsa-link <service>``, from /proc."""
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            lines = status.read_text().splitlines()
+            ppid = int(next(x for x in lines if x.startswith("PPid:")).split()[1])
+            cmdline = (status.parent / "cmdline").read_bytes().split(b"\0")
+        except (OSError, StopIteration, ValueError):
+            continue
+        if ppid == parent and b"services.cli" in cmdline and service.encode() in cmdline:
+            return int(status.parent.name)
+    return None
+
+
+def test_a_killed_estimator_is_restarted_from_its_checkpoint_and_the_robot_drives_on():
+    process, log, ports = up("--time-scale", "2")
+    api = f"http://127.0.0.1:{ports['--api-port']}"
+    try:
+        wait_for(answers(process, log, f"{api}/readyz"), 60.0, "the stack to be ready")
+        wait_for(
+            lambda: httpx2.get(f"{api}/robots/r1/pose").json()["stamp"] > 4.0,
+            20.0,
+            "a few seconds of estimates (and a checkpoint)",
+        )
+        estimator = _child_pid(process.pid, "estimator")
+        assert estimator is not None
+        before = httpx2.get(f"{api}/robots/r1/pose").json()["stamp"]
+        os.kill(estimator, signal.SIGKILL)
+        wait_for(
+            lambda: "estimator exited with -9: restarting it" in output(log), 10.0, "up to notice"
+        )
+        wait_for(answers(process, log, f"{api}/readyz"), 60.0, "the restarted estimator")
+        stats = httpx2.get(f"{api}/robots/r1/stats").json()
+        assert stats["restored"], stats  # resumed from the checkpoint, not from the start
+        assert httpx2.get(f"{api}/robots/r1/pose").json()["stamp"] >= before
+        assert _child_pid(process.pid, "estimator") not in (None, estimator)
+        assert process.poll() is None  # the stack, the robot with it, lives on
+    finally:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=60)
+        finally:
+            if process.poll() is None:
+                process.kill()
+            log.close()
+
+
+def test_a_dead_link_stops_the_stack_with_a_failure():
+    process, log, ports = up("--time-scale", "2")
+    api = f"http://127.0.0.1:{ports['--api-port']}"
+    try:
+        wait_for(answers(process, log, f"{api}/readyz"), 60.0, "the stack to be ready")
+        link = _child_pid(process.pid, "link")
+        assert link is not None
+        os.kill(link, signal.SIGKILL)
+        assert process.wait(timeout=60) == 1
+        assert "link exited with -9: stopping the stack" in output(log)
     finally:
         if process.poll() is None:
             process.kill()
