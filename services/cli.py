@@ -42,6 +42,9 @@ def add_settings_arguments(parser: argparse.ArgumentParser, settings: type[BaseS
         "settings", f"each overrides {settings.model_config.get('env_prefix', '')}<NAME>"
     )
     for name, info in settings.model_fields.items():
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        if extra.get("cli") is False:  # a secret: environment or config file only
+            continue
         flag = "--" + name.replace("_", "-")
         default = info.get_default(call_default_factory=True)
         if isinstance(default, enum.Enum):
@@ -108,7 +111,11 @@ def _service_command(
 
         settings_cls: type[BaseSettings] = getattr(importlib.import_module(module), settings_name)
         parser = subparsers.add_parser(
-            name, help=help_text, description=description, aliases=list(aliases)
+            name,
+            help=help_text,
+            description=description,
+            aliases=list(aliases),
+            allow_abbrev=False,  # an unknown option is an error, never a guess (--token)
         )
         add_settings_arguments(parser, settings_cls)
 

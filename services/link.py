@@ -13,7 +13,8 @@
     POST /reset                            both directions back to "perfect", stats cleared
 
 Changes take effect on the next message. A bad profile gets a 422 naming the field. When a
-token is configured, a request that changes state without ``Authorization: Bearer <token>``
+token is configured (``PCSA_LINK_TOKEN`` or ``--token-file``, never on the command line), a
+request that changes state without ``Authorization: Bearer <token>``
 gets a 401. The Zenoh bridge that applies the profiles to messages arrives with issue 4's
 service work; the state and API here are what it will drive.
 """
@@ -29,11 +30,12 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, ClassVar
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, SecretStr, ValidationError, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.link import LinkEmulator
@@ -75,11 +77,28 @@ class LinkSettings(ZenohSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8001, ge=1, le=65535)
-    token: str | None = None
+    # a secret is never a command-line option (other users can read a process's arguments):
+    # PCSA_LINK_TOKEN, the config file, or --token-file
+    token: SecretStr | None = Field(None, json_schema_extra={"cli": False})
+    token_file: Path | None = Field(
+        None, description="read the control token from this file (or set PCSA_LINK_TOKEN)"
+    )
     uplink: LinkPresetName = "perfect"
     downlink: LinkPresetName = "perfect"
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
+
+    @model_validator(mode="after")
+    def _read_token_file(self) -> LinkSettings:
+        if self.token_file is not None:
+            try:
+                text = self.token_file.read_text().strip()
+            except OSError as error:
+                raise ValueError(f"token_file {self.token_file}: {error.strerror}") from None
+            if not text:
+                raise ValueError(f"token_file {self.token_file} is empty")
+            self.token = SecretStr(text)
+        return self
 
 
 class OutageRequest(BaseModel):
@@ -172,9 +191,10 @@ State = Annotated[LinkState, Depends(get_state)]
 
 def require_token(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
     """401 unless the request carries the configured token (none configured: open)."""
-    token = request.app.state.settings.token
-    if token is None:
+    secret = request.app.state.settings.token
+    if secret is None:
         return
+    token = secret.get_secret_value()
     # compared in constant time: the reply's timing says nothing of the token
     if not hmac.compare_digest((authorization or "").encode(), f"Bearer {token}".encode()):
         raise HTTPException(

@@ -125,15 +125,21 @@ def healthz(service: Service, response: Response) -> Health:
 
 @health.get("/readyz")
 def readyz(service: Service, snapshots: Snapshots, response: Response) -> Ready:
-    """200 once the worker runs and some robot has an estimate."""
-    ready = sorted(r for r, s in snapshots.items() if s.pose is not None)
+    """200 once the worker runs and some robot has an estimate made from telemetry applied
+    within ``stale_after`` seconds; 503 with the reason otherwise."""
+    now, limit = time.time(), service.core.settings.stale_after
+    ages = {r: now - s.pose.wall_time for r, s in snapshots.items() if s.pose is not None}
+    fresh = sorted(r for r, age in ages.items() if age <= limit)
     if service.state is not WorkerState.RUNNING:
         response.status_code = 503
-        return Ready(status=f"worker {service.state}", robots=ready)
-    if not ready:
+        return Ready(status=f"worker {service.state}", robots=fresh)
+    if not fresh:
         response.status_code = 503
-        return Ready(status="waiting for telemetry", robots=[])
-    return Ready(status="ready", robots=ready)
+        if not ages:
+            return Ready(status="waiting for telemetry", robots=[])
+        stale = ", ".join(f"{r} ({age:.1f} s)" for r, age in sorted(ages.items()))
+        return Ready(status=f"stale: no telemetry applied within {limit:g} s: {stale}", robots=[])
+    return Ready(status="ready", robots=fresh)
 
 
 robots = APIRouter(tags=["robots"])

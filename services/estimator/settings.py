@@ -41,6 +41,9 @@ class EstimatorSettings(ZenohSettings):
         None, description="checkpoint the filters here and resume from them after a restart"
     )
     checkpoint_every: float = Field(2.0, gt=0.0, description="wall s between checkpoints")
+    stale_after: float = Field(
+        2.0, gt=0.0, description="wall s without applied telemetry: the estimate is stale"
+    )
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
 

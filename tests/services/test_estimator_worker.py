@@ -1,6 +1,7 @@
 """The estimator's worker, snapshots and caps: what issue 14 asked of the package."""
 
 import threading
+import time
 
 import pytest
 from fastapi.testclient import TestClient
@@ -148,3 +149,23 @@ def test_a_flood_of_made_up_landmark_ids_cannot_grow_the_map_past_the_caps(max_l
     assert core.robots["r1"].estimator.pending_scans == 0
     assert len(core.robots["r1"].estimator.slam.known_slots) == max_landmarks
     assert core.snapshots["r1"].stats.observations_refused > 4096
+
+
+def test_readyz_is_503_with_the_reason_once_the_estimate_is_stale():
+    clock = [1000.0]
+    core = EstimatorCore(settings(stale_after=2.0), wall=lambda: clock[0])
+    service = EstimatorService(core)
+    with TestClient(create_app(core.settings, service)) as client:
+        for key, payload in telemetry(60)[1]:
+            core.process(key, payload)
+        clock[0] = time.time()  # estimates made now
+        for key, payload in telemetry(61)[1][-1:]:
+            core.process(key, payload)
+        assert client.get("/readyz").status_code == 200
+        clock[0] = time.time() - 30.0  # the last telemetry applied 30 s ago
+        core.process(*telemetry(62)[1][-1])
+        ready = client.get("/readyz")
+        assert ready.status_code == 503 and ready.json()["status"].startswith("stale")
+        assert "r1 (3" in ready.json()["status"]
+        age = client.get("/robots/r1/pose").json()["age"]
+        assert age >= 29.0  # the pose says how old its last applied telemetry is

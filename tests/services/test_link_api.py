@@ -223,3 +223,31 @@ def test_outages_posted_again_and_again_stay_bounded(clock):
         client.post("/links/uplink/outage", json={"seconds": 60.0})
     refused = client.post("/links/uplink/outage", json={"seconds": 60.0})
     assert refused.status_code == 422 and "outages" in refused.text
+
+
+def test_the_token_comes_from_the_environment_or_a_file_never_the_command_line(
+    clock, tmp_path, monkeypatch
+):
+    import pydantic
+    import pytest
+
+    from services.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser(["link"]).parse_args(["link", "--token", "s3cret"])
+    secret = tmp_path / "token"
+    secret.write_text("from-a-file\n")
+    args = build_parser(["link"]).parse_args(["link", "--token-file", str(secret)])
+    settings = LinkSettings(token_file=args.token_file)
+    assert settings.token is not None and settings.token.get_secret_value() == "from-a-file"
+    assert "from-a-file" not in repr(settings) and "from-a-file" not in str(settings.model_dump())
+    _, client = make(clock, token_file=secret)
+    assert client.post("/reset").status_code == 401
+    assert client.post("/reset", headers={"Authorization": "Bearer from-a-file"}).status_code == 200
+    monkeypatch.setenv("PCSA_LINK_TOKEN", "from-env")
+    assert LinkSettings().token.get_secret_value() == "from-env"
+    (tmp_path / "empty").write_text("  \n")
+    with pytest.raises(pydantic.ValidationError, match=r"token_file .* is empty"):
+        LinkSettings(token_file=tmp_path / "empty")
+    with pytest.raises(pydantic.ValidationError, match=r"token_file .*No such file"):
+        LinkSettings(token_file=tmp_path / "missing")
