@@ -11,7 +11,15 @@ import enum
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    model_validator,
+)
 
 __all__ = [
     "MAX_DELAY_MS",
@@ -37,11 +45,12 @@ __all__ = [
 ]
 
 
-Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+Probability = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
 
 
 class _Model(BaseModel):
-    # every number finite: nan and inf are refused with the field named (422 over the API)
+    # every number finite: nan and inf are refused with the field named (422 over the API); every
+    # number and flag strict: a JSON boolean is not a number, nor a string a float (as the schema)
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
@@ -53,7 +62,7 @@ MAX_RATE_BPS = 1e12
 MIN_SLOT_MS = 0.1
 MAX_QUEUE = 1_000_000
 MAX_OUTAGES = 1_000
-MAX_SEED = 2**63 - 1
+MAX_SEED = 2**53 - 1  # the largest integer every JSON parser keeps exactly
 
 
 class NoLoss(_Model):
@@ -119,8 +128,8 @@ class DelayDistribution(enum.StrEnum):
 
 
 class Delay(_Model):
-    mean_ms: float = Field(0.0, ge=0.0, le=MAX_DELAY_MS)
-    jitter_ms: float = Field(0.0, ge=0.0, le=MAX_DELAY_MS)
+    mean_ms: StrictFloat = Field(0.0, ge=0.0, le=MAX_DELAY_MS)
+    jitter_ms: StrictFloat = Field(0.0, ge=0.0, le=MAX_DELAY_MS)
     distribution: DelayDistribution = DelayDistribution.NORMAL
     correlation: Probability = 0.0
 
@@ -129,22 +138,22 @@ class Reorder(_Model):
     """netem ``reorder p gap g``: every g-th message is sent at once with probability p."""
 
     probability: Probability = 0.0
-    gap: int = Field(1, ge=1, le=MAX_QUEUE)
+    gap: StrictInt = Field(1, ge=1, le=MAX_QUEUE)
 
 
 class Rate(_Model):
-    bits_per_second: float = Field(ge=MIN_RATE_BPS, le=MAX_RATE_BPS)
-    overhead_bytes: int = Field(0, ge=0, le=65_535)
-    queue_limit: int = Field(1000, ge=1, le=MAX_QUEUE)  # messages waiting; beyond: tail drop
+    bits_per_second: StrictFloat = Field(ge=MIN_RATE_BPS, le=MAX_RATE_BPS)
+    overhead_bytes: StrictInt = Field(0, ge=0, le=65_535)
+    queue_limit: StrictInt = Field(1000, ge=1, le=MAX_QUEUE)  # messages waiting; beyond: tail drop
 
 
 class Slot(_Model):
     """netem ``slot min max packets n``: a slot opens every U(min, max) ms and releases up to
     ``packets`` waiting messages."""
 
-    min_ms: float = Field(ge=MIN_SLOT_MS, le=MAX_DELAY_MS)
-    max_ms: float = Field(ge=MIN_SLOT_MS, le=MAX_DELAY_MS)
-    packets: int = Field(16, ge=1, le=MAX_QUEUE)
+    min_ms: StrictFloat = Field(ge=MIN_SLOT_MS, le=MAX_DELAY_MS)
+    max_ms: StrictFloat = Field(ge=MIN_SLOT_MS, le=MAX_DELAY_MS)
+    packets: StrictInt = Field(16, ge=1, le=MAX_QUEUE)
 
     @model_validator(mode="after")
     def _ordered(self) -> Slot:
@@ -156,14 +165,14 @@ class Slot(_Model):
 class Radio(_Model):
     """Log-distance path loss with shadowing (Gazebo RFComms and ns-3 style)."""
 
-    base_station: tuple[float, float] = (0.0, 0.0)
-    tx_power_dbm: float = Field(20.0, ge=-100.0, le=100.0)
+    base_station: tuple[StrictFloat, StrictFloat] = (0.0, 0.0)
+    tx_power_dbm: StrictFloat = Field(20.0, ge=-100.0, le=100.0)
     # path loss at 1 m (2.4 GHz free space ≈ 40 dB)
-    reference_loss_db: float = Field(40.0, ge=0.0, le=200.0)
-    path_loss_exponent: float = Field(3.0, gt=0.0, le=10.0)
-    shadowing_sd_db: float = Field(4.0, ge=0.0, le=50.0)
-    noise_floor_dbm: float = Field(-95.0, ge=-200.0, le=0.0)
-    max_range_m: float = Field(300.0, gt=0.0, le=1e7)
+    reference_loss_db: StrictFloat = Field(40.0, ge=0.0, le=200.0)
+    path_loss_exponent: StrictFloat = Field(3.0, gt=0.0, le=10.0)
+    shadowing_sd_db: StrictFloat = Field(4.0, ge=0.0, le=50.0)
+    noise_floor_dbm: StrictFloat = Field(-95.0, ge=-200.0, le=0.0)
+    max_range_m: StrictFloat = Field(300.0, gt=0.0, le=1e7)
 
     def mean_snr_db(self, distance: float) -> float:
         path_loss = self.reference_loss_db + 10.0 * self.path_loss_exponent * math.log10(
@@ -184,9 +193,11 @@ class LinkProfile(_Model):
     slot: Slot | None = None
     radio: Radio | None = None
     # [start, end) in the link's seconds
-    outages: list[tuple[float, float]] = Field(default_factory=list, max_length=MAX_OUTAGES)
-    down: bool = False
-    seed: int = Field(0, ge=0, le=MAX_SEED)
+    outages: list[tuple[StrictFloat, StrictFloat]] = Field(
+        default_factory=list, max_length=MAX_OUTAGES
+    )
+    down: StrictBool = False
+    seed: StrictInt = Field(0, ge=0, le=MAX_SEED)
     # per message kind (the last key segment: cmd, odom, scan, status): a profile of its own
     kinds: dict[Annotated[str, Field(pattern=r"^[a-z]{1,16}$")], LinkProfile] = Field(
         default_factory=dict, max_length=8

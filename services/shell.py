@@ -95,6 +95,9 @@ def api_app(**kwargs: Any) -> FastAPI:
     from fastapi_offline import FastAPIOffline
     from starlette.requests import Request
 
+    kwargs.setdefault(
+        "responses", {400: {"description": "a body that cannot be read (not JSON, too deep)"}}
+    )
     app: FastAPI = FastAPIOffline(**kwargs)
 
     async def invalid(_request: Request, error: Exception) -> JSONResponse:
@@ -112,7 +115,37 @@ def api_app(**kwargs: Any) -> FastAPI:
         return JSONResponse(status_code=422, content={"detail": detail})
 
     app.add_exception_handler(RequestValidationError, invalid)
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    app.add_exception_handler(StarletteHTTPException, _http_error)
     return app
+
+
+async def _http_error(request: Any, error: Exception) -> Any:
+    """FastAPI's answer to an HTTP error, but a 405 lists in ``Allow`` every method the path
+    takes, over all routers (Starlette names only the first route's)."""
+    from fastapi.exception_handlers import http_exception_handler
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+    from starlette.responses import JSONResponse
+
+    assert isinstance(error, StarletteHTTPException)
+    if error.status_code != 405:
+        return await http_exception_handler(request, error)
+    allowed = {m.strip() for m in (error.headers or {}).get("Allow", "").split(",") if m.strip()}
+    path = request.url.path
+    for route in _routes(request.app.routes):
+        regex = getattr(route, "path_regex", None)
+        if regex is not None and regex.match(path):
+            allowed |= set(getattr(route, "methods", None) or ())
+    headers = {"Allow": ", ".join(sorted(allowed))} if allowed else None
+    return JSONResponse({"detail": error.detail}, status_code=405, headers=headers)
+
+
+def _routes(routes: Any) -> Any:
+    """Every route, those of included routers too."""
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        yield from _routes(inner.routes) if inner is not None else [route]
 
 
 def _json_safe(value: Any) -> Any:

@@ -11,7 +11,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, Response
 from fastapi.sse import EventSourceResponse
@@ -107,9 +107,12 @@ def with_age(current: PoseEstimate) -> PoseEstimate:
 
 # -- routes -------------------------------------------------------------------------------
 health = APIRouter(tags=["health"])
+UNAVAILABLE: dict[int | str, dict[str, Any]] = {
+    503: {"description": "the worker does not run, or no estimate is fresh (the reason given)"}
+}
 
 
-@health.get("/healthz")
+@health.get("/healthz", responses=UNAVAILABLE)
 def healthz(service: Service, response: Response) -> Health:
     """200 while the filter worker runs; 503 if it has not started, has stopped or died."""
     state = service.state
@@ -123,7 +126,7 @@ def healthz(service: Service, response: Response) -> Health:
     )
 
 
-@health.get("/readyz")
+@health.get("/readyz", responses=UNAVAILABLE)
 def readyz(service: Service, snapshots: Snapshots, response: Response) -> Ready:
     """200 once the worker runs and some robot has an estimate made from telemetry applied
     within ``stale_after`` seconds; 503 with the reason otherwise."""
@@ -142,7 +145,9 @@ def readyz(service: Service, snapshots: Snapshots, response: Response) -> Ready:
     return Ready(status="ready", robots=fresh)
 
 
-robots = APIRouter(tags=["robots"])
+robots = APIRouter(
+    tags=["robots"], responses={404: {"description": "no estimate for that robot (yet)"}}
+)
 
 
 @robots.get("/robots")
@@ -232,7 +237,11 @@ def config(service: Service) -> Identity:
     return Identity.model_validate(service.core.settings.identity())
 
 
-@service_routes.get("/metrics", response_class=Response)
+@service_routes.get(
+    "/metrics",
+    response_class=Response,
+    responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
+)
 def metrics(request: Request) -> Response:
     """Prometheus text format."""
     body = generate_latest(request.app.state.registry)
@@ -249,11 +258,13 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        owner = service.state is WorkerState.NOT_STARTED  # stop only what this app started
         service.start()
         try:
             yield
         finally:
-            await asyncio.to_thread(service.stop)
+            if owner:
+                await asyncio.to_thread(service.stop)
 
     app = api_app(
         title="pcsa-link estimator",
