@@ -61,6 +61,7 @@ class Verdict(enum.StrEnum):
     STALE = "stale"
     LATCHED = "latched"  # comms lost or e-stop: motion commands ignored until a re-arm
     ESTOP = "estop"
+    IMPLAUSIBLE = "implausible"  # a far sequence jump or a new session, not yet confirmed
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ class SafetyConfig:
     brake_decel: float = 60.0  # m/s² (simulated): from 3 m/s to rest in 50 ms
     max_speed: float = 5.0  # m/s; commands beyond are clipped
     history: int = 1024  # recent sequence numbers remembered to tell duplicates apart
+    max_jump: int = 400  # a sequence number further ahead waits for the next to confirm it
 
     def __post_init__(self) -> None:
         require_positive(self.command_timeout, "command_timeout")
@@ -90,6 +92,7 @@ class GateCounts:
     out_of_order: int = 0
     stale: int = 0
     latched: int = 0
+    implausible: int = 0  # far jumps and new sessions that no next command confirmed
 
 
 @dataclass
@@ -109,6 +112,7 @@ class CommandGate:
     last_received: float | None = None  # wall clock at which the last valid one arrived
     _seen: deque[int] = field(default_factory=deque)
     _arrivals: deque[float] = field(default_factory=deque)
+    _held: tuple[int, int] | None = None  # (session, seq) waiting for its successor
 
     def offer(
         self,
@@ -133,6 +137,9 @@ class CommandGate:
         if self.session is not None and session < self.session:
             self.counts.out_of_order += 1
             return Verdict.OUT_OF_ORDER
+        if self._implausible(session, seq):
+            self.counts.implausible += 1
+            return Verdict.IMPLAUSIBLE
         if self.session is None or session > self.session:
             self.session, self.last_seq = session, None
             self._seen.clear()
@@ -163,6 +170,25 @@ class CommandGate:
         self.state = SafetyState.DRIVING
         self.counts.applied += 1
         return Verdict.APPLIED
+
+    def _implausible(self, session: int, seq: int) -> bool:
+        """A new session, or a number more than ``max_jump`` ahead, is held, not obeyed: it is
+        believed when the next command continues from it (session, seq + 1), so one forged or
+        corrupted command can neither take over the robot nor make every real one after it
+        out of order. The first session of all is believed at once."""
+        new_session = self.session is not None and session > self.session
+        far = (
+            not new_session
+            and self.last_seq is not None
+            and seq - self.last_seq > self.config.max_jump
+        )
+        if not (new_session or far):
+            return False
+        if self._held == (session, seq - 1):
+            self._held = None
+            return False
+        self._held = (session, seq)
+        return True
 
     def _remember(self, seq: int) -> None:
         self._seen.append(seq)

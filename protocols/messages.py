@@ -150,6 +150,7 @@ class RobotStatus(Message):
     dropped_out_of_order: Count = 0
     dropped_stale: Count = 0
     dropped_latched: Count = 0
+    dropped_implausible: Count = 0  # far sequence jumps and new sessions not confirmed
     malformed: Count = 0
     link_quality: float = Field(
         ge=0.0, le=1.0, description="share of the expected commands received over the last second"

@@ -198,6 +198,7 @@ class RobotNode:
                 dropped_out_of_order=counts.out_of_order,
                 dropped_stale=counts.stale,
                 dropped_latched=counts.latched,
+                dropped_implausible=counts.implausible,
                 malformed=self.malformed.total(),
                 link_quality=quality,
             )

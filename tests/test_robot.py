@@ -69,7 +69,8 @@ def test_estop_latches_whatever_its_order_and_needs_a_rearm():
 def test_a_restarted_sender_session_starts_sequence_numbers_afresh():
     gate = CommandGate()
     offer(gate, 0.0, 100, session=1)
-    assert offer(gate, 0.1, 0, session=2) is Verdict.APPLIED
+    assert offer(gate, 0.1, 0, session=2) is Verdict.IMPLAUSIBLE  # until a second confirms it
+    assert offer(gate, 0.15, 1, session=2) is Verdict.APPLIED
     assert offer(gate, 0.2, 101, session=1) is Verdict.OUT_OF_ORDER
 
 
@@ -126,3 +127,25 @@ def test_robot_sensors_are_seeded_and_noisy_about_the_truth():
     speeds = np.array([robot.odometry()[0] for _ in range(4000)])
     assert abs(speeds.mean() - robot.speed) < 5 * scenario.speed_noise / math.sqrt(4000)
     assert speeds.std() == pytest.approx(scenario.speed_noise, rel=0.05)
+
+
+def test_one_forged_command_can_neither_take_over_nor_blind_the_robot():
+    """A sequence number far ahead, or a new session, is held until the next command continues
+    from it; the real sender's commands go on being obeyed meanwhile."""
+    gate = CommandGate()
+    for seq in range(5):
+        assert offer(gate, 10.0 + 0.025 * seq, seq) is Verdict.APPLIED
+    assert offer(gate, 10.2, 10**6, speed=-5.0) is Verdict.IMPLAUSIBLE
+    assert offer(gate, 10.2, 2**63 - 1) is Verdict.IMPLAUSIBLE
+    assert offer(gate, 10.2, 3, session=2**63 - 1) is Verdict.IMPLAUSIBLE
+    for seq in range(5, 10):  # the real teleop, undisturbed
+        assert offer(gate, 10.2 + 0.025 * seq, seq) is Verdict.APPLIED
+    assert gate.speed == 3.0 and gate.session == 1 and gate.last_seq == 9
+    assert gate.counts.implausible == 3
+    # a real jump (the link dropped 1,000 commands) is believed once the next one follows it
+    assert offer(gate, 11.0, 1010) is Verdict.IMPLAUSIBLE
+    assert offer(gate, 11.0, 1011) is Verdict.APPLIED
+    # and a restarted teleop (a new session from 0) once its second command comes
+    assert offer(gate, 11.1, 0, session=2) is Verdict.IMPLAUSIBLE
+    assert offer(gate, 11.1, 1, session=2) is Verdict.APPLIED
+    assert gate.session == 2
