@@ -10,16 +10,14 @@ for an unlucky seed, not for a broken filter, which drifts by tens of metres).
 import itertools
 import math
 import os
-import random
 import signal
 import time
 
 import httpx2
 import pytest
 
-from protocols.codec import encode
 from protocols.keys import estimate_key, ground_key, robot_key, teleop_key, truth_key
-from protocols.messages import MotionCommand, Odometry
+from services.chaos import garbage_payloads
 from services.link_client import LinkControl
 from tests.integration.conftest import wait_for
 
@@ -175,23 +173,7 @@ def test_duplicated_and_reordered_commands_are_never_applied_twice_or_out_of_ord
 
 
 def _garbage():
-    odom = Odometry(robot_id="r1", session=1, seq=0, stamp=0.0, speed=1.0, steer=0.0, dt=0.025)
-    valid = encode(odom).decode()
-    rng = random.Random(11)
-    return [
-        bytes(rng.getrandbits(8) for _ in range(200)),
-        b"",
-        b"{}",
-        b'{"schema_version": 1}',
-        valid.replace('"speed":1.0', '"speed":NaN').encode(),
-        valid.replace('"speed":1.0', '"speed":Infinity').encode(),
-        valid.replace('"speed":1.0', '"speed":1e300').encode(),
-        valid.replace('"dt":0.025', '"dt":-5').encode(),
-        valid.replace('"robot_id":"r1"', '"robot_id":"other"').encode(),
-        b"[" * 100_000,
-        b"x" * (2 << 20),  # 2 MiB
-        encode(MotionCommand(robot_id="r1", session=1, seq=0, stamp=0.0, speed=1e1, steer=0.0)),
-    ]
+    return garbage_payloads("r1")
 
 
 def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_over(

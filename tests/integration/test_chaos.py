@@ -1,0 +1,60 @@
+"""Garbage and hostile-but-valid messages on every Zenoh key of a running stack."""
+
+import math
+import time
+
+import httpx2
+import pytest
+
+from protocols.keys import ground_key, truth_key
+from services.chaos import fuzz_keys, zenoh_cases
+from tests.integration.conftest import wait_for
+
+pytestmark = pytest.mark.integration
+
+
+def pose_error(stack):
+    """The served pose against the true pose of the same simulated instant, m."""
+    pose = stack.get("/robots/r1/pose").json()
+    truths = {round(m.stamp, 6): m for _, m in stack.observer.get(truth_key("r1"))}
+    truth = truths.get(round(pose["stamp"], 6))
+    assert truth is not None, "no true pose at the estimate's stamp"
+    return math.hypot(pose["x"] - truth.x, pose["y"] - truth.y)
+
+
+def test_every_key_fuzzed_leaves_every_service_alive_truthful_and_obeying_the_real_teleop(
+    stack, zenoh_client
+):
+    s = stack()
+    s.drive()
+    wait_for(lambda: s.get("/readyz").status_code == 200, 20.0, "the estimator ready")
+    publishers = {k: zenoh_client.declare_publisher(k) for k in fuzz_keys("r1")}
+    wait_for(
+        lambda: all(p.matching_status.matching for p in list(publishers.values())[:8]),
+        10.0,
+        "subscribers",
+    )
+    cases = zenoh_cases("r1", time.time())
+    for _ in range(2):
+        for _, key, payload in cases:
+            publishers[key].put(payload)
+    status_before = s.observer.last(ground_key("r1", "status"))
+    truths = len(s.observer.get(truth_key("r1")))
+    wait_for(lambda: len(s.observer.get(truth_key("r1"))) > truths + 120, 15.0, "3 s of driving")
+    # every process alive, every health check green and true
+    assert all(s.alive().values()), s.alive()
+    assert s.get("/healthz").json()["status"] == "ok"
+    assert s.get("/readyz").status_code == 200
+    assert httpx2.get(f"{s.link_url}/healthz").json()["status"] == "ok"
+    # the robot obeys the real teleop: it drives, applying its commands, the forged ones held
+    status = s.observer.last(ground_key("r1", "status"))
+    assert status.state == "driving", status
+    assert status.commands_applied > status_before.commands_applied + 40
+    assert status.dropped_implausible > 0 and status.malformed > 0
+    # the estimate was neither moved nor blinded: it is within its normal error of the truth
+    assert pose_error(s) <= 1.5
+    stats = s.get("/robots/r1/stats").json()
+    assert stats["messages"]["odom"]["implausible"] > 0
+    assert stats["observations_refused"] >= 4096  # the flood, refused
+    assert stats["messages"]["odom"]["lost"] == 0  # no real telemetry was lost to the fuzz
+    assert s.get("/stats").json()["worker_errors"] == 0
