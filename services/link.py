@@ -120,7 +120,8 @@ class LinkState:
         # bumped by /reset: deliveries scheduled before it are dropped, not delivered late
         self.generation = 0
         # the service's background workers, by name: each says whether it is running
-        self.workers: dict[str, Callable[[], bool]] = {}
+        self.workers: dict[str, Callable[[], bool]] = {}  # name → running?
+        self.restarts: dict[str, Callable[[], int]] = {}  # name → times restarted
         self._clock = clock
         self._start = clock()
 
@@ -169,6 +170,7 @@ def _merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
 class LinkHealth(BaseModel):
     status: str
     workers: list[str] = []  # the background workers that stopped
+    restarts: dict[str, int] = {}  # how often each supervised worker was restarted
 
 
 class OutageWindow(BaseModel):
@@ -208,14 +210,15 @@ def require_token(request: Request, authorization: Annotated[str | None, Header(
 health = APIRouter(tags=["health"])
 
 
-@health.get("/healthz")
+@health.get("/healthz", responses={503: {"description": "a background worker stopped"}})
 def healthz(state: State, response: Response) -> LinkHealth:
     """ok while every background worker runs; 503 naming the ones that stopped."""
     stopped = sorted(name for name, running in state.workers.items() if not running())
+    restarts = {name: count() for name, count in state.restarts.items()}
     if stopped:
         response.status_code = 503
-        return LinkHealth(status="worker stopped", workers=stopped)
-    return LinkHealth(status="ok")
+        return LinkHealth(status="worker stopped", workers=stopped, restarts=restarts)
+    return LinkHealth(status="ok", restarts=restarts)
 
 
 reading = APIRouter(tags=["links"])
@@ -348,6 +351,7 @@ class LinkBridge:
         self._thread = threading.Thread(target=self._run, name="link-scheduler", daemon=True)
         self._thread.start()
         state.workers["delivery"] = self._thread.is_alive
+        state.restarts["delivery"] = lambda: self.delivery_restarts
 
     def _on_truth(self, sample: Any) -> None:
         parsed = str(sample.key_expr).split("/")

@@ -27,7 +27,7 @@ def make(clock, **settings):
 
 def test_defaults_are_perfect_links_and_health_is_ok(clock):
     _, client = make(clock)
-    assert client.get("/healthz").json() == {"status": "ok", "workers": []}
+    assert client.get("/healthz").json() == {"status": "ok", "workers": [], "restarts": {}}
     links = client.get("/links").json()
     assert set(links) == {"uplink", "downlink"}
     assert LinkProfile.model_validate(links["uplink"]) == LinkProfile()
@@ -207,7 +207,7 @@ def test_hostile_bodies_get_a_4xx_and_the_link_lives_on(clock, body, status):
         "/links/uplink", content=body, headers={"content-type": "application/json"}
     )
     assert response.status_code == status, response.text[:200]
-    assert client.get("/healthz").json() == {"status": "ok", "workers": []}
+    assert client.get("/healthz").json() == {"status": "ok", "workers": [], "restarts": {}}
     assert state.emulators["uplink"].submit(0.0, b"cmd")
 
 

@@ -65,9 +65,17 @@ def test_a_failing_delivery_is_logged_and_the_loop_goes_on(caplog):
         session.send("pcsa/r1/ground/cmd", b"second")
         wait_for(lambda: session.delivered == [("pcsa/r1/robot/cmd", b"second")], 5.0, "delivery")
         assert "delivery loop failed: restarting it" in caplog.text
-        assert client.get("/healthz").json() == {"status": "ok", "workers": []}
+        assert client.get("/healthz").json() == {
+            "status": "ok",
+            "workers": [],
+            "restarts": {"delivery": 1},
+        }
     finally:
         bridge.close()
     response = client.get("/healthz")  # the loop has stopped: the health says so
     assert response.status_code == 503
-    assert response.json() == {"status": "worker stopped", "workers": ["delivery"]}
+    assert response.json() == {
+        "status": "worker stopped",
+        "workers": ["delivery"],
+        "restarts": {"delivery": 1},
+    }
