@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-record test lint typecheck unit clean
+.PHONY: check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-record results-chaos test lint typecheck unit clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "pcsa-link needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -30,6 +30,10 @@ results-pf: install
 # TUM trajectories of seed 0 go to out/tum for evo_ape. Then the same algorithms with unknown
 # data association, each paired with its known-association run (docs/results-slam-unknown.md,
 # about 8 minutes).
+# A running stack fuzzed on every API and Zenoh key (about a minute); exits non-zero if anything broke.
+results-chaos: install
+	$(BIN)/pcsa-link bench chaos --json docs/results/chaos.json --report docs/results-chaos.md
+
 results-slam: install
 	$(BIN)/pcsa-link bench slam --json docs/results/slam.json --plot docs/figures --tum out/tum --report docs/results-slam.md
 	$(BIN)/pcsa-link bench slam --association unknown --sweep-seeds 0 --json docs/results/slam-unknown.json --plot docs/figures/unknown --report docs/results-slam-unknown.md

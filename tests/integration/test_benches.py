@@ -11,9 +11,24 @@ pytestmark = pytest.mark.integration
 
 
 def test_bench_record_measures_throughput_and_replay(tmp_path, capsys):
-    code = main(["bench", "record", "--scenario", "yard-loop", "--seconds", "4", "--repeats", "2",
-                 "--particles", "20", "--json", str(tmp_path / "r.json"),
-                 "--report", str(tmp_path / "r.md")])  # fmt: skip
+    code = main(
+        [
+            "bench",
+            "record",
+            "--scenario",
+            "yard-loop",
+            "--seconds",
+            "4",
+            "--repeats",
+            "2",
+            "--particles",
+            "20",
+            "--json",
+            str(tmp_path / "r.json"),
+            "--report",
+            str(tmp_path / "r.md"),
+        ]
+    )
     assert code == 0
     data = json.loads((tmp_path / "r.json").read_text())
     assert data["messages"] > 800 and len(data["record_seconds"]) == 2
@@ -24,12 +39,56 @@ def test_bench_record_measures_throughput_and_replay(tmp_path, capsys):
 
 
 def test_bench_live_measures_a_running_stack(tmp_path):
-    code = main(["bench", "live", "--scenario", "yard-loop", "--repeats", "1", "--seconds", "2",
-                 "--warmup", "1", "--rate", "50", "--particles", "20",
-                 "--json", str(tmp_path / "l.json")])  # fmt: skip
+    code = main(
+        [
+            "bench",
+            "live",
+            "--scenario",
+            "yard-loop",
+            "--repeats",
+            "1",
+            "--seconds",
+            "2",
+            "--warmup",
+            "1",
+            "--rate",
+            "50",
+            "--particles",
+            "20",
+            "--json",
+            str(tmp_path / "l.json"),
+        ]
+    )
     assert code == 0
     repeat = json.loads((tmp_path / "l.json").read_text())["repeats"][0]
     assert repeat["commands"] > 40  # 40 commands/s for 2 s
     assert repeat["failed_requests"] == 0 and 40 <= repeat["achieved_rate"] <= 55
     for key in ("transport_ms_p50", "applied_ms_p99", "pose_ms_p99", "estimator_rtf"):
         assert math.isfinite(repeat[key]) and repeat[key] > 0
+
+
+def test_bench_chaos_fuzzes_a_running_stack_and_finds_it_standing(tmp_path, capsys):
+    code = main(
+        [
+            "bench",
+            "chaos",
+            "--examples",
+            "3",
+            "--rounds",
+            "1",
+            "--settle",
+            "2",
+            "--json",
+            str(tmp_path / "c.json"),
+            "--report",
+            str(tmp_path / "c.md"),
+        ]
+    )
+    data = json.loads((tmp_path / "c.json").read_text())
+    assert code == 0, data["verdict"]
+    phases = data["phases"]
+    assert phases["zenoh"]["tried"] > 150 and phases["link API"]["tried"] > 10
+    assert all(p.get("server_errors", 0) == 0 for p in phases.values())
+    assert data["died"] == 0 and phases["zenoh"]["lost"] == 0
+    assert "robot driving on the real teleop" in capsys.readouterr().out
+    assert "| processes that died | 0 |" in (tmp_path / "c.md").read_text()
