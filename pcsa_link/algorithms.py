@@ -117,9 +117,11 @@ def make_slam(
     n_particles: int,
     rng: np.random.Generator,
     association: Association | str = Association.KNOWN,
+    max_landmarks: int | None = None,
 ) -> FastSLAM:
     """The filter ``algorithm`` names, with the scenario's noise and sensor models and Bailey's
-    resampling (stratified when N_eff < 0.75·N) where its row resamples on N_eff."""
+    resampling (stratified when N_eff < 0.75·N) where its row resamples on N_eff; with unknown
+    association, at most ``max_landmarks`` landmarks per particle."""
     spec = SLAM_ALGORITHMS[parse_enum(SLAMAlgorithm, algorithm, "algorithm")]
     if spec.resampling is ResamplingPolicy.ESS:
         rule = ResamplingRule(ResamplingPolicy.ESS, 0.75, ResamplingScheme.STRATIFIED)
@@ -136,6 +138,7 @@ def make_slam(
         association=parse_enum(Association, association, "association"),
         sensor_range=scenario.sensor_range,
         sensor_half_fov=scenario.sensor_half_fov,
+        max_landmarks=max_landmarks,
     )
     return FastSLAM(config, rng, scenario.start)
 

@@ -152,6 +152,8 @@ class ParticleMaps:
             near = best_d2 <= config.new_landmark
             nearest[near, j] = best[near]
             new[:, j] = best_d2 > config.new_landmark
+            if config.max_landmarks is not None:  # a full map takes no more landmarks
+                new[:, j] &= counts < config.max_landmarks
             slots[new[:, j], j] = counts[new[:, j]]
             counts = counts + new[:, j]
         self.ensure_capacity(int(counts.max(initial=0)))

@@ -77,12 +77,17 @@ class FastSLAMConfig:
     existence_max: float = 8.0
     min_range: float = 1e-3
     initial_capacity: int = 64
+    # unknown association: no particle's map grows past this many landmarks (an observation
+    # that would be a new landmark beyond it is left unused); None: unbounded
+    max_landmarks: int | None = None
 
     def __post_init__(self) -> None:
         require_at_least(self.n_particles, 1, "n_particles")
         require_positive(self.wheelbase, "wheelbase")
         require_positive(self.min_range, "min_range")
         require_positive(self.gate, "gate")
+        if self.max_landmarks is not None:
+            require_at_least(self.max_landmarks, 1, "max_landmarks")
         if not self.new_landmark >= self.gate:
             raise ValueError(f"new_landmark must be ≥ gate ({self.gate}), got {self.new_landmark}")
         if self.sensor_range is not None:

@@ -82,9 +82,14 @@ def test_a_landmark_out_of_view_loses_nothing(observation, why):
     # seen with a wider sensor, then filtered by the real one: it is never predicted visible
     slam = standing_filter()
     slam.config = FastSLAMConfig(
-        TINY, R, 4.0, n_particles=8, association="unknown", sensor_range=30.0,
+        TINY,
+        R,
+        4.0,
+        n_particles=8,
+        association="unknown",
+        sensor_range=30.0,
         sensor_half_fov=math.pi,
-    )  # fmt: skip
+    )
     for _ in range(3):
         scan(slam, observation)
     slam.config = standing_filter().config
@@ -131,3 +136,23 @@ def test_known_association_keeps_every_landmark():
 def test_bad_existence_settings_name_the_field(change, message):
     with pytest.raises(ValueError, match=message):
         FastSLAMConfig(TINY, R, 4.0, **change)
+
+
+def test_with_unknown_association_no_map_grows_past_max_landmarks():
+    from pcsa_link.algorithms import make_slam
+    from pcsa_link.io import load_scenario
+
+    slam = make_slam(
+        "fastslam2",
+        load_scenario("yard-loop"),
+        10,
+        np.random.default_rng(0),
+        "unknown",
+        max_landmarks=12,
+    )
+    rng = np.random.default_rng(1)
+    for _ in range(5):  # scans of 40 observations scattered far apart: each a new landmark
+        z = np.column_stack([rng.uniform(2, 25, 40), rng.uniform(-1.5, 1.5, 40)])
+        slam.update(z)
+    assert slam.landmark_count.max() == 12
+    assert slam.landmark_means.shape[1] <= 64  # the capacity did not grow either

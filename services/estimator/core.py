@@ -114,7 +114,9 @@ class EstimatorCore:
 
         def make() -> FastSLAM:
             rng = rng_for(s.seed, robot_hash, next(starts))
-            return make_slam(s.algorithm, self.scenario, s.particles, rng, s.association)
+            return make_slam(
+                s.algorithm, self.scenario, s.particles, rng, s.association, s.max_landmarks
+            )
 
         return make
 

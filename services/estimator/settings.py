@@ -35,6 +35,9 @@ class EstimatorSettings(ZenohSettings):
     )
     trajectory_limit: int = Field(200_000, ge=1, description="poses kept per robot")
     queue_limit: int = Field(50_000, ge=1, description="messages waiting for the filter")
+    queue_bytes: int = Field(
+        256 * 2**20, ge=2**20, description="bytes of messages waiting for the filter"
+    )
     publish_estimates: bool = True
     publish_rate: float = Field(20.0, gt=0.0, description="estimate poses per wall s per robot")
     state_dir: WritableDirectory | None = Field(

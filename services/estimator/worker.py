@@ -32,7 +32,9 @@ class EstimatorService:
     def __init__(self, core: EstimatorCore) -> None:
         self.core = core
         self.queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(core.settings.queue_limit)
-        self.overflow = 0
+        self.overflow = 0  # messages dropped: the queue was full (in messages or in bytes)
+        self.queued_bytes = 0
+        self._bytes_lock = threading.Lock()
         self.worker_errors = 0
         self.last_error: str | None = None
         self._state = WorkerState.NOT_STARTED
@@ -54,10 +56,19 @@ class EstimatorService:
             self._thread.start()
 
     def submit(self, key: str, payload: bytes) -> None:
+        """Queue one message for the worker; dropped (counted) past either bound of the queue,
+        so a flood of large messages cannot take more than ``queue_bytes`` of memory."""
+        with self._bytes_lock:
+            if self.queued_bytes + len(payload) > self.core.settings.queue_bytes:
+                self.overflow += 1
+                return
+            self.queued_bytes += len(payload)
         try:
             self.queue.put_nowait((key, payload))
         except queue.Full:
-            self.overflow += 1
+            with self._bytes_lock:
+                self.queued_bytes -= len(payload)
+                self.overflow += 1
 
     def _run(self) -> None:
         while True:
@@ -67,6 +78,8 @@ class EstimatorService:
                     self._state = WorkerState.STOPPED
                     return
                 self._step(*item)
+                with self._bytes_lock:
+                    self.queued_bytes -= len(item[1])
             finally:
                 self.queue.task_done()
 

@@ -169,3 +169,16 @@ def test_readyz_is_503_with_the_reason_once_the_estimate_is_stale():
         assert "r1 (3" in ready.json()["status"]
         age = client.get("/robots/r1/pose").json()["age"]
         assert age >= 29.0  # the pose says how old its last applied telemetry is
+
+
+def test_the_queue_holds_at_most_its_bytes_whatever_the_flood():
+    service = EstimatorService(EstimatorCore(settings(queue_bytes=2**20)))  # not started
+    big = b"x" * 300_000
+    for _ in range(10):
+        service.submit("pcsa/r1/ground/scan", big)
+    assert service.queue.qsize() == 3 and service.queued_bytes == 900_000
+    assert service.overflow == 7
+    service.start()
+    assert service.wait_idle(10.0)
+    assert service.queued_bytes == 0 and service.core.malformed.counts["scan"] == 3
+    service.stop()
