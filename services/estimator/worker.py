@@ -115,4 +115,7 @@ class EstimatorService:
                     "the filter worker did not stop within %.0f s: no final checkpoint", timeout
                 )
                 return
-        self.core.checkpoint(force=True)
+        try:
+            self.core.checkpoint(force=True)
+        except OSError as error:  # the last periodic checkpoint stands
+            log.error("the final checkpoint could not be written: %s", error)

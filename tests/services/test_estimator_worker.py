@@ -182,3 +182,27 @@ def test_the_queue_holds_at_most_its_bytes_whatever_the_flood():
     assert service.wait_idle(10.0)
     assert service.queued_bytes == 0 and service.core.malformed.counts["scan"] == 3
     service.stop()
+
+
+def test_a_checkpoint_that_cannot_be_written_is_counted_and_the_estimator_goes_on(
+    tmp_path, monkeypatch
+):
+    """Regression (issue 14): an unwritable state directory killed the worker at its first
+    checkpoint. Now the failure is counted and the filter goes on."""
+    import services.estimator.core as core_module
+
+    def full_disk(*_args):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(core_module, "write_checkpoint", full_disk)
+    core = EstimatorCore(settings(state_dir=tmp_path, checkpoint_every=0.01))
+    service = EstimatorService(core)
+    with TestClient(create_app(core.settings, service)) as client:
+        for key, payload in telemetry(80)[1]:
+            service.submit(key, payload)
+            time.sleep(0.001)
+        assert service.wait_idle(10.0)
+        health = client.get("/healthz").json()
+        assert health["status"] == "ok" and health["worker_errors"] >= 1
+        assert "No space left on device" in health["last_error"]
+        assert client.get("/robots/r1/stats").json()["messages"]["odom"]["applied"] > 40
