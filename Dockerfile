@@ -15,8 +15,8 @@ ENV PYTHONUNBUFFERED=1 \
 
 RUN python3 -m venv /opt/venv \
     && useradd --uid 10001 --home-dir /app --no-create-home --shell /usr/sbin/nologin pcsa \
-    && mkdir -p /app /recordings /state \
-    && chown pcsa:pcsa /recordings /state
+    && mkdir -p /app /recordings /state /keys \
+    && chown pcsa:pcsa /recordings /state /keys && chmod 0700 /keys
 
 WORKDIR /app
 # The dependencies first, in their own layer: a change to the code rebuilds only what follows.

@@ -36,6 +36,14 @@ services:
     init: true
     restart: unless-stopped
 
+  # Signing keys for the operator and the robot, made once into a volume (kept across runs;
+  # `docker compose down -v` makes fresh ones). Bring your own with a bind mount on /keys.
+  keys:
+    <<: *pcsa
+    command: ["keys", "init", "/keys", "--robots", "r1"]
+    restart: "no"
+    volumes: ["keys:/keys"]
+
   link:
     <<: *pcsa
     build:
@@ -61,12 +69,15 @@ services:
       PCSA_ESTIMATOR_ALGORITHM: ${PCSA_ALGORITHM:-pcsa-fastslam2}
       PCSA_ESTIMATOR_PARTICLES: ${PCSA_PARTICLES:-100}
       PCSA_ESTIMATOR_STATE_DIR: /state  # a restarted estimator resumes its filters
+      PCSA_ESTIMATOR_KEYS: /keys  # verifies the robot's signed telemetry
       PCSA_HEALTHCHECK: http://127.0.0.1:8000/healthz
     ports: ["127.0.0.1:${PCSA_API_PORT:-8000}:8000"]
-    volumes: ["estimator-state:/state"]
+    volumes: ["estimator-state:/state", "keys:/keys:ro"]
     depends_on:
       link:
         condition: service_healthy
+      keys:
+        condition: service_completed_successfully
 
   recorder:
     <<: *pcsa
@@ -89,6 +100,8 @@ services:
       <<: *zenoh-client
       PCSA_ROBOT_SCENARIO: ${PCSA_SCENARIO:-bailey-webmap}
       PCSA_ROBOT_TIME_SCALE: ${PCSA_TIME_SCALE:-1}
+      PCSA_ROBOT_KEYS: /keys  # obeys only the operator's signed commands
+    volumes: ["keys:/keys:ro"]
     depends_on:
       estimator:
         condition: service_healthy
@@ -100,9 +113,12 @@ services:
       <<: *zenoh-client
       PCSA_TELEOP_SCENARIO: ${PCSA_SCENARIO:-bailey-webmap}
       PCSA_TELEOP_TIME_SCALE: ${PCSA_TIME_SCALE:-1}
+      PCSA_TELEOP_KEYS: /keys  # signs its commands
+    volumes: ["keys:/keys:ro"]
     depends_on:
       robot:
         condition: service_started
 
 volumes:
+  keys:
   estimator-state:

@@ -62,6 +62,7 @@ class Verdict(enum.StrEnum):
     LATCHED = "latched"  # comms lost or e-stop: motion commands ignored until a re-arm
     ESTOP = "estop"
     IMPLAUSIBLE = "implausible"  # a far sequence jump or a new session, not yet confirmed
+    UNAUTHENTICATED = "unauthenticated"  # unsigned, signed by no trusted key, or corrupted
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,7 @@ class CommandGate:
     _seen: deque[int] = field(default_factory=deque)
     _arrivals: deque[float] = field(default_factory=deque)
     _held: tuple[int, int] | None = None  # (session, seq) waiting for its successor
+    holder: str | None = None  # the operator whose commands the robot obeys (signed runs)
 
     def offer(
         self,
@@ -126,11 +128,20 @@ class CommandGate:
         max_age: float,
         estop: bool = False,
         rearm: bool = False,
+        operator: str | None = None,
     ) -> Verdict:
-        """Consider one received command at wall time ``now``."""
+        """Consider one received command at wall time ``now``. ``operator``: the key that
+        signed it (signed runs): an e-stop from any operator latches; a re-arm releases only
+        when it comes from the operator holding the robot (the one of the last applied
+        command); another operator takes over only by a confirmed new session."""
         self.counts.received += 1
         self._arrivals.append(now)
         if estop:
+            if operator is not None and (seq in self._seen or now - stamp > max_age):
+                # signed runs: a replayed or stale e-stop is not an operator's, now
+                self.counts.stale += 1
+                return Verdict.STALE
+            self._remember(seq)
             self.state = SafetyState.ESTOP
             self.valid_until = -math.inf
             return Verdict.ESTOP
@@ -155,11 +166,13 @@ class CommandGate:
             self.counts.stale += 1
             return Verdict.STALE
         if self.state in (SafetyState.COMMS_LOST, SafetyState.ESTOP):
-            if not rearm:
+            holds = self.holder is None or operator == self.holder
+            if not rearm or not holds:
                 self.counts.latched += 1
                 return Verdict.LATCHED
             self.state = SafetyState.HOLDING
         self.last_seq = seq
+        self.holder = operator if operator is not None else self.holder
         self.speed = max(-self.config.max_speed, min(self.config.max_speed, speed))
         self.steer = steer
         self.last_stamp = stamp

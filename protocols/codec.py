@@ -13,6 +13,7 @@ from typing import TypeVar
 
 from pydantic import ValidationError
 
+from protocols.envelope import EnvelopeError, split
 from protocols.messages import (
     GroundTruth,
     LandmarkMap,
@@ -72,12 +73,20 @@ def encode(message: Message) -> bytes:
 
 
 def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
-    """The ``model`` message in ``payload``, or ``DecodeError`` saying why not."""
+    """The ``model`` message in ``payload`` (read through a signed envelope, unverified: the
+    services that must trust it verify first), or ``DecodeError`` saying why not."""
     size = len(payload)
     if size > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    data = bytes(payload)
     try:
-        return model.model_validate_json(bytes(payload))
+        sealed = split(data)
+    except EnvelopeError as error:
+        raise DecodeError(str(error)) from None
+    if sealed is not None:
+        data = sealed[2]
+    try:
+        return model.model_validate_json(data)
     except ValidationError as error:
         first = error.errors(include_url=False)[0]
         where = ".".join(str(part) for part in first["loc"]) or "payload"

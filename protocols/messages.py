@@ -151,6 +151,10 @@ class RobotStatus(Message):
     dropped_stale: Count = 0
     dropped_latched: Count = 0
     dropped_implausible: Count = 0  # far sequence jumps and new sessions not confirmed
+    dropped_unauthenticated: Count = 0  # unsigned, untrusted key or bad signature (signed runs)
+    operator: str | None = Field(
+        None, max_length=255, description="key id of the operator the robot obeys"
+    )
     malformed: Count = 0
     link_quality: float = Field(
         ge=0.0, le=1.0, description="share of the expected commands received over the last second"

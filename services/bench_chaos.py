@@ -251,6 +251,7 @@ def _phases(
         phases["link API"] = _fuzz_api(link_url, args.examples)  # changes the link on purpose
         httpx2.post(f"{link_url}/reset", timeout=5.0)
         time.sleep(args.settle)
+        verdict = _verdict(up, base, link_url, last)  # while the truth still comes in
         for subscriber in subscribers:
             subscriber.undeclare()  # type: ignore[no-untyped-call]
         stale, monitor_errors = monitor.stale_seconds, monitor.server_errors
@@ -260,7 +261,7 @@ def _phases(
         "stale_seconds": stale,
         "monitor_server_errors": monitor_errors,
         "restarts": _restarts(base, link_url),
-        "verdict": _verdict(up, base, link_url, last),
+        "verdict": verdict,
     }
 
 
@@ -277,6 +278,9 @@ def _restarts(base: str, link_url: str) -> dict[str, int]:
 
 def _verdict(up: subprocess.Popen[bytes], base: str, link_url: str, last: _Last) -> dict[str, Any]:
     pose = httpx2.get(f"{base}/robots/r1/pose", timeout=5.0).json()
+    deadline = time.monotonic() + 2.0  # the true pose of that instant may still be on its way
+    while round(pose["stamp"], 6) not in last.truth and time.monotonic() < deadline:
+        time.sleep(0.05)
     truth = last.truth.get(round(pose["stamp"], 6))
     error = math.hypot(pose["x"] - truth.x, pose["y"] - truth.y) if truth else math.inf
     checks = {

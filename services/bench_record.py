@@ -43,11 +43,13 @@ def message_stream(
 ) -> tuple[list[tuple[str, bytes]], float]:
     """(key, payload) of a simulated live run, in the order a recorder would receive them,
     and its simulated duration."""
-    node = RobotNode(RobotSettings(scenario=scenario), session_id=1)
+    node = RobotNode(RobotSettings(scenario=scenario, insecure=True), session_id=1)
     pilot = Autopilot(node.scenario)
     stream: list[tuple[str, bytes]] = []
     core = EstimatorCore(
-        EstimatorSettings(scenario=scenario, algorithm=algorithm, particles=particles),
+        EstimatorSettings(
+            scenario=scenario, algorithm=algorithm, particles=particles, insecure=True
+        ),
         clock=lambda: node.robot.time,  # estimates published at 20 Hz of the run's time
         publish=lambda key, payload: stream.append((key, payload)),
     )
@@ -128,7 +130,7 @@ def run_bench_record(args: argparse.Namespace) -> int:
             )
         settings = EstimatorSettings(
             scenario=args.scenario, algorithm=args.algorithm, particles=args.particles,
-            publish_estimates=False,
+            publish_estimates=False, insecure=True,
         )  # fmt: skip
         for repeat in range(args.repeats):
             result = replay_recording(path, settings)

@@ -217,6 +217,11 @@ _COMMANDS = (
         "exit 0 if this container's service is healthy (for HEALTHCHECK)",
         _lazy("services.healthcheck", "add_healthcheck_parser"),
     ),
+    _Command(
+        ("keys",),
+        "make the signing keys of the operator and the robots (keys init DIR)",
+        _lazy("services.security", "add_keys_parser"),
+    ),
 )
 
 

@@ -291,7 +291,9 @@ def _run_replay(args: argparse.Namespace) -> int:
             chosen[name] = getattr(args, name)
     if not recorded:
         log.warning("%s holds no estimator settings; using the defaults and your options", path)
-    settings = EstimatorSettings(**chosen, publish_estimates=False)
+    # offline, from our own recording: the telemetry is read, not verified (its signatures
+    # were checked live)
+    settings = EstimatorSettings(**chosen, publish_estimates=False, insecure=True)
     result = replay_recording(path, settings, progress=not args.no_progress)
     summary = result.summary()
     same = all(str(recorded.get(k)) == str(v) for k, v in result.settings.items()) and bool(

@@ -35,7 +35,8 @@ from protocols.messages import (
     RobotState,
     RobotStatus,
 )
-from services.settings import ScenarioName, ZenohSettings
+from services.security import OPERATOR, Rejected, Signer, Verifier, robot_identity
+from services.settings import ScenarioName, SignedSettings
 from services.shell import MalformedLog, Publishers, sleep_until, stop_event
 
 __all__ = ["RobotNode", "RobotSettings", "main"]
@@ -43,7 +44,7 @@ __all__ = ["RobotNode", "RobotSettings", "main"]
 log = logging.getLogger("pcsa_link.robot")
 
 
-class RobotSettings(ZenohSettings):
+class RobotSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ROBOT_", extra="forbid")
     section: ClassVar[str] = "robot"
 
@@ -81,6 +82,13 @@ class RobotNode:
         )
         self.robot = SimulatedRobot(self.scenario, rng_for(settings.seed, 0))
         self.malformed = MalformedLog(log)
+        # signed commands in, signed telemetry out (None: --insecure)
+        self.operators: Verifier | None = None
+        self.signer: Signer | None = None
+        if settings.keys is not None:
+            self.operators = Verifier.load(settings.keys, OPERATOR)
+            self.signer = Signer.load(settings.keys, robot_identity(settings.robot_id))
+        self.rejected: dict[str, int] = {}  # unauthenticated commands by cause
         self.lock = threading.Lock()
         self.odom_seq = self.scan_seq = self.status_seq = 0
         self._last_state = self.gate.state
@@ -91,6 +99,15 @@ class RobotNode:
         return self.scenario.control_period / self.settings.time_scale
 
     def on_command(self, payload: bytes, now: float) -> Verdict | None:
+        operator = None
+        if self.operators is not None:
+            try:
+                operator, payload = self.operators.open(payload)
+            except Rejected as rejected:
+                with self.lock:
+                    self.rejected[rejected.cause] = self.rejected.get(rejected.cause, 0) + 1
+                self.malformed.drop(f"cmd ({rejected.cause})", str(rejected))
+                return Verdict.UNAUTHENTICATED
         try:
             command = decode(payload, MotionCommand)
             if command.robot_id != self.settings.robot_id:
@@ -109,6 +126,7 @@ class RobotNode:
                 max_age=command.max_age,
                 estop=command.estop,
                 rearm=command.rearm,
+                operator=operator,
             )
         if verdict is Verdict.ESTOP:
             log.warning("e-stop received (seq %d): latched until a re-arm", command.seq)
@@ -176,7 +194,10 @@ class RobotNode:
             cmd_stamp=cmd_stamp if target is not None else None,
             cmd_received=cmd_received if target is not None else None,
         )
-        out.append((truth_key(rid), encode(truth)))
+        out.append((truth_key(rid), encode(truth)))  # the simulator's, not the robot's: unsigned
+        if self.signer is not None:
+            signer = self.signer
+            out = [(k, p if k == truth_key(rid) else signer.seal(p)) for k, p in out]
         return out
 
     def status(self, now: float) -> bytes:
@@ -199,11 +220,14 @@ class RobotNode:
                 dropped_stale=counts.stale,
                 dropped_latched=counts.latched,
                 dropped_implausible=counts.implausible,
+                dropped_unauthenticated=sum(self.rejected.values()),
+                operator=gate.holder,
                 malformed=self.malformed.total(),
                 link_quality=quality,
             )
         self.status_seq += 1
-        return encode(message)
+        payload = encode(message)
+        return payload if self.signer is None else self.signer.seal(payload)
 
 
 def main(settings: RobotSettings) -> int:

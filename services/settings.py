@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import AfterValidator, Field
+from pydantic import AfterValidator, Field, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -154,3 +154,26 @@ class ZenohSettings(ServiceSettings):
 
     def zenoh_config_json(self) -> str:
         return zenoh_client_config(self.zenoh_mode, self.zenoh_connect)
+
+
+class SignedSettings(ZenohSettings):
+    """A service whose messages are signed (the teleop's commands, the robot's telemetry):
+    it needs a key directory (``pcsa-link keys init DIR``) or, explicitly, ``--insecure``."""
+
+    keys: Path | None = Field(
+        None, description="key directory (pcsa-link keys init): sign and verify messages"
+    )
+    insecure: bool = Field(
+        False, description="no signatures: anyone who reaches the hub can drive the robot"
+    )
+
+    @model_validator(mode="after")
+    def _signed_or_insecure(self) -> SignedSettings:
+        if self.keys is None and not self.insecure:
+            raise ValueError(
+                "keys: give a key directory (made by pcsa-link keys init DIR), or --insecure "
+                "to run without signatures"
+            )
+        if self.keys is not None and not self.keys.is_dir():
+            raise ValueError(f"keys: {self.keys} is not a directory")
+        return self

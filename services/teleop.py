@@ -43,7 +43,8 @@ from protocols.messages import (
     RobotStatus,
     TeleopStatus,
 )
-from services.settings import ScenarioName, ZenohSettings
+from services.security import OPERATOR, Signer
+from services.settings import ScenarioName, SignedSettings
 from services.shell import MalformedLog, Publishers, sleep_until, stop_event
 
 __all__ = [
@@ -61,7 +62,7 @@ __all__ = [
 log = logging.getLogger("pcsa_link.teleop")
 
 
-class TeleopSettings(ZenohSettings):
+class TeleopSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_TELEOP_", extra="forbid")
     section: ClassVar[str] = "teleop"
 
@@ -256,6 +257,7 @@ class TeleopNode:
         self._lock = threading.Lock()  # status arrives on a Zenoh thread
         self._next_status = self._next_report = start
         self._control_period = load_scenario(settings.scenario).control_period
+        self.signer = None if settings.keys is None else Signer.load(settings.keys, OPERATOR)
 
     @property
     def robot_id(self) -> str:
@@ -308,7 +310,10 @@ class TeleopNode:
                 estop=drive.estop,
                 rearm=drive.rearm or rearm,
             )
-            out.append((ground_key(self.robot_id, "cmd"), encode(command)))
+            payload = encode(command)
+            if self.signer is not None:  # signed end to end: the link forwards it untouched
+                payload = self.signer.seal(payload)
+            out.append((ground_key(self.robot_id, "cmd"), payload))
             self.seq += 1
         if now >= self._next_status:
             out.append((teleop_key(self.robot_id), encode(self._progress(status, wall))))

@@ -6,6 +6,11 @@ that docker compose runs. Their logs are merged, each line prefixed with the ser
 Ctrl-C (or SIGTERM) stops them all, the operator's side first (teleop, then the robot, then
 the rest together, the hub last).
 
+Secure by default: unless given ``--keys DIR`` (or ``--insecure``), ``up`` makes fresh signing
+keys for the operator and the robot in its private run directory (0700, deleted at exit): the
+teleop signs its commands, the robot its telemetry, and the robot and the estimator refuse
+what does not verify.
+
 The robot is kept safe first: an estimator or a recorder that dies is restarted (after 1, 2,
 4 … s, at most ``max_restarts`` times in a minute): the estimator resumes from its checkpoint
 (``--state-dir``, a directory of this run by default), the recorder starts a new file. Any other
@@ -33,6 +38,7 @@ from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
+from services.security import init_keys
 from services.settings import LinkPresetName, ScenarioName, ServiceSettings
 from services.shell import stop_event
 
@@ -71,6 +77,10 @@ class UpSettings(ServiceSettings):
     state_dir: Path | None = Field(
         None, description="estimator checkpoints (default: a temporary directory of this run)"
     )
+    keys: Path | None = Field(
+        None, description="signing keys (pcsa-link keys init); default: fresh ones for this run"
+    )
+    insecure: bool = Field(False, description="no signatures: anyone on the hub can drive")
     max_restarts: int = Field(
         5, ge=0, le=100, description="restarts of the estimator or recorder within a minute"
     )
@@ -80,9 +90,11 @@ RESTARTABLE = ("estimator", "recorder")  # the robot and the operator do not dep
 
 
 def service_commands(
-    settings: UpSettings, state_dir: Path | None = None
+    settings: UpSettings, state_dir: Path | None = None, keys: Path | None = None
 ) -> list[tuple[str, list[str]]]:
     """(name, pcsa-link arguments) of each service, in start order."""
+    key_dir = keys or settings.keys
+    security = ["--insecure"] if settings.insecure or key_dir is None else ["--keys", str(key_dir)]
     state = state_dir or settings.state_dir
     checkpoints = ["--state-dir", str(state)] if state is not None else []
     hub = f"tcp/127.0.0.1:{settings.hub_port}"
@@ -90,7 +102,7 @@ def service_commands(
     common = ["--robot-id", settings.robot_id, "--scenario", settings.scenario]
     scale = ["--time-scale", str(settings.time_scale)]
     loops = ["--loops", str(settings.loops)] if settings.loops else []
-    teleop = ["teleop", *common, *scale, *loops, *connect]
+    teleop = ["teleop", *common, *scale, *loops, *security, *connect]
     teleop.append("--auto-rearm" if settings.auto_rearm else "--no-auto-rearm")
     if settings.exit_when_done:
         teleop.append("--exit-when-done")
@@ -145,11 +157,12 @@ def service_commands(
                 "--seed",
                 str(settings.seed),
                 *checkpoints,
+                *security,
                 *connect,
             ],
         ),
         *recorder,
-        ("robot", ["robot", *common, *scale, "--seed", str(settings.seed), *connect]),
+        ("robot", ["robot", *common, *scale, "--seed", str(settings.seed), *security, *connect]),
         ("teleop", teleop),
     ]
 
@@ -258,9 +271,14 @@ def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
 class _Stack:
     """The services of one ``up``: started in order, watched, restarted or stopped."""
 
-    def __init__(self, settings: UpSettings, state_dir: Path) -> None:
+    def __init__(self, settings: UpSettings, run_dir: Path) -> None:
         self.settings = settings
-        self.commands = dict(service_commands(settings, state_dir))
+        keys = settings.keys
+        if keys is None and not settings.insecure:  # secure by default, with no set-up
+            keys = run_dir / "keys"
+            init_keys(keys, [settings.robot_id])
+        state = settings.state_dir or run_dir / "state"
+        self.commands = dict(service_commands(settings, state, keys))
         self.children: list[_Child] = []
         self.lock = threading.Lock()
         self.restarts: dict[str, list[float]] = {name: [] for name in RESTARTABLE}
@@ -372,7 +390,7 @@ def main(settings: UpSettings) -> int:
         return 2
     stop = stop_event()
     with tempfile.TemporaryDirectory(prefix="pcsa-link-up-") as run_dir:
-        stack = _Stack(settings, settings.state_dir or Path(run_dir))
+        stack = _Stack(settings, Path(run_dir))
         code = 1
         try:
             stack.start()

@@ -61,6 +61,7 @@ class ServiceStats(BaseModel):
     queue_depth: int
     queue_overflow: int
     worker_errors: int
+    unauthenticated: dict[str, int] = {}  # telemetry refused by cause (signed runs)
 
 
 class Identity(BaseModel):
@@ -228,6 +229,7 @@ def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
         queue_depth=service.queue.qsize(),
         queue_overflow=service.overflow,
         worker_errors=service.worker_errors,
+        unauthenticated=dict(core.unauthenticated),
     )
 
 

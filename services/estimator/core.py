@@ -46,6 +46,7 @@ from services.estimator.snapshot import (
     StreamCountsModel,
     TrajectoryBuffer,
 )
+from services.security import Rejected, Verifier, robot_identity
 from services.shell import MalformedLog
 
 __all__ = ["EstimatorCore", "RobotTrack"]
@@ -92,6 +93,9 @@ class EstimatorCore:
         self._clock = clock
         self._wall = wall
         self._publish = publish
+        # signed telemetry: each robot's own key (None: --insecure, or replay of a recording)
+        self.robot_keys = None if settings.keys is None else Verifier.load(settings.keys, "robot-")
+        self.unauthenticated: dict[str, int] = {}  # telemetry refused, by cause
         self._last_checkpoint = clock()
         if settings.state_dir is not None:
             for robot_id, estimator in read_checkpoint(
@@ -152,6 +156,17 @@ class EstimatorCore:
         if parsed is None or parsed[1] != "ground" or parsed[2] not in ("odom", "scan"):
             return
         robot_id, _, kind = parsed
+        if self.robot_keys is not None:
+            try:
+                key_id, payload = self.robot_keys.open(payload)
+                if key_id != robot_identity(robot_id):
+                    raise Rejected("wrong_key", f"{key_id!r} signed telemetry of {robot_id!r}")
+            except Rejected as rejected:
+                self.unauthenticated[rejected.cause] = (
+                    self.unauthenticated.get(rejected.cause, 0) + 1
+                )
+                self.malformed.drop(f"{kind} ({rejected.cause})", str(rejected))
+                return
         message: Odometry | LandmarkScan
         try:
             message = decode(payload, Odometry) if kind == "odom" else decode(payload, LandmarkScan)

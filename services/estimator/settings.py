@@ -10,12 +10,12 @@ from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
 from pcsa_link.fastslam import Association
-from services.settings import ScenarioName, WritableDirectory, ZenohSettings
+from services.settings import ScenarioName, SignedSettings, WritableDirectory
 
 __all__ = ["EstimatorSettings"]
 
 
-class EstimatorSettings(ZenohSettings):
+class EstimatorSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ESTIMATOR_", extra="forbid")
     section: ClassVar[str] = "estimator"
 

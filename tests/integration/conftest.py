@@ -10,6 +10,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import httpx2
 import pytest
@@ -18,6 +19,10 @@ import zenoh
 from protocols.codec import DecodeError, decode
 from protocols.keys import ground_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
+from services.security import init_keys
+
+KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-keys-"))  # one key set for the whole run
+init_keys(KEYS, ["r1"])
 
 
 def free_port() -> int:
@@ -163,8 +168,11 @@ class Stack:
         teleop_args=(),
         robot_args=(),
         estimator_args=(),
+        keys=None,
     ):
         self.hub = hub
+        # signed commands and telemetry, as a deployment runs them (--insecure: keys=False)
+        self.security = ["--insecure"] if keys is False else ["--keys", str(keys or KEYS)]
         self.scenario = scenario
         self.time_scale = time_scale
         self.link_url = f"http://127.0.0.1:{free_port()}"
@@ -214,6 +222,7 @@ class Stack:
                 self.scenario,
                 "--particles",
                 "50",
+                *self.security,
                 *self.estimator_args,
             ],
         )
@@ -223,8 +232,8 @@ class Stack:
     def drive(self):
         """Start the robot and the teleop autopilot; return once the robot is moving."""
         scale = ["--time-scale", str(self.time_scale), "--scenario", self.scenario]
-        self._start("robot", ["robot", *scale, *self.robot_args])
-        self._start("teleop", ["teleop", *scale, *self.teleop_args])
+        self._start("robot", ["robot", *scale, *self.security, *self.robot_args])
+        self._start("teleop", ["teleop", *scale, *self.security, *self.teleop_args])
         wait_for(lambda: self.speed() > 0.5, 30.0, "the robot to drive")
 
     def speed(self):

@@ -50,11 +50,12 @@ def test_every_key_fuzzed_leaves_every_service_alive_truthful_and_obeying_the_re
     status = s.observer.last(ground_key("r1", "status"))
     assert status.state == "driving", status
     assert status.commands_applied > status_before.commands_applied + 40
-    assert status.dropped_implausible > 0 and status.malformed > 0
+    assert status.dropped_unauthenticated > 0 and status.malformed > 0  # unsigned: refused
     # the estimate was neither moved nor blinded: it is within its normal error of the truth
     assert pose_error(s) <= 1.5
     stats = s.get("/robots/r1/stats").json()
-    assert stats["messages"]["odom"]["implausible"] > 0
-    assert stats["observations_refused"] >= 4096  # the flood, refused
     assert stats["messages"]["odom"]["lost"] == 0  # no real telemetry was lost to the fuzz
-    assert s.get("/stats").json()["worker_errors"] == 0
+    assert stats["messages"]["odom"]["implausible"] == 0  # nothing forged got that far
+    service = s.get("/stats").json()
+    assert service["worker_errors"] == 0
+    assert service["unauthenticated"]["unsigned"] > 0  # forged telemetry: never filtered

@@ -202,15 +202,17 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
             for payload in _garbage():
                 publisher.put(payload)
 
-    def counted():
+    def refused(kind):  # malformed, or (signed runs) refused before decoding: unsigned
         stats = s.get("/stats").json()["malformed"]
+        return sum(n for k, n in stats.items() if k.split(" ")[0] == kind)
+
+    def counted():
         status = s.observer.last(ground_key("r1", "status"))
-        return stats.get("odom", 0) > 0 and stats.get("scan", 0) > 0 and status.malformed > 0
+        return refused("odom") > 0 and refused("scan") > 0 and status.malformed > 0
 
     wait_for(counted, 20.0, "the malformed payloads to be counted")
-    stats = s.get("/stats").json()["malformed"]
-    # every odometry garbage payload but the MotionCommand (wrong schema) is counted too
-    assert stats["odom"] >= 3 * (len(_garbage()) - 1)
+    # every odometry garbage payload is counted (signed runs refuse them all as unsigned)
+    assert refused("odom") >= 3 * (len(_garbage()) - 1)
     truths_before = len(s.observer.get(truth_key("r1")))
     wait_for(lambda: len(s.observer.get(truth_key("r1"))) > truths_before + 40, 10.0, "truth")
     assert all(s.alive().values()), s.alive()

@@ -125,7 +125,7 @@ def test_a_live_recording_replays_to_the_live_estimates_exactly(stack, zenoh_hub
     assert metadata["algorithm"] == "pcsa-fastslam2" and metadata["particles"] == "50"
     settings = EstimatorSettings(
         scenario=metadata["scenario"], algorithm=metadata["algorithm"],
-        particles=int(metadata["particles"]), seed=int(metadata["seed"]),
+        particles=int(metadata["particles"]), seed=int(metadata["seed"]), insecure=True,
     )  # fmt: skip
     result = replay_recording(path, settings)
     summary = result.summary()["robots"]["r1"]

@@ -11,7 +11,7 @@ from services.link import LinkSettings, LinkState, create_link_app
 
 
 def estimator_client():
-    settings = EstimatorSettings(scenario="yard-loop", particles=5)
+    settings = EstimatorSettings(scenario="yard-loop", particles=5, insecure=True)
     return TestClient(create_app(settings, EstimatorService(EstimatorCore(settings))))
 
 

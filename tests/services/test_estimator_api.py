@@ -15,7 +15,7 @@ SCENARIO = "yard-loop"
 
 
 def settings(**changes):
-    return EstimatorSettings(scenario=SCENARIO, particles=20, **changes)
+    return EstimatorSettings(scenario=SCENARIO, particles=20, **{"insecure": True, **changes})
 
 
 def telemetry(steps, seed=0, robot_id="r1", session=1):

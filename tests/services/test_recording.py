@@ -113,7 +113,9 @@ def test_rotation_by_size_starts_new_files(tmp_path):
 def live_run(tmp_path, steps=600, **estimator):
     """An estimator fed like the live one, its published estimates recorded beside the
     telemetry, as the recorder sees them."""
-    settings = EstimatorSettings(scenario="yard-loop", particles=30, seed=7, **estimator)
+    settings = EstimatorSettings(
+        scenario="yard-loop", particles=30, seed=7, insecure=True, **estimator
+    )
     sink = sink_in(tmp_path, foxglove=False)
     sink.metadata = {
         "estimator": {

@@ -22,7 +22,7 @@ def command(seq, now, **kw):
 
 
 def test_robot_node_publishes_each_kind_and_obeys_commands():
-    node = RobotNode(RobotSettings(scenario="yard-loop"), session_id=5)
+    node = RobotNode(RobotSettings(scenario="yard-loop", insecure=True), session_id=5)
     now = 1000.0
     published = []
     for k in range(16):
@@ -44,7 +44,7 @@ def test_robot_node_publishes_each_kind_and_obeys_commands():
 
 
 def test_robot_node_counts_malformed_and_foreign_commands():
-    node = RobotNode(RobotSettings(scenario="yard-loop"), session_id=5)
+    node = RobotNode(RobotSettings(scenario="yard-loop", insecure=True), session_id=5)
     assert node.on_command(b"garbage", 0.0) is None
     other = MotionCommand(robot_id="r2", session=1, seq=0, stamp=0.0, speed=1.0, steer=0.0)
     assert node.on_command(encode(other), 0.0) is None
@@ -53,7 +53,9 @@ def test_robot_node_counts_malformed_and_foreign_commands():
 
 
 def test_robot_brakes_after_the_timeout_on_the_wall_clock():
-    node = RobotNode(RobotSettings(scenario="yard-loop", time_scale=4.0), session_id=5)
+    node = RobotNode(
+        RobotSettings(scenario="yard-loop", time_scale=4.0, insecure=True), session_id=5
+    )
     node.on_command(command(0, 0.0), 0.0)
     now = 0.0
     for _ in range(40):
@@ -160,15 +162,15 @@ def test_settings_come_from_a_toml_file_below_the_environment(tmp_path, monkeypa
     config.write_text('[robot]\ntime_scale = 2.5\nrobot_id = "from-file"\n')
     monkeypatch.setenv("PCSA_CONFIG", str(config))
     monkeypatch.setenv("PCSA_ROBOT_ROBOT_ID", "from-env")
-    settings = RobotSettings()
+    settings = RobotSettings(insecure=True)
     assert settings.time_scale == 2.5 and settings.robot_id == "from-env"
-    assert RobotSettings(robot_id="from-cli").robot_id == "from-cli"
+    assert RobotSettings(robot_id="from-cli", insecure=True).robot_id == "from-cli"
     config.write_text("[robot]\nbrake_decel = -1\n")
     with pytest.raises(ValueError, match="brake_decel"):
-        RobotSettings()
+        RobotSettings(insecure=True)
     monkeypatch.setenv("PCSA_CONFIG", str(tmp_path / "missing.toml"))
     with pytest.raises(ValueError, match="not a file"):
-        RobotSettings()
+        RobotSettings(insecure=True)
 
 
 def test_up_refuses_a_bad_preset_before_starting_anything():
@@ -187,7 +189,7 @@ def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
     from protocols.messages import TeleopStatus as Progress
     from services.teleop import TeleopNode, TeleopSettings
 
-    settings = TeleopSettings(scenario="yard-loop", auto_rearm=True, status_rate=5.0)
+    settings = TeleopSettings(scenario="yard-loop", auto_rearm=True, status_rate=5.0, insecure=True)
     scenario = load_scenario("yard-loop")
     node = TeleopNode(settings, Autopilot(scenario), session_id=7, start=100.0)
     first = dict(node.tick(100.0, 1.7e9))
