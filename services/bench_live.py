@@ -111,17 +111,33 @@ def _http_load(url: str, rate: float, seconds: float) -> tuple[list[float], int,
     return latencies, failed, i / elapsed
 
 
-def _one_repeat(args: argparse.Namespace, index: int) -> LiveRepeat:
+def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> LiveRepeat:
     import zenoh
 
     hub, api, link = free_port(), free_port(), free_port()
     command = [
-        sys.executable, "-m", "services.cli", "up",
-        "--hub-port", str(hub), "--api-port", str(api), "--link-port", str(link),
-        "--scenario", args.scenario, "--algorithm", args.algorithm,
-        "--particles", str(args.particles), "--time-scale", str(args.time_scale),
-        "--seed", str(index),
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "services.cli",
+        "up",
+        "--hub-port",
+        str(hub),
+        "--api-port",
+        str(api),
+        "--link-port",
+        str(link),
+        "--scenario",
+        args.scenario,
+        "--algorithm",
+        args.algorithm,
+        "--particles",
+        str(args.particles),
+        "--time-scale",
+        str(args.time_scale),
+        "--seed",
+        str(index),
+        *([] if secure else ["--insecure"]),
+    ]
     base = f"http://127.0.0.1:{api}"
     with tempfile.TemporaryFile() as output:
         up = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
@@ -191,29 +207,75 @@ def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     parser.add_argument("--algorithm", default="pcsa-fastslam2")
     parser.add_argument("--particles", type=int, default=100)
     parser.add_argument("--time-scale", dest="time_scale", type=float, default=1.0)
+    parser.add_argument(
+        "--security",
+        choices=["on", "off", "both"],
+        default="on",
+        help="signed commands and telemetry (the default), none, or both side by side (each "
+        "repeat runs once with and once without, interleaved)",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--report", type=Path, metavar="FILE")
     parser.set_defaults(handler=run_bench_live)
 
 
+def signing_cost(repeats: int = 2000) -> dict[str, float]:
+    """Median µs to sign and to verify one typical command, over ``repeats`` of each."""
+    from protocols.codec import encode
+    from protocols.messages import MotionCommand
+    from services.security import Signer, Verifier, init_keys
+
+    with tempfile.TemporaryDirectory() as directory:
+        init_keys(Path(directory), [])
+        signer, verifier = (
+            Signer.load(Path(directory), "operator"),
+            Verifier.load(Path(directory), "operator"),
+        )
+    message = encode(
+        MotionCommand(robot_id="r1", session=1, seq=1, stamp=1.7e9, speed=3.0, steer=0.1)
+    )
+    sealed = signer.seal(message)
+    sign, verify = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        signer.seal(message)
+        middle = time.perf_counter()
+        verifier.open(sealed)
+        sign.append(middle - start)
+        verify.append(time.perf_counter() - middle)
+    return {
+        "sign_us": statistics.median(sign) * 1e6,
+        "verify_us": statistics.median(verify) * 1e6,
+        "bytes_added": len(sealed) - len(message),
+    }
+
+
 def run_bench_live(args: argparse.Namespace) -> int:
     if args.repeats < 1 or args.seconds <= 0 or args.rate <= 0:
         raise ValueError("--repeats ≥ 1, --seconds > 0 and --rate > 0 are needed")
-    repeats = []
+    repeats: list[LiveRepeat] = []
+    insecure_repeats: list[LiveRepeat] = []
+    modes = {"on": [True], "off": [False], "both": [True, False]}[args.security]
     for index in range(args.repeats):
-        log.info("repeat %d of %d: starting the stack", index + 1, args.repeats)
-        repeats.append(_one_repeat(args, index))
-        r = repeats[-1]
-        print(
-            f"repeat {index + 1}: command accepted p50 {r.transport_ms_p50:.2f} ms p99 "
-            f"{r.transport_ms_p99:.2f} ms, driven p50 {r.applied_ms_p50:.2f} ms p99 "
-            f"{r.applied_ms_p99:.2f} ms ({r.commands} commands); estimator RTF "
-            f"{r.estimator_rtf:.1f}×, update p50 {r.update_ms_p50:.2f} ms p99 "
-            f"{r.update_ms_p99:.2f} ms; GET pose p50 {r.pose_ms_p50:.2f} ms p99 "
-            f"{r.pose_ms_p99:.2f} ms at {r.achieved_rate:.0f} req/s "
-            f"({r.failed_requests} failed)",
-            flush=True,
-        )
+        for secure in modes:
+            log.info(
+                "repeat %d of %d, security %s: starting the stack",
+                index + 1,
+                args.repeats,
+                "on" if secure else "off",
+            )
+            r = _one_repeat(args, index, secure)
+            (repeats if secure or args.security == "off" else insecure_repeats).append(r)
+            print(
+                f"repeat {index + 1} (security {'on' if secure else 'off'}): command accepted "
+                f"p50 {r.transport_ms_p50:.2f} ms p99 {r.transport_ms_p99:.2f} ms, driven p50 "
+                f"{r.applied_ms_p50:.2f} ms p99 {r.applied_ms_p99:.2f} ms ({r.commands} "
+                f"commands); estimator RTF {r.estimator_rtf:.1f}×, update p50 "
+                f"{r.update_ms_p50:.2f} ms p99 {r.update_ms_p99:.2f} ms; GET pose p50 "
+                f"{r.pose_ms_p50:.2f} ms p99 {r.pose_ms_p99:.2f} ms at {r.achieved_rate:.0f} "
+                f"req/s ({r.failed_requests} failed)",
+                flush=True,
+            )
     median = {
         name: statistics.median(float(getattr(r, name)) for r in repeats)
         for name in asdict(repeats[0])
@@ -221,10 +283,32 @@ def run_bench_live(args: argparse.Namespace) -> int:
     print("median over repeats: " + json.dumps({k: round(v, 3) for k, v in median.items()}))
     config = {
         k: getattr(args, k)
-        for k in ("repeats", "seconds", "warmup", "rate", "scenario", "algorithm", "particles",
-                  "time_scale")
-    }  # fmt: skip
-    data = {"config": config, "repeats": [asdict(r) for r in repeats], "median": median}
+        for k in (
+            "repeats",
+            "seconds",
+            "warmup",
+            "rate",
+            "scenario",
+            "algorithm",
+            "particles",
+            "time_scale",
+        )
+    }
+    config["security"] = args.security
+    data: dict[str, Any] = {
+        "config": config,
+        "repeats": [asdict(r) for r in repeats],
+        "median": median,
+    }
+    if insecure_repeats:
+        data["insecure_repeats"] = [asdict(r) for r in insecure_repeats]
+        data["insecure_median"] = {
+            name: statistics.median(float(getattr(r, name)) for r in insecure_repeats)
+            for name in asdict(insecure_repeats[0])
+        }
+    if args.security != "off":
+        data["signing"] = signing_cost()
+        print("signing: " + json.dumps({k: round(v, 2) for k, v in data["signing"].items()}))
     if args.json:
         write_json(args.json, data)
     if args.report:

@@ -94,7 +94,45 @@ def live_markdown(
             f"{r['pose_ms_p99']:.2f} | {r['achieved_rate']:.0f} |"
         )
     lines.append("")
+    lines += _security_section(data)
     return "\n".join(lines)
+
+
+def _security_section(data: dict[str, Any]) -> list[str]:
+    """Signed against unsigned, when ``bench live --security both`` measured both."""
+    lines = []
+    if "insecure_median" in data:
+        on, off = data["median"], data["insecure_median"]
+        rows = [
+            ("command accepted p50 (ms)", "transport_ms_p50"),
+            ("command accepted p99 (ms)", "transport_ms_p99"),
+            ("command driven p99 (ms)", "applied_ms_p99"),
+            ("estimator real-time factor", "estimator_rtf"),
+            ("estimator update p99 (ms)", "update_ms_p99"),
+        ]
+        lines += [
+            "## Security on against off",
+            "",
+            "Each repeat started the stack twice, one after the other: with signed commands "
+            "and telemetry (the default) and with `--insecure`. Medians over the repeats.",
+            "",
+            "| measure | signed | unsigned | difference |",
+            "|---|---|---|---|",
+            *[
+                f"| {label} | {on[k]:.2f} | {off[k]:.2f} | {on[k] - off[k]:+.2f} |"
+                for label, k in rows
+            ],
+            "",
+        ]
+    if "signing" in data:
+        cost = data["signing"]
+        lines += [
+            f"Ed25519 on this machine (median of 2,000): signing a command takes "
+            f"{cost['sign_us']:.1f} µs, verifying it {cost['verify_us']:.1f} µs; the envelope "
+            f"adds {cost['bytes_added']:.0f} bytes.",
+            "",
+        ]
+    return lines
 
 
 def record_markdown(

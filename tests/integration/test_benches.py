@@ -55,12 +55,19 @@ def test_bench_live_measures_a_running_stack(tmp_path):
             "50",
             "--particles",
             "20",
+            "--security",
+            "both",
             "--json",
             str(tmp_path / "l.json"),
+            "--report",
+            str(tmp_path / "l.md"),
         ]
     )
     assert code == 0
-    repeat = json.loads((tmp_path / "l.json").read_text())["repeats"][0]
+    data = json.loads((tmp_path / "l.json").read_text())
+    repeat = data["repeats"][0]
+    assert len(data["insecure_repeats"]) == 1 and data["signing"]["verify_us"] > 0
+    assert "## Security on against off" in (tmp_path / "l.md").read_text()
     assert repeat["commands"] > 40  # 40 commands/s for 2 s
     assert repeat["failed_requests"] == 0 and 40 <= repeat["achieved_rate"] <= 55
     for key in ("transport_ms_p50", "applied_ms_p99", "pose_ms_p99", "estimator_rtf"):
