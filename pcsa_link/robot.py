@@ -137,11 +137,13 @@ class CommandGate:
         self.counts.received += 1
         self._arrivals.append(now)
         if estop:
-            if operator is not None and (seq in self._seen or now - stamp > max_age):
+            replayed = session == self.session and seq in self._seen
+            if operator is not None and (replayed or now - stamp > max_age):
                 # signed runs: a replayed or stale e-stop is not an operator's, now
                 self.counts.stale += 1
                 return Verdict.STALE
-            self._remember(seq)
+            if session == self.session:
+                self._remember(seq)
             self.state = SafetyState.ESTOP
             self.valid_until = -math.inf
             return Verdict.ESTOP

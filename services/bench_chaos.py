@@ -39,6 +39,7 @@ from protocols.codec import DecodeError, decode
 from protocols.keys import ground_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus
 from services.chaos import zenoh_cases
+from services.security import init_keys
 from services.settings import zenoh_client_config
 from services.shell import free_port, wait_until_answers
 
@@ -174,11 +175,15 @@ def run_bench_chaos(args: argparse.Namespace) -> int:
     if args.examples < 1 or args.rounds < 1 or args.settle <= 0:
         raise ValueError("--examples ≥ 1, --rounds ≥ 1 and --settle > 0 are needed")
     hub, api, link = free_port(), free_port(), free_port()
+    keys = Path(tempfile.mkdtemp(prefix="pcsa-chaos-keys-"))  # the fuzzer joins as an insider
+    init_keys(keys, ["r1"])
     command = [
         sys.executable,
         "-m",
         "services.cli",
         "up",
+        "--keys",
+        str(keys),
         "--scenario",
         args.scenario,
         "--hub-port",
@@ -193,7 +198,7 @@ def run_bench_chaos(args: argparse.Namespace) -> int:
         up = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
         try:
             wait_until_answers(f"{base}/readyz", up, 60.0, "pcsa-link up")
-            data = _phases(args, up, hub, base, link_url)
+            data = _phases(args, up, hub, base, link_url, keys / "tls")
         finally:
             up.send_signal(signal.SIGTERM)
             try:
@@ -216,12 +221,20 @@ def run_bench_chaos(args: argparse.Namespace) -> int:
 
 
 def _phases(
-    args: argparse.Namespace, up: subprocess.Popen[bytes], hub: int, base: str, link_url: str
+    args: argparse.Namespace,
+    up: subprocess.Popen[bytes],
+    hub: int,
+    base: str,
+    link_url: str,
+    tls: Path,
 ) -> dict[str, Any]:
     import zenoh
 
     last = _Last()
-    config = zenoh.Config.from_json5(zenoh_client_config("client", [f"tcp/127.0.0.1:{hub}"]))
+    # a certificate allowed to publish anywhere: the insider only the signatures stop
+    config = zenoh.Config.from_json5(
+        zenoh_client_config("client", [f"tls/127.0.0.1:{hub}"], tls=tls, identity="fuzzer")
+    )
     phases: dict[str, dict[str, Any]] = {}
     with zenoh.open(config) as session, _Monitor(base, 2.0) as monitor:
         subscribers = [

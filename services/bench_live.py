@@ -39,6 +39,7 @@ from pcsa_link.io import write_json
 from protocols.codec import DecodeError, decode
 from protocols.keys import truth_key
 from protocols.messages import GroundTruth
+from services.security import init_keys
 from services.settings import zenoh_client_config
 from services.shell import free_port, wait_until_answers
 
@@ -115,11 +116,14 @@ def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> Li
     import zenoh
 
     hub, api, link = free_port(), free_port(), free_port()
+    keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-keys-"))  # ours, so we may join the hub
+    init_keys(keys, ["r1"])
     command = [
         sys.executable,
         "-m",
         "services.cli",
         "up",
+        *(["--keys", str(keys)] if secure else []),
         "--hub-port",
         str(hub),
         "--api-port",
@@ -144,8 +148,9 @@ def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> Li
         try:
             wait_until_answers(f"{base}/readyz", up, 60.0, "pcsa-link up")
             truths = _Truths()
+            endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{hub}"
             config = zenoh.Config.from_json5(
-                zenoh_client_config("client", [f"tcp/127.0.0.1:{hub}"])
+                zenoh_client_config("client", [endpoint], tls=keys / "tls" if secure else None)
             )
             with zenoh.open(config) as session:
                 subscriber: Any = session.declare_subscriber(truth_key("r1"), truths.on)

@@ -1,12 +1,16 @@
 """``pcsa-link hub``: a Zenoh router on loopback for the other services to connect to.
 
 There is no pip-installable ``zenohd``; a Python session in ``mode: "router"`` serves instead.
+With ``--tls DIR/tls`` it listens on ``tls/`` endpoints with mutual TLS and access control:
+each certificate's identity may publish and subscribe only its own keys
+(``services.transport``).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+from pathlib import Path
 from typing import ClassVar
 
 from pydantic import Field
@@ -25,8 +29,15 @@ class HubSettings(ServiceSettings):
     section: ClassVar[str] = "hub"
 
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    tls: Path | None = Field(
+        None, description="certificates (DIR/tls of keys init): mutual TLS and access control"
+    )
 
     def zenoh_config_json(self) -> str:
+        if self.tls is not None:
+            from services.transport import router_config
+
+            return json.dumps(router_config(self.listen, self.tls))
         return json.dumps(
             {
                 "mode": "router",

@@ -65,6 +65,9 @@ class LinkSettings(ZenohSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_LINK_", extra="forbid")
     section: ClassVar[str] = "link"
 
+    def tls_identity(self) -> str:
+        return "link"
+
     host: str = "127.0.0.1"
     port: int = Field(8001, ge=1, le=65535)
     # a secret is never a command-line option (other users can read a process's arguments):

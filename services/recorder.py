@@ -74,6 +74,9 @@ class RecorderSettings(ZenohSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_RECORDER_", extra="forbid")
     section: ClassVar[str] = "recorder"
 
+    def tls_identity(self) -> str:
+        return "recorder"
+
     output: Path = Field(Path("recordings"), description="directory of the files")
     name: str = Field("pcsa-{time}", description="file name; {time} and {index} are filled in")
     keys: list[str] = Field(default_factory=lambda: ["pcsa/**"])

@@ -48,6 +48,9 @@ class RobotSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ROBOT_", extra="forbid")
     section: ClassVar[str] = "robot"
 
+    def tls_identity(self) -> str:
+        return f"robot-{self.robot_id}"
+
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
     scenario: ScenarioName = "bailey-webmap"
     seed: int = Field(0, ge=0)

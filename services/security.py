@@ -4,6 +4,7 @@ A key directory (``pcsa-link keys init DIR``) holds one key pair per identity:
 
     operator.key / operator.pub      signs motion commands (the teleop)
     robot-{id}.key / robot-{id}.pub  signs the robot's telemetry (odometry, scans)
+    tls/                             the CA and a certificate per service (services.transport)
 
 Private keys are PKCS#8 PEM files readable by their owner only (0600), the directory 0700;
 public keys are raw 32-byte Ed25519 keys in PEM. A key id is the file's stem; rotating a key
@@ -137,7 +138,9 @@ def init_keys(directory: Path, robots: list[str], overwrite: bool = False) -> li
             0o644,
         )
         made += [private, public]
-    return made
+    from services.transport import make_tls
+
+    return made + make_tls(directory, robots)
 
 
 def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -35,7 +35,15 @@ __all__ = [
 _log = logging.getLogger("pcsa_link.settings")
 
 
-def zenoh_client_config(mode: str, connect: list[str], listen: list[str] | None = None) -> str:
+def zenoh_client_config(
+    mode: str,
+    connect: list[str],
+    listen: list[str] | None = None,
+    tls: Path | None = None,
+    identity: str = "observer",
+) -> str:
+    """A Zenoh client's config; with ``tls`` (a ``keys init`` directory's ``tls/``) it presents
+    ``identity``'s certificate (mutual TLS: ``services.transport``)."""
     config: dict[str, Any] = {
         "mode": mode,
         "connect": {"endpoints": connect},
@@ -43,6 +51,10 @@ def zenoh_client_config(mode: str, connect: list[str], listen: list[str] | None 
     }
     if listen:
         config["listen"] = {"endpoints": listen}
+    if tls is not None:
+        from services.transport import client_tls
+
+        config["transport"] = {"link": {"tls": client_tls(tls, identity)}}
     return json.dumps(config)
 
 
@@ -128,6 +140,13 @@ class ZenohSettings(ServiceSettings):
     zenoh_wait: float = Field(
         60.0, ge=0.0, description="s to keep trying to reach the hub at start-up"
     )
+    zenoh_tls: Path | None = Field(
+        None, description="certificates (DIR/tls of keys init): mutual TLS to a tls/ hub"
+    )
+
+    def tls_identity(self) -> str:
+        """The certificate this service presents to the hub (its access-control identity)."""
+        return "observer"
 
     def open_session(self) -> Any:
         """A Zenoh session, retrying once a second while the hub is not up yet (containers
@@ -153,7 +172,9 @@ class ZenohSettings(ServiceSettings):
                 time.sleep(1.0)
 
     def zenoh_config_json(self) -> str:
-        return zenoh_client_config(self.zenoh_mode, self.zenoh_connect)
+        return zenoh_client_config(
+            self.zenoh_mode, self.zenoh_connect, tls=self.zenoh_tls, identity=self.tls_identity()
+        )
 
 
 class SignedSettings(ZenohSettings):

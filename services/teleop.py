@@ -66,6 +66,9 @@ class TeleopSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_TELEOP_", extra="forbid")
     section: ClassVar[str] = "teleop"
 
+    def tls_identity(self) -> str:
+        return "operator"
+
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
     scenario: ScenarioName = "bailey-webmap"
     mode: Literal["autopilot", "scripted", "keyboard"] = "autopilot"

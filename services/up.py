@@ -6,10 +6,10 @@ that docker compose runs. Their logs are merged, each line prefixed with the ser
 Ctrl-C (or SIGTERM) stops them all, the operator's side first (teleop, then the robot, then
 the rest together, the hub last).
 
-Secure by default: unless given ``--keys DIR`` (or ``--insecure``), ``up`` makes fresh signing
-keys for the operator and the robot in its private run directory (0700, deleted at exit): the
-teleop signs its commands, the robot its telemetry, and the robot and the estimator refuse
-what does not verify.
+Secure by default: unless given ``--keys DIR`` (or ``--insecure``), ``up`` makes fresh keys in
+its private run directory (0700, deleted at exit): the hub listens on mutual TLS and lets each
+service's certificate publish and subscribe only its own keys; the teleop signs its commands,
+the robot its telemetry, and the robot and the estimator refuse what does not verify.
 
 The robot is kept safe first: an estimator or a recorder that dies is restarted (after 1, 2,
 4 … s, at most ``max_restarts`` times in a minute): the estimator resumes from its checkpoint
@@ -94,11 +94,14 @@ def service_commands(
 ) -> list[tuple[str, list[str]]]:
     """(name, pcsa-link arguments) of each service, in start order."""
     key_dir = keys or settings.keys
-    security = ["--insecure"] if settings.insecure or key_dir is None else ["--keys", str(key_dir)]
+    secure = not settings.insecure and key_dir is not None
+    security = ["--keys", str(key_dir)] if secure else ["--insecure"]
     state = state_dir or settings.state_dir
     checkpoints = ["--state-dir", str(state)] if state is not None else []
-    hub = f"tcp/127.0.0.1:{settings.hub_port}"
-    connect = ["--zenoh-connect", hub]
+    # secure: mutual TLS to the hub, which lets each certificate use only its own keys
+    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{settings.hub_port}"
+    tls = ["--zenoh-tls", str(Path(str(key_dir)) / "tls")] if secure else []
+    connect = ["--zenoh-connect", hub, *tls]
     common = ["--robot-id", settings.robot_id, "--scenario", settings.scenario]
     scale = ["--time-scale", str(settings.time_scale)]
     loops = ["--loops", str(settings.loops)] if settings.loops else []
@@ -124,7 +127,7 @@ def service_commands(
             )
         ]
     return [
-        ("hub", ["hub", "--listen", hub]),
+        ("hub", ["hub", "--listen", hub, *(["--tls", tls[1]] if tls else [])]),
         (
             "link",
             [
@@ -278,6 +281,7 @@ class _Stack:
             keys = run_dir / "keys"
             init_keys(keys, [settings.robot_id])
         state = settings.state_dir or run_dir / "state"
+        self.secure = keys is not None and not settings.insecure
         self.commands = dict(service_commands(settings, state, keys))
         self.children: list[_Child] = []
         self.lock = threading.Lock()
@@ -368,7 +372,8 @@ class _Stack:
                 f"  stats      curl {base}/robots/{s.robot_id}/stats\n"
                 f"  API docs   {base}/docs\n"
                 f"  link       curl http://{s.host}:{s.link_port}/links\n"
-                f"  Zenoh hub  tcp/127.0.0.1:{s.hub_port}\n"
+                f"  Zenoh hub  {self.commands['hub'][2]}"
+                f"{' (mutual TLS: certificates in the run directory)' if self.secure else ''}\n"
                 "Ctrl-C stops everything.\n",
                 flush=True,
             )

@@ -19,6 +19,9 @@ class EstimatorSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ESTIMATOR_", extra="forbid")
     section: ClassVar[str] = "estimator"
 
+    def tls_identity(self) -> str:
+        return "estimator"
+
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
     scenario: ScenarioName = "bailey-webmap"

@@ -51,7 +51,14 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
         "operator.pub",
         "robot-r1.key",
         "robot-r1.pub",
+        "tls",
     }
+    tls = keys / "tls"
+    assert stat.S_IMODE(tls.stat().st_mode) == 0o700
+    assert {"ca.pem", "hub.pem", "link.key", "robot-r1.pem", "operator.key", "fuzzer.pem"} <= {
+        p.name for p in tls.iterdir()
+    }
+    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in tls.glob("*.key"))
     before = (keys / "operator.key").read_bytes()
     assert init_keys(keys, ["r1"]) == []  # existing keys are kept
     assert (keys / "operator.key").read_bytes() == before
@@ -119,7 +126,7 @@ def test_the_robot_obeys_only_the_operator_signed_fresh_and_new(keys, stranger):
 def test_only_the_operator_holding_the_robot_re_arms_it(keys, stranger, tmp_path):
     both = tmp_path / "keys"
     both.mkdir()
-    for path in keys.iterdir():
+    for path in keys.glob("*.*"):
         (both / path.name).write_bytes(path.read_bytes())
     (both / "operator-2.pub").write_bytes((stranger / "operator.pub").read_bytes())
     node = RobotNode(RobotSettings(scenario="yard-loop", keys=both), session_id=5)

@@ -1,0 +1,213 @@
+"""Transport security on the Zenoh hub: a project CA, one certificate per identity, mutual TLS,
+and access control on the hub so that each identity publishes and subscribes only its own keys.
+
+``make_tls(DIR)`` (run by ``pcsa-link keys init``) writes ``DIR/tls/ca.pem`` and, per
+identity, ``{identity}.pem`` / ``{identity}.key`` (ECDSA P-256, the key 0600), each valid for
+``localhost``, ``127.0.0.1`` and the compose service names. The certificate's common name is
+the identity the hub's access control matches. Who may do what (default deny):
+
+    link            crosses the link: reads the ground side of the uplink and the robot side
+                    of the downlink, publishes the other sides
+    robot-{id}      publishes pcsa/{id}/robot/* and its truth, reads pcsa/{id}/robot/cmd
+    operator        publishes pcsa/*/ground/cmd and its progress, reads status, truth, estimate
+    estimator       reads the ground-side telemetry, publishes pcsa/*/estimate/*
+    recorder        reads everything, answers its stats query
+    observer        reads everything, may query (tests, benchmarks, a viewer)
+    fuzzer          may publish anything (``bench chaos``: an insider the signatures stop)
+
+The hub itself holds ``hub``. Everything here is configuration; the services open their
+sessions with it (``services.settings.ZenohSettings``).
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+from pathlib import Path
+from typing import Any
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
+
+__all__ = ["ACCESS", "client_tls", "identities", "make_tls", "router_config"]
+
+SERVICE_NAMES = ("localhost", "zenoh", "link", "robot", "teleop", "estimator", "recorder")
+RECORDER_STATS = "pcsa/_recorder/stats"
+
+# identity → (publishes, subscribes, answers queries on, queries); {id}: each robot's id
+ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str]]] = {
+    "link": (
+        ["pcsa/*/robot/cmd", "pcsa/*/ground/odom", "pcsa/*/ground/scan", "pcsa/*/ground/status"],
+        [
+            "pcsa/*/ground/cmd",
+            "pcsa/*/robot/odom",
+            "pcsa/*/robot/scan",
+            "pcsa/*/robot/status",
+            "pcsa/*/truth/pose",
+        ],
+        [],
+        [],
+    ),
+    "robot-{id}": (["pcsa/{id}/robot/*", "pcsa/{id}/truth/pose"], ["pcsa/{id}/robot/cmd"], [], []),
+    "operator": (
+        ["pcsa/*/ground/cmd", "pcsa/*/teleop/status"],
+        ["pcsa/*/ground/status", "pcsa/*/truth/pose", "pcsa/*/estimate/pose"],
+        [],
+        [],
+    ),
+    "estimator": (["pcsa/*/estimate/*"], ["pcsa/*/ground/*"], [], []),  # one subscriber, in order
+    "recorder": ([], ["pcsa/**"], [RECORDER_STATS], []),
+    "observer": ([], ["pcsa/**"], [], ["pcsa/**"]),
+    "fuzzer": (["pcsa/**"], ["pcsa/**"], [], ["pcsa/**"]),
+}
+
+
+def identities(robots: list[str]) -> list[str]:
+    """Every identity of a stack with these robots (and the hub's)."""
+    return [
+        "hub",
+        *(n.replace("{id}", r) for n in ACCESS for r in (robots if "{id}" in n else [""])),
+    ]
+
+
+def _name(common_name: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
+
+
+def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
+
+
+def _write(path: Path, data: bytes, mode: int) -> None:
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
+    with os.fdopen(descriptor, "wb") as handle:
+        handle.write(data)
+    os.chmod(path, mode)
+
+
+def make_tls(directory: Path, robots: list[str], days: int = 825) -> list[Path]:
+    """A CA and a certificate per identity in ``directory/tls`` (kept if there already)."""
+    tls = directory / "tls"
+    if (tls / "ca.pem").exists():
+        return []
+    tls.mkdir(parents=True, exist_ok=True)
+    os.chmod(tls, 0o700)
+    now = datetime.datetime.now(datetime.UTC)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(_name("pcsa-link CA"))
+        .issuer_name(_name("pcsa-link CA"))
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now)
+        .not_valid_after(now + datetime.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )
+    made = [tls / "ca.pem"]
+    _write(made[0], ca.public_bytes(serialization.Encoding.PEM), 0o644)
+    names: list[x509.GeneralName] = [x509.DNSName(n) for n in SERVICE_NAMES]
+    names.append(x509.IPAddress(ipaddress.ip_address("127.0.0.1")))
+    for identity in identities(robots):
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(_name(identity))
+            .issuer_name(ca.subject)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now)
+            .not_valid_after(now + datetime.timedelta(days=days))
+            .add_extension(x509.SubjectAlternativeName(names), critical=False)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .sign(ca_key, hashes.SHA256())
+        )
+        _write(tls / f"{identity}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
+        _write(tls / f"{identity}.key", _pem_key(key), 0o600)
+        made += [tls / f"{identity}.pem", tls / f"{identity}.key"]
+    return made  # the CA's key is not kept: new certificates come from a new CA
+
+
+def client_tls(tls: Path, identity: str) -> dict[str, Any]:
+    """``transport.link.tls`` of a client presenting ``identity``'s certificate."""
+    cert, key = tls / f"{identity}.pem", tls / f"{identity}.key"
+    if not (cert.is_file() and key.is_file()):
+        raise ValueError(f"zenoh_tls: no certificate for {identity!r} in {tls} (keys init)")
+    return {
+        "root_ca_certificate": str(tls / "ca.pem"),
+        "enable_mtls": True,
+        "connect_certificate": str(cert),
+        "connect_private_key": str(key),
+    }
+
+
+def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]:
+    publishes, subscribes, answers, queries = access
+    out = []
+
+    def rule(suffix: str, messages: list[str], flow: str, keys: list[str]) -> None:
+        if keys:
+            out.append(
+                {
+                    "id": f"{identity}-{suffix}",
+                    "messages": messages,
+                    "flows": [flow],
+                    "permission": "allow",
+                    "key_exprs": keys,
+                }
+            )
+
+    rule("send", ["put"], "ingress", publishes)
+    # a publisher learns who reads (any reader's key expression, pcsa/** for a recorder):
+    # without it a declared publisher stops sending once the hub answers its matching query
+    rule("matched", ["declare_subscriber"], "egress", ["pcsa/**"] if publishes else [])
+    rule("listen", ["declare_subscriber"], "ingress", subscribes)
+    rule("receive", ["put"], "egress", subscribes)
+    rule("serve", ["declare_queryable", "reply"], "ingress", answers)
+    rule("asked", ["query"], "egress", answers)
+    rule("ask", ["query"], "ingress", queries)
+    rule("answered", ["reply", "declare_queryable"], "egress", queries)
+    return out
+
+
+def router_config(listen: list[str], tls: Path) -> dict[str, Any]:
+    """The hub's Zenoh config: mutual TLS with the hub's certificate, access control by
+    certificate name, default deny. Robot identities are those with a certificate in ``tls``."""
+    robots = sorted(p.stem[len("robot-") :] for p in tls.glob("robot-*.pem"))
+    rules, subjects, policies = [], [], []
+    for pattern, access in ACCESS.items():
+        for robot in robots if "{id}" in pattern else [""]:
+            identity = pattern.replace("{id}", robot)
+            concrete = tuple([k.replace("{id}", robot) for k in keys] for keys in access)
+            identity_rules = _rules(identity, concrete)
+            rules += identity_rules
+            subjects.append({"id": identity, "cert_common_names": [identity]})
+            policies.append({"rules": [r["id"] for r in identity_rules], "subjects": [identity]})
+    return {
+        "mode": "router",
+        "listen": {"endpoints": listen},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": str(tls / "ca.pem"),
+                    "enable_mtls": True,
+                    "listen_certificate": str(tls / "hub.pem"),
+                    "listen_private_key": str(tls / "hub.key"),
+                }
+            }
+        },
+        "access_control": {
+            "enabled": True,
+            "default_permission": "deny",
+            "rules": rules,
+            "subjects": subjects,
+            "policies": policies,
+        },
+    }

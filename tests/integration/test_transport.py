@@ -1,0 +1,101 @@
+"""The hub with mutual TLS and access control: who may connect, and publish where."""
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from services.security import init_keys
+from services.settings import zenoh_client_config
+from tests.integration.conftest import free_port, wait_for
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def tls_hub():
+    keys = Path(tempfile.mkdtemp())
+    init_keys(keys, ["r1"])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    hub = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "hub",
+            "--listen",
+            endpoint,
+            "--tls",
+            str(keys / "tls"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        wait_for(lambda: _can_open(endpoint, keys / "tls", "observer"), 15.0, "the hub up")
+        yield endpoint, keys / "tls"
+    finally:
+        hub.terminate()
+        hub.wait(timeout=10)
+
+
+def _open(endpoint, tls, identity):
+    config = json.loads(zenoh_client_config("client", [endpoint], tls=tls, identity=identity))
+    config["connect"]["timeout_ms"] = 2000
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+
+
+def _can_open(endpoint, tls, identity):
+    try:
+        _open(endpoint, tls, identity).close()
+        return True
+    except zenoh.ZError:
+        return False
+
+
+def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hub):
+    endpoint, tls = tls_hub
+    bare = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint], "timeout_ms": 2000},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "link": {"tls": {"root_ca_certificate": str(tls / "ca.pem"), "enable_mtls": True}}
+        },
+    }
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(bare)))
+    other = Path(tempfile.mkdtemp())
+    init_keys(other, ["r1"])
+    with pytest.raises(zenoh.ZError):
+        _open(endpoint, other / "tls", "operator")
+    plain = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint.replace("tls/", "tcp/")], "timeout_ms": 2000},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(plain)))
+
+
+def test_each_identity_publishes_only_its_own_keys(tls_hub):
+    endpoint, tls = tls_hub
+    seen = []
+    with _open(endpoint, tls, "observer") as observer:
+        observer.declare_subscriber("pcsa/**", lambda s: seen.append(str(s.key_expr)))
+        with _open(endpoint, tls, "robot-r1") as robot, _open(endpoint, tls, "operator") as op:
+            time.sleep(0.5)  # the subscription reaches the hub
+            robot.put("pcsa/r1/robot/odom", b"1")  # its own: delivered
+            robot.put("pcsa/r1/ground/cmd", b"2")  # the operator's key: denied
+            robot.put("pcsa/r2/robot/odom", b"3")  # another robot's: denied
+            op.put("pcsa/r1/ground/cmd", b"4")  # its own: delivered
+            op.put("pcsa/r1/robot/cmd", b"5")  # only the link crosses the link: denied
+            op.put("pcsa/r1/estimate/pose", b"6")  # the estimator's: denied
+            wait_for(lambda: len(seen) >= 2, 5.0, "the allowed messages")
+            time.sleep(0.5)  # and nothing else arrives
+    assert sorted(seen) == ["pcsa/r1/ground/cmd", "pcsa/r1/robot/odom"]
