@@ -27,10 +27,9 @@ import logging
 import math
 import threading
 import time
-from pathlib import Path
 from typing import Any, ClassVar
 
-from pydantic import Field, SecretStr, model_validator
+from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.link_profile import LinkProfile
@@ -43,7 +42,7 @@ from protocols.keys import (
     truth_key,
 )
 from services.link_api import Direction, LinkState, OutageRequest, create_link_app
-from services.settings import LinkPresetName, ZenohSettings
+from services.settings import LinkPresetName, TokenSettings, ZenohSettings
 from services.shell import Publishers
 
 log = logging.getLogger("pcsa_link.link")
@@ -59,7 +58,7 @@ __all__ = [
 ]
 
 
-class LinkSettings(ZenohSettings):
+class LinkSettings(ZenohSettings, TokenSettings):
     """The link service's configuration (see ``services.settings``): ``PCSA_LINK_*``."""
 
     model_config = SettingsConfigDict(env_prefix="PCSA_LINK_", extra="forbid")
@@ -70,28 +69,10 @@ class LinkSettings(ZenohSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8001, ge=1, le=65535)
-    # a secret is never a command-line option (other users can read a process's arguments):
-    # PCSA_LINK_TOKEN, the config file, or --token-file
-    token: SecretStr | None = Field(None, json_schema_extra={"cli": False})
-    token_file: Path | None = Field(
-        None, description="read the control token from this file (or set PCSA_LINK_TOKEN)"
-    )
     uplink: LinkPresetName = "perfect"
     downlink: LinkPresetName = "perfect"
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
-
-    @model_validator(mode="after")
-    def _read_token_file(self) -> LinkSettings:
-        if self.token_file is not None:
-            try:
-                text = self.token_file.read_text().strip()
-            except OSError as error:
-                raise ValueError(f"token_file {self.token_file}: {error.strerror}") from None
-            if not text:
-                raise ValueError(f"token_file {self.token_file} is empty")
-            self.token = SecretStr(text)
-        return self
 
 
 class LinkBridge:

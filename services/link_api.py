@@ -8,18 +8,17 @@ endpoints.
 from __future__ import annotations
 
 import enum
-import hmac
 import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
+from fastapi import APIRouter, Depends, FastAPI, Header, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
 
 from pcsa_link.link import LinkEmulator
 from pcsa_link.link_profile import LinkProfile, preset
-from services.shell import api_app
+from services.shell import api_app, require_bearer
 
 if TYPE_CHECKING:
     from services.link import LinkSettings
@@ -124,17 +123,7 @@ State = Annotated[LinkState, Depends(get_state)]
 
 def require_token(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
     """401 unless the request carries the configured token (none configured: open)."""
-    secret = request.app.state.settings.token
-    if secret is None:
-        return
-    token = secret.get_secret_value()
-    # compared in constant time: the reply's timing says nothing of the token
-    if not hmac.compare_digest((authorization or "").encode(), f"Bearer {token}".encode()):
-        raise HTTPException(
-            401,
-            "this request changes the link: send Authorization: Bearer <token>",
-            headers={"WWW-Authenticate": 'Bearer realm="pcsa-link link"'},
-        )
+    require_bearer(request, authorization, "this request changes the link")
 
 
 # -- routes -------------------------------------------------------------------------------
@@ -240,7 +229,7 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
         title="pcsa-link link emulator",
         description="Impairment profiles of the simulated wireless link, per direction.",
     )
-    app.state.link, app.state.settings = state, settings
+    app.state.link, app.state.settings, app.state.token = state, settings, settings.token
     for router in (health, reading, changing):
         app.include_router(router)
     return app

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import AfterValidator, Field, model_validator
+from pydantic import AfterValidator, BaseModel, Field, SecretStr, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -197,4 +197,26 @@ class SignedSettings(ZenohSettings):
             )
         if self.keys is not None and not self.keys.is_dir():
             raise ValueError(f"keys: {self.keys} is not a directory")
+        return self
+
+
+class TokenSettings(BaseModel):
+    """An HTTP API's bearer token. A secret is never a command-line option (other users can
+    read a process's arguments): ``PCSA_<SERVICE>_TOKEN``, the config file, or ``--token-file``."""
+
+    token: SecretStr | None = Field(None, json_schema_extra={"cli": False})
+    token_file: Path | None = Field(
+        None, description="read the API token from this file (or set PCSA_<SERVICE>_TOKEN)"
+    )
+
+    @model_validator(mode="after")
+    def _read_token_file(self) -> TokenSettings:
+        if self.token_file is not None:
+            try:
+                text = self.token_file.read_text().strip()
+            except OSError as error:
+                raise ValueError(f"token_file {self.token_file}: {error.strerror}") from None
+            if not text:
+                raise ValueError(f"token_file {self.token_file} is empty")
+            self.token = SecretStr(text)
         return self

@@ -18,6 +18,7 @@ __all__ = [
     "Publishers",
     "api_app",
     "free_port",
+    "require_bearer",
     "serve_http",
     "sleep_until",
     "stop_event",
@@ -201,3 +202,22 @@ def wait_until_answers(url: str, process: Any, timeout: float, name: str) -> Non
             pass
         time.sleep(0.05)
     raise RuntimeError(f"{name} did not answer {url} within {timeout:g} s")
+
+
+def require_bearer(request: Any, authorization: str | None, what: str) -> None:
+    """401 unless ``Authorization`` carries the app's token (``app.state.token``, a SecretStr
+    or None: open). Compared in constant time; the 401 says how to authenticate."""
+    import hmac
+
+    from fastapi import HTTPException
+
+    secret = getattr(request.app.state, "token", None)
+    if secret is None:
+        return
+    expected = f"Bearer {secret.get_secret_value()}".encode()
+    if not hmac.compare_digest((authorization or "").encode(), expected):
+        raise HTTPException(
+            401,
+            f"{what}: send Authorization: Bearer <token>",
+            headers={"WWW-Authenticate": f'Bearer realm="{request.app.title}"'},
+        )

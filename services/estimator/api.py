@@ -13,7 +13,17 @@ from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, Response
+from fastapi import (
+    APIRouter,
+    Depends,
+    FastAPI,
+    Header,
+    HTTPException,
+    Path,
+    Query,
+    Request,
+    Response,
+)
 from fastapi.sse import EventSourceResponse
 from prometheus_client import CollectorRegistry, generate_latest
 from pydantic import BaseModel
@@ -24,7 +34,7 @@ from services.estimator.metrics import EstimatorCollector
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import RobotSnapshot, RobotStats
 from services.estimator.worker import EstimatorService, WorkerState
-from services.shell import api_app
+from services.shell import api_app, require_bearer
 
 __all__ = ["create_app"]
 
@@ -146,8 +156,18 @@ def readyz(service: Service, snapshots: Snapshots, response: Response) -> Ready:
     return Ready(status="ready", robots=fresh)
 
 
+def require_reader(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+    """401 unless the request carries the estimator's read token (none configured: open)."""
+    require_bearer(request, authorization, "this estimator's API needs its token")
+
+
+READERS = [Depends(require_reader)]
+UNAUTHORISED: dict[int | str, dict[str, Any]] = {401: {"description": "a token is needed"}}
+
 robots = APIRouter(
-    tags=["robots"], responses={404: {"description": "no estimate for that robot (yet)"}}
+    tags=["robots"],
+    dependencies=READERS,
+    responses={404: {"description": "no estimate for that robot (yet)"}, **UNAUTHORISED},
 )
 
 
@@ -216,7 +236,7 @@ def robot_stats(robot: Robot) -> RobotStats:
     return robot.stats
 
 
-service_routes = APIRouter(tags=["service"])
+service_routes = APIRouter(tags=["service"], dependencies=READERS, responses=UNAUTHORISED)
 
 
 @service_routes.get("/stats")
@@ -275,6 +295,7 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
         lifespan=lifespan,
     )
     app.state.service = service
+    app.state.token = settings.token  # for reads; /healthz and /readyz stay open
     app.state.registry = CollectorRegistry()
     app.state.registry.register(EstimatorCollector(service))
     for router in (health, robots, service_routes):

@@ -10,12 +10,12 @@ from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
 from pcsa_link.fastslam import Association
-from services.settings import ScenarioName, SignedSettings, WritableDirectory
+from services.settings import ScenarioName, SignedSettings, TokenSettings, WritableDirectory
 
 __all__ = ["EstimatorSettings"]
 
 
-class EstimatorSettings(SignedSettings):
+class EstimatorSettings(SignedSettings, TokenSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ESTIMATOR_", extra="forbid")
     section: ClassVar[str] = "estimator"
 

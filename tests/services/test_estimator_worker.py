@@ -206,3 +206,23 @@ def test_a_checkpoint_that_cannot_be_written_is_counted_and_the_estimator_goes_o
         assert health["status"] == "ok" and health["worker_errors"] >= 1
         assert "No space left on device" in health["last_error"]
         assert client.get("/robots/r1/stats").json()["messages"]["odom"]["applied"] > 40
+
+
+def test_with_a_read_token_the_api_needs_it_and_health_stays_open(monkeypatch):
+    monkeypatch.setenv("PCSA_ESTIMATOR_TOKEN", "read-me")
+    core = EstimatorCore(settings())
+    for key, payload in telemetry(60)[1]:
+        core.process(key, payload)
+    with TestClient(create_app(core.settings, EstimatorService(core))) as client:
+        refused = client.get("/robots/r1/pose")
+        assert refused.status_code == 401
+        assert refused.headers["www-authenticate"] == 'Bearer realm="pcsa-link estimator"'
+        assert client.get("/stats").status_code == 401
+        assert client.get("/healthz").status_code == 200  # liveness and readiness stay open
+        assert client.get("/readyz").status_code == 200
+        good = {"Authorization": "Bearer read-me"}
+        assert client.get("/robots/r1/pose", headers=good).status_code == 200
+        assert (
+            client.get("/robots/r1/pose", headers={"Authorization": "Bearer nope"}).status_code
+            == 401
+        )
