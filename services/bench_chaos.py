@@ -23,10 +23,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import subprocess
-import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -38,10 +35,8 @@ from pcsa_link.io import write_json
 from protocols.codec import DecodeError, decode
 from protocols.keys import ground_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus
+from services.bench_stack import RunningStack, running_up
 from services.chaos import zenoh_cases
-from services.security import init_keys
-from services.settings import zenoh_client_config
-from services.shell import free_port, wait_until_answers
 
 __all__ = ["add_chaos_bench_parser", "run_bench_chaos"]
 
@@ -174,39 +169,9 @@ def add_chaos_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
 def run_bench_chaos(args: argparse.Namespace) -> int:
     if args.examples < 1 or args.rounds < 1 or args.settle <= 0:
         raise ValueError("--examples ≥ 1, --rounds ≥ 1 and --settle > 0 are needed")
-    hub, api, link = free_port(), free_port(), free_port()
-    keys = Path(tempfile.mkdtemp(prefix="pcsa-chaos-keys-"))  # the fuzzer joins as an insider
-    init_keys(keys, ["r1"])
-    command = [
-        sys.executable,
-        "-m",
-        "services.cli",
-        "up",
-        "--keys",
-        str(keys),
-        "--scenario",
-        args.scenario,
-        "--hub-port",
-        str(hub),
-        "--api-port",
-        str(api),
-        "--link-port",
-        str(link),
-    ]
-    base, link_url = f"http://127.0.0.1:{api}", f"http://127.0.0.1:{link}"
-    with tempfile.TemporaryFile() as output:
-        up = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
-        try:
-            wait_until_answers(f"{base}/readyz", up, 60.0, "pcsa-link up")
-            data = _phases(args, up, hub, base, link_url, keys / "tls")
-        finally:
-            up.send_signal(signal.SIGTERM)
-            try:
-                up.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                up.kill()
-        output.seek(0)
-        text = output.read().decode(errors="replace")
+    with running_up(["--scenario", args.scenario]) as stack:
+        data = _phases(args, stack)
+    text = stack.log
     data["died"] = text.count(" exited with ")
     data["up_restarts"] = text.count(": restarting it in ")
     _print(data)
@@ -220,21 +185,14 @@ def run_bench_chaos(args: argparse.Namespace) -> int:
     return 0 if data["verdict"]["ok"] else 1
 
 
-def _phases(
-    args: argparse.Namespace,
-    up: subprocess.Popen[bytes],
-    hub: int,
-    base: str,
-    link_url: str,
-    tls: Path,
-) -> dict[str, Any]:
+def _phases(args: argparse.Namespace, stack: RunningStack) -> dict[str, Any]:
     import zenoh
 
     last = _Last()
+    up, base, link_url = stack.process, stack.base, stack.link_url
+    assert up is not None
     # a certificate allowed to publish anywhere: the insider only the signatures stop
-    config = zenoh.Config.from_json5(
-        zenoh_client_config("client", [f"tls/127.0.0.1:{hub}"], tls=tls, identity="fuzzer")
-    )
+    config = zenoh.Config.from_json5(stack.zenoh_config("fuzzer"))
     phases: dict[str, dict[str, Any]] = {}
     with zenoh.open(config) as session, _Monitor(base, 2.0) as monitor:
         subscribers = [

@@ -23,8 +23,6 @@ import json
 import logging
 import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -39,9 +37,7 @@ from pcsa_link.io import write_json
 from protocols.codec import DecodeError, decode
 from protocols.keys import truth_key
 from protocols.messages import GroundTruth
-from services.security import init_keys
-from services.settings import zenoh_client_config
-from services.shell import free_port, wait_until_answers
+from services.bench_stack import running_up
 
 __all__ = ["LiveRepeat", "add_live_bench_parser", "run_bench_live"]
 
@@ -115,21 +111,7 @@ def _http_load(url: str, rate: float, seconds: float) -> tuple[list[float], int,
 def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> LiveRepeat:
     import zenoh
 
-    hub, api, link = free_port(), free_port(), free_port()
-    keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-keys-"))  # ours, so we may join the hub
-    init_keys(keys, ["r1"])
-    command = [
-        sys.executable,
-        "-m",
-        "services.cli",
-        "up",
-        *(["--keys", str(keys)] if secure else []),
-        "--hub-port",
-        str(hub),
-        "--api-port",
-        str(api),
-        "--link-port",
-        str(link),
+    options = [
         "--scenario",
         args.scenario,
         "--algorithm",
@@ -140,38 +122,21 @@ def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> Li
         str(args.time_scale),
         "--seed",
         str(index),
-        *([] if secure else ["--insecure"]),
     ]
-    base = f"http://127.0.0.1:{api}"
-    with tempfile.TemporaryFile() as output:
-        up = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
-        try:
-            wait_until_answers(f"{base}/readyz", up, 60.0, "pcsa-link up")
-            truths = _Truths()
-            endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{hub}"
-            config = zenoh.Config.from_json5(
-                zenoh_client_config("client", [endpoint], tls=keys / "tls" if secure else None)
+    with running_up(options, secure) as stack:
+        truths = _Truths()
+        with zenoh.open(zenoh.Config.from_json5(stack.zenoh_config())) as session:
+            subscriber: Any = session.declare_subscriber(truth_key("r1"), truths.on)
+            time.sleep(args.warmup)  # the stack settles before measuring
+            truths.recording = True
+            latencies, failed, achieved = _http_load(
+                f"{stack.base}/robots/r1/pose", args.rate, args.seconds
             )
-            with zenoh.open(config) as session:
-                subscriber: Any = session.declare_subscriber(truth_key("r1"), truths.on)
-                time.sleep(args.warmup)  # the stack settles before measuring
-                truths.recording = True
-                latencies, failed, achieved = _http_load(
-                    f"{base}/robots/r1/pose", args.rate, args.seconds
-                )
-                truths.recording = False
-                subscriber.undeclare()
-            stats = httpx2.get(f"{base}/robots/r1/stats", timeout=5.0).json()
-        finally:
-            up.send_signal(signal.SIGTERM)
-            try:
-                up.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                up.kill()
-                up.wait()
-        if up.returncode not in (0, -signal.SIGTERM):
-            output.seek(0)
-            raise RuntimeError(f"pcsa-link up failed:\n{output.read().decode()[-3000:]}")
+            truths.recording = False
+            subscriber.undeclare()
+        stats = httpx2.get(f"{stack.base}/robots/r1/stats", timeout=5.0).json()
+    if stack.returncode not in (0, -signal.SIGTERM):
+        raise RuntimeError(f"pcsa-link up failed:\n{stack.log[-3000:]}")
     firsts = list(truths.first.values())
     transport = [
         (t.cmd_received - t.cmd_stamp) * 1e3

@@ -19,9 +19,8 @@ from tests.integration.conftest import free_port, wait_for
 pytestmark = pytest.mark.integration
 
 
-def up(*args):
-    ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
-    command = [
+def up_command(ports, *args):
+    return [
         sys.executable,
         "-m",
         "services.cli",
@@ -31,8 +30,14 @@ def up(*args):
         *[str(v) for pair in ports.items() for v in pair],
         *args,
     ]
+
+
+def up(*args):
+    ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
     log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed by the caller)
-    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, text=True)
+    process = subprocess.Popen(
+        up_command(ports, *args), stdout=log, stderr=subprocess.STDOUT, text=True
+    )
     return process, log, ports
 
 
@@ -133,16 +138,7 @@ def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(opti
         taken = squatter.getsockname()[1]
         ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
         ports[option] = taken
-        command = [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "up",
-            "--scenario",
-            "yard-loop",
-            *[str(v) for pair in ports.items() for v in pair],
-        ]
-        result = subprocess.run(command, capture_output=True, text=True, timeout=30)
+        result = subprocess.run(up_command(ports), capture_output=True, text=True, timeout=30)
     assert result.returncode == 2
     text = result.stdout + result.stderr
     assert f"port {taken} on 127.0.0.1" in text and option in text
