@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -26,14 +27,29 @@ __all__ = [
 ]
 
 
+STOP_GRACE = 15.0  # s a service may take to stop cleanly before it exits regardless
+
+
+def _exit_now() -> None:
+    """The clean stop took longer than ``STOP_GRACE`` (a Zenoh session waiting for a hub that
+    is gone, say): exit now rather than outlive whatever stopped us."""
+    os.write(2, f"stop took over {STOP_GRACE:g} s: exiting now\n".encode())
+    os._exit(1)
+
+
 def stop_event() -> threading.Event:
     """An event set by SIGINT or SIGTERM, whose handlers replace the default ones (which would
     end the process before its Zenoh session and files are closed). uvicorn restores these
     handlers and re-raises the signal after its own graceful shutdown; they then just set the
-    event. Call it from the main thread."""
+    event. A service that has not stopped ``STOP_GRACE`` seconds after the first signal exits
+    at once. Call it from the main thread."""
     stop = threading.Event()
 
     def handle(_signum: int, _frame: object) -> None:
+        if not stop.is_set():  # the first stop signal starts the grace period
+            timer = threading.Timer(STOP_GRACE, _exit_now)
+            timer.daemon = True
+            timer.start()
         stop.set()
 
     for signum in (signal.SIGINT, signal.SIGTERM):

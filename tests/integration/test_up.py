@@ -178,7 +178,11 @@ def test_no_service_outlives_up_killed_with_sigkill():
         services = children_of(process.pid)
         process.kill()  # SIGKILL: up gets no chance to stop anything
         process.wait(timeout=10)
-        wait_for(lambda: not any(alive(pid) for pid in services), 15.0, "every service to exit")
+        try:  # each has its SIGTERM at once; 30 s covers a slow stop on a loaded machine
+            wait_for(lambda: not any(alive(pid) for pid in services), 30.0, "every service to exit")
+        except AssertionError:
+            survivors = [Path(f"/proc/{p}/cmdline").read_bytes() for p in services if alive(p)]
+            raise AssertionError(f"still running after up was killed: {survivors}") from None
         with socket.socket() as probe:  # nothing listens on the hub's port any more
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
             probe.bind(("127.0.0.1", ports["--hub-port"]))

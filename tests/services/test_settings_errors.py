@@ -47,3 +47,32 @@ def test_a_bad_map_file_is_one_clear_error(tmp_path, world, message, capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert message in err and "scenario" in err and "Traceback" not in err
+
+
+def test_a_service_that_does_not_stop_within_the_grace_exits_regardless(tmp_path):
+    """After SIGTERM a service has STOP_GRACE s to stop cleanly; then it exits anyway (a
+    Zenoh session waiting for a hub that is gone must not outlive what stopped it)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.integration.conftest import wait_for
+
+    code = (
+        "import time, services.shell as shell\n"
+        "shell.STOP_GRACE = 0.5\n"
+        "stop = shell.stop_event()\n"
+        "print('ready', flush=True)\n"
+        "stop.wait()\n"
+        "time.sleep(60)  # a cleanup that hangs\n"
+    )
+    out, err = tmp_path / "out", tmp_path / "err"
+    with out.open("w") as stdout, err.open("w") as stderr:
+        process = subprocess.Popen([sys.executable, "-c", code], stdout=stdout, stderr=stderr)
+        wait_for(lambda: "ready" in out.read_text(), 20.0, "the service up")
+        started = time.monotonic()
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=20) == 1
+        assert time.monotonic() - started < 10
+    assert "exiting now" in err.read_text()
