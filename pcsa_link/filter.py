@@ -28,7 +28,7 @@ from pcsa_link.models import StateSpaceModel
 from pcsa_link.moves import MoveContext, MoveStep, move_and_resample
 from pcsa_link.resampling import ResamplingRule
 from pcsa_link.validation import require_at_least
-from pcsa_link.weights import ess_of_rows, ess_of_weights, normalise, weighted_mean
+from pcsa_link.weights import ess_of, normalise, weighted_mean
 
 __all__ = ["FilterRun", "ParticleFilter", "StepObserver", "StepRecord", "run_filter"]
 
@@ -82,7 +82,7 @@ class ParticleFilter:
         prior_log_weights = self.log_weights
         states = model.sample_transition(t, previous, rng)
         scores = prior_log_weights + model.log_likelihood(t, states, observation)
-        ess_before_move = _ess(normalise(scores)[1])
+        ess_before_move = ess_of(normalise(scores)[1])
         summary: dict[str, FloatArray] = {}
 
         def weight_at(candidates: FloatArray) -> FloatArray:
@@ -199,7 +199,3 @@ def run_filter(
         else int(sum(bool(r.resampled) for r in records)),
         acceptance=acceptance if batched else float(acceptance),
     )
-
-
-def _ess(weights: FloatArray) -> Any:
-    return ess_of_weights(weights) if weights.ndim == 1 else ess_of_rows(weights)

@@ -45,8 +45,7 @@ from numpy.typing import NDArray
 
 from pcsa_link.validation import parse_enum, require_at_least, require_in_range, require_positive
 from pcsa_link.weights import (
-    ess_of_rows,
-    ess_of_weights,
+    ess_of,
     normalise,
     normalised_weights,
     weighted_mean,
@@ -430,7 +429,7 @@ def move_and_resample(
         states, scores = result.states, result.log_weights
         accepted, proposed = result.accepted, result.proposed
     log_weights, weights = normalise(scores)
-    ess: Any = ess_of_weights(weights) if weights.ndim == 1 else ess_of_rows(weights)
+    ess: Any = ess_of(weights)
     if before_resampling is not None:
         before_resampling(states, weights)
     chosen = resample(weights, ess)

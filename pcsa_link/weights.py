@@ -7,12 +7,14 @@ underflow in the linear domain (log-likelihoods of -1e4 are common in SLAM) stay
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
     "effective_sample_size",
+    "ess_of",
     "ess_of_rows",
     "ess_of_weights",
     "log_sum_exp",
@@ -82,6 +84,11 @@ def ess_of_rows(weights: FloatArray) -> FloatArray:
     """N_eff of each row of weights (R, N) that already sum to one: (R,)."""
     result: FloatArray = 1.0 / np.einsum("...n,...n->...", weights, weights)
     return result
+
+
+def ess_of(weights: FloatArray) -> Any:
+    """``ess_of_weights`` for one particle set (N,), ``ess_of_rows`` for R of them (R, N)."""
+    return ess_of_weights(weights) if weights.ndim == 1 else ess_of_rows(weights)
 
 
 def effective_sample_size(log_weights: FloatArray) -> float:

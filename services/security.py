@@ -30,7 +30,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 
 from protocols.envelope import EnvelopeError, frame, split
 
-__all__ = ["Rejected", "Signer", "Verifier", "add_keys_parser", "init_keys"]
+__all__ = ["Rejected", "Signer", "Verifier", "add_keys_parser", "init_keys", "write_file"]
 
 OPERATOR = "operator"
 
@@ -104,7 +104,8 @@ class Verifier:
         return key_id, message
 
 
-def _write(path: Path, data: bytes, mode: int) -> None:
+def write_file(path: Path, data: bytes, mode: int) -> None:
+    """``data`` into ``path``, created with ``mode`` (never readable by others meanwhile)."""
     descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
     with os.fdopen(descriptor, "wb") as handle:
         handle.write(data)
@@ -121,7 +122,7 @@ def init_keys(directory: Path, robots: list[str], overwrite: bool = False) -> li
         if private.exists() and not overwrite:
             continue
         key = Ed25519PrivateKey.generate()
-        _write(
+        write_file(
             private,
             key.private_bytes(
                 serialization.Encoding.PEM,
@@ -130,7 +131,7 @@ def init_keys(directory: Path, robots: list[str], overwrite: bool = False) -> li
             ),
             0o600,
         )
-        _write(
+        write_file(
             public,
             key.public_key().public_bytes(
                 serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo

@@ -32,6 +32,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
+from services.security import write_file
+
 __all__ = ["ACCESS", "client_tls", "identities", "make_tls", "router_config"]
 
 SERVICE_NAMES = ("localhost", "zenoh", "link", "robot", "teleop", "estimator", "recorder")
@@ -83,13 +85,6 @@ def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
     )
 
 
-def _write(path: Path, data: bytes, mode: int) -> None:
-    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
-    with os.fdopen(descriptor, "wb") as handle:
-        handle.write(data)
-    os.chmod(path, mode)
-
-
 def make_tls(directory: Path, robots: list[str], days: int = 825) -> list[Path]:
     """A CA and a certificate per identity in ``directory/tls`` (kept if there already)."""
     tls = directory / "tls"
@@ -111,7 +106,7 @@ def make_tls(directory: Path, robots: list[str], days: int = 825) -> list[Path]:
         .sign(ca_key, hashes.SHA256())
     )
     made = [tls / "ca.pem"]
-    _write(made[0], ca.public_bytes(serialization.Encoding.PEM), 0o644)
+    write_file(made[0], ca.public_bytes(serialization.Encoding.PEM), 0o644)
     names: list[x509.GeneralName] = [x509.DNSName(n) for n in SERVICE_NAMES]
     names.append(x509.IPAddress(ipaddress.ip_address("127.0.0.1")))
     for identity in identities(robots):
@@ -128,8 +123,8 @@ def make_tls(directory: Path, robots: list[str], days: int = 825) -> list[Path]:
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
             .sign(ca_key, hashes.SHA256())
         )
-        _write(tls / f"{identity}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
-        _write(tls / f"{identity}.key", _pem_key(key), 0o600)
+        write_file(tls / f"{identity}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
+        write_file(tls / f"{identity}.key", _pem_key(key), 0o600)
         made += [tls / f"{identity}.pem", tls / f"{identity}.key"]
     return made  # the CA's key is not kept: new certificates come from a new CA
 
