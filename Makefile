@@ -53,7 +53,7 @@ results-link: install
 # The live system's speed: command latency, estimator real-time factor, pose API latency
 # (three stacks one after another; run on an idle machine).
 results-live: install
-	$(BIN)/pcsa-link bench live --security both --json docs/results/live.json --report docs/results-live.md
+	$(BIN)/pcsa-link bench live --security both --repeats 6 --json docs/results/live.json --report docs/results-live.md
 
 # Recorder throughput and replay speed (run on an idle machine).
 results-record: install

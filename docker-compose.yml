@@ -21,28 +21,43 @@ x-pcsa: &pcsa
     zenoh:
       condition: service_started
 
+# Every service joins the hub over mutual TLS with its own certificate from the keys volume;
+# the hub lets each identity publish and subscribe only its own keys (docs/security.md).
 x-zenoh-client: &zenoh-client
-  PCSA_LINK_ZENOH_CONNECT: '["tcp/zenoh:7447"]'
-  PCSA_ROBOT_ZENOH_CONNECT: '["tcp/zenoh:7447"]'
-  PCSA_TELEOP_ZENOH_CONNECT: '["tcp/zenoh:7447"]'
-  PCSA_ESTIMATOR_ZENOH_CONNECT: '["tcp/zenoh:7447"]'
-  PCSA_RECORDER_ZENOH_CONNECT: '["tcp/zenoh:7447"]'
+  PCSA_LINK_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_ROBOT_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_TELEOP_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_ESTIMATOR_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_RECORDER_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_LINK_ZENOH_TLS: /keys/tls
+  PCSA_ROBOT_ZENOH_TLS: /keys/tls
+  PCSA_TELEOP_ZENOH_TLS: /keys/tls
+  PCSA_ESTIMATOR_ZENOH_TLS: /keys/tls
+  PCSA_RECORDER_ZENOH_TLS: /keys/tls
 
 services:
   zenoh:
-    # the official router (zenohd, listening on 7447); our clients are eclipse-zenoh 1.10, so
-    # pin ZENOH_IMAGE to a 1.x release when you deploy
+    # the official router (zenohd) with the config `keys init` wrote into the keys volume:
+    # mutual TLS on 7447 and access control; our clients are eclipse-zenoh 1.10, so pin
+    # ZENOH_IMAGE to a 1.x release when you deploy
     image: ${ZENOH_IMAGE:-docker.io/eclipse/zenoh:latest}
+    command: ["-c", "/keys/zenohd.json5"]
     init: true
     restart: unless-stopped
+    volumes: ["keys:/keys:ro"]
+    depends_on:
+      keys:
+        condition: service_completed_successfully
 
-  # Signing keys for the operator and the robot, made once into a volume (kept across runs;
-  # `docker compose down -v` makes fresh ones). Bring your own with a bind mount on /keys.
+  # The signing keys of the operator and the robot, a CA with a certificate per service, and
+  # the hub's config, made once into a volume (kept across runs; `docker compose down -v`
+  # makes fresh ones). Bring your own with a bind mount on /keys.
   keys:
     <<: *pcsa
     command: ["keys", "init", "/keys", "--robots", "r1"]
     restart: "no"
     volumes: ["keys:/keys"]
+    depends_on: {}
 
   link:
     <<: *pcsa
@@ -58,6 +73,7 @@ services:
       PCSA_LINK_DOWNLINK: ${PCSA_DOWNLINK:-perfect}
       PCSA_HEALTHCHECK: http://127.0.0.1:8001/healthz
     ports: ["127.0.0.1:${PCSA_LINK_PORT:-8001}:8001"]
+    volumes: ["keys:/keys:ro"]
 
   estimator:
     <<: *pcsa
@@ -87,7 +103,7 @@ services:
       <<: *zenoh-client
       PCSA_RECORDER_ESTIMATOR_URL: http://estimator:8000
       PCSA_RECORDER_LINK_URL: http://link:8001
-    volumes: ["${PCSA_RECORDINGS:-./recordings}:/recordings"]
+    volumes: ["${PCSA_RECORDINGS:-./recordings}:/recordings", "keys:/keys:ro"]
     user: "0:0"  # writes into the host's ./recordings, whoever owns it
     depends_on:
       estimator:

@@ -10,6 +10,7 @@
 #             on that base, then every health check passing in service_healthy order, our
 #             hub standing in for eclipse/zenoh (no registry is reachable here)
 #   health    `docker compose ps`: every service running and healthy
+#   tls       the hub refuses plain TCP and TLS without a certificate, takes a service's one
 #   pose      GET /robots/r1/pose twice: the robot moved
 #   restart   the estimator, restarted, resumes its filter from its volume
 #   link      a lossy downlink set through the link API shows up in its stats
@@ -47,7 +48,7 @@ compose_ready() { docker info > /dev/null 2>&1 && docker compose version > /dev/
 fail() {
   echo "compose smoke FAILED at step '$STEP': $*" >&2
   case $STEP in
-    up|health|pose|restart|link|down)
+    up|health|tls|pose|restart|link|down)
       "${COMPOSE[@]}" ps -a >&2 || true
       "${COMPOSE[@]}" logs --no-color 2>&1 | tail -n 80 >&2 || true ;;
     engine) tail -n 30 "$CACHE/dockerd.log" >&2 || true ;;
@@ -163,6 +164,11 @@ while True:
         sys.exit(1)
     time.sleep(0.5)
 PY
+
+step tls
+# mutual TLS from the keys volume: a client needs a certificate of the project's CA
+"${COMPOSE[@]}" exec -T link python - zenoh:7447 /keys < ci/hub-tls-check.py \
+  || fail "the hub's mutual TLS (ci/hub-tls-check.py)"
 
 step pose
 first=$(http_json GET "$API/robots/r1/pose")

@@ -184,6 +184,14 @@ def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
         help="signed commands and telemetry (the default), none, or both side by side (each "
         "repeat runs once with and once without, interleaved)",
     )
+    parser.add_argument(
+        "--hub-commands",
+        dest="hub_commands",
+        type=int,
+        default=600,
+        help="with --security both: commands per block through the hub alone, plain TCP "
+        "against mutual TLS and access control, 3 blocks each (0: not measured)",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--report", type=Path, metavar="FILE")
     parser.set_defaults(handler=run_bench_live)
@@ -221,8 +229,10 @@ def signing_cost(repeats: int = 2000) -> dict[str, float]:
 
 
 def run_bench_live(args: argparse.Namespace) -> int:
-    if args.repeats < 1 or args.seconds <= 0 or args.rate <= 0:
-        raise ValueError("--repeats ≥ 1, --seconds > 0 and --rate > 0 are needed")
+    if args.repeats < 1 or args.seconds <= 0 or args.rate <= 0 or args.hub_commands < 0:
+        raise ValueError(
+            "--repeats ≥ 1, --seconds > 0, --rate > 0 and --hub-commands ≥ 0 are needed"
+        )
     repeats: list[LiveRepeat] = []
     insecure_repeats: list[LiveRepeat] = []
     modes = {"on": [True], "off": [False], "both": [True, False]}[args.security]
@@ -262,6 +272,7 @@ def run_bench_live(args: argparse.Namespace) -> int:
             "algorithm",
             "particles",
             "time_scale",
+            "hub_commands",
         )
     }
     config["security"] = args.security
@@ -276,6 +287,18 @@ def run_bench_live(args: argparse.Namespace) -> int:
             name: statistics.median(float(getattr(r, name)) for r in insecure_repeats)
             for name in asdict(insecure_repeats[0])
         }
+    if args.security == "both" and args.hub_commands > 0:
+        from services.bench_transport import transport_latency
+
+        log.info("the hub alone: plain TCP against mutual TLS and access control")
+        data["transport"] = transport_latency(args.hub_commands)
+        print(
+            "hub alone, command p50/p99 (ms): "
+            + ", ".join(
+                f"{name} {data['transport'][name]['p50']:.3f}/{data['transport'][name]['p99']:.3f}"
+                for name in ("tls", "tcp")
+            )
+        )
     if args.security != "off":
         data["signing"] = signing_cost()
         print("signing: " + json.dumps({k: round(v, 2) for k, v in data["signing"].items()}))

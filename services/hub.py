@@ -11,9 +11,9 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.settings import ServiceSettings
@@ -32,6 +32,27 @@ class HubSettings(ServiceSettings):
     tls: Path | None = Field(
         None, description="certificates (DIR/tls of keys init): mutual TLS and access control"
     )
+    zenoh_config: Path | None = Field(
+        None,
+        description="a Zenoh router config file instead of --listen and --tls (DIR/zenohd.json5 "
+        "of keys init: the file the official zenohd takes with -c)",
+    )
+
+    @model_validator(mode="after")
+    def _one_source(self) -> HubSettings:
+        if self.zenoh_config is not None:
+            if self.tls is not None:
+                raise ValueError("zenoh_config: give either a config file or --tls, not both")
+            if not self.zenoh_config.is_file():
+                raise ValueError(f"zenoh_config: {str(self.zenoh_config)!r} is not a file")
+        return self
+
+    def zenoh_config_object(self) -> Any:
+        import zenoh
+
+        if self.zenoh_config is not None:
+            return zenoh.Config.from_file(str(self.zenoh_config))
+        return zenoh.Config.from_json5(self.zenoh_config_json())
 
     def zenoh_config_json(self) -> str:
         if self.tls is not None:
@@ -51,8 +72,10 @@ def main(settings: HubSettings) -> int:
     import zenoh
 
     stop = stop_event()
-    with zenoh.open(zenoh.Config.from_json5(settings.zenoh_config_json())):
-        log.info("hub: Zenoh router listening on %s", ", ".join(settings.listen))
+    config = settings.zenoh_config_object()
+    listen = json.loads(config.get_json("listen/endpoints"))
+    with zenoh.open(config):
+        log.info("hub: Zenoh router listening on %s", listen)
         stop.wait()
     log.info("hub: stopped")
     return 0

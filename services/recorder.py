@@ -33,7 +33,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, SecretStr, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.io import McapRecorder
@@ -48,7 +48,7 @@ from protocols.messages import (
     PoseEstimate,
     RobotStatus,
 )
-from services.settings import ZenohSettings
+from services.settings import ZenohSettings, read_secret
 from services.shell import MalformedLog, stop_event
 
 __all__ = ["STATS_KEY", "RecorderSettings", "RecordingSink", "main"]
@@ -88,7 +88,18 @@ class RecorderSettings(ZenohSettings):
     foxglove: bool = Field(True, description="write the Foxglove channels too")
     trajectory_every: float = Field(1.0, gt=0.0, description="s between trajectory messages")
     estimator_url: str | None = Field(None, description="to record the estimator's settings")
+    # the estimator's read token, if it has one: PCSA_RECORDER_ESTIMATOR_TOKEN or the file
+    estimator_token: SecretStr | None = Field(None, json_schema_extra={"cli": False})
+    estimator_token_file: Path | None = Field(
+        None, description="the estimator's read token, from this file (for its /config)"
+    )
     link_url: str | None = Field(None, description="to record the link profiles")
+
+    @model_validator(mode="after")
+    def _read_token_file(self) -> RecorderSettings:
+        if self.estimator_token_file is not None:
+            self.estimator_token = read_secret("estimator_token_file", self.estimator_token_file)
+        return self
 
 
 class RecordingSink:
@@ -249,19 +260,21 @@ def _publish_time(message: Message) -> int | None:
     return int(wall * 1e9) if isinstance(wall, float) else None
 
 
-def _fetch(url: str | None, path: str) -> str | None:
+def _fetch(url: str | None, path: str, token: SecretStr | None = None) -> str | None:
     if url is None:
         return None
     import httpx2
 
+    headers = {} if token is None else {"authorization": f"Bearer {token.get_secret_value()}"}
     deadline = time.monotonic() + 10.0
     while True:  # the service may still be starting
         try:
-            response = httpx2.get(f"{url.rstrip('/')}{path}", timeout=2.0)
+            response = httpx2.get(f"{url.rstrip('/')}{path}", headers=headers, timeout=2.0)
             response.raise_for_status()
             return response.text
         except httpx2.HTTPError as error:
-            if time.monotonic() > deadline:
+            refused = isinstance(error, httpx2.HTTPStatusError) and error.response.is_client_error
+            if refused or time.monotonic() > deadline:  # a 401 does not go away by waiting
                 log.warning("could not read %s%s for the metadata: %s", url, path, error)
                 return None
             time.sleep(0.2)
@@ -280,7 +293,7 @@ def run_metadata(settings: RecorderSettings) -> dict[str, dict[str, str]]:
             "keys": json.dumps(settings.keys),
         }
     }
-    estimator = _fetch(settings.estimator_url, "/config")
+    estimator = _fetch(settings.estimator_url, "/config", settings.estimator_token)
     if estimator is not None:
         metadata["estimator"] = {k: str(v) for k, v in json.loads(estimator).items()}
     links = _fetch(settings.link_url, "/links")

@@ -5,6 +5,8 @@ A key directory (``pcsa-link keys init DIR``) holds one key pair per identity:
     operator.key / operator.pub      signs motion commands (the teleop)
     robot-{id}.key / robot-{id}.pub  signs the robot's telemetry (odometry, scans)
     tls/                             the CA and a certificate per service (services.transport)
+    zenohd.json5                     a Zenoh router config using them (mutual TLS, access
+                                     control): ``zenohd -c`` or ``pcsa-link hub --zenoh-config``
 
 Private keys are PKCS#8 PEM files readable by their owner only (0600), the directory 0700;
 public keys are raw 32-byte Ed25519 keys in PEM. A key id is the file's stem; rotating a key
@@ -112,8 +114,14 @@ def write_file(path: Path, data: bytes, mode: int) -> None:
     os.chmod(path, mode)
 
 
-def init_keys(directory: Path, robots: list[str], overwrite: bool = False) -> list[Path]:
-    """An operator key pair and one per robot in ``directory`` (made 0700); the files made."""
+def init_keys(
+    directory: Path,
+    robots: list[str],
+    overwrite: bool = False,
+    hub_listen: str = "tls/0.0.0.0:7447",
+) -> list[Path]:
+    """An operator key pair and one per robot in ``directory`` (made 0700), the certificates,
+    and the hub's Zenoh config listening on ``hub_listen``; the files made."""
     directory.mkdir(parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
     made = []
@@ -139,9 +147,10 @@ def init_keys(directory: Path, robots: list[str], overwrite: bool = False) -> li
             0o644,
         )
         made += [private, public]
-    from services.transport import make_tls
+    from services.transport import make_tls, write_router_config
 
-    return made + make_tls(directory, robots)
+    made += make_tls(directory, robots)
+    return made + write_router_config(directory, hub_listen)
 
 
 def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -156,12 +165,18 @@ def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPars
     init.add_argument("directory", type=Path, metavar="DIR")
     init.add_argument("--robots", default="r1", help="robot ids, comma-separated (default: r1)")
     init.add_argument("--overwrite", action="store_true", help="replace existing key pairs")
+    init.add_argument(
+        "--hub-listen",
+        default="tls/0.0.0.0:7447",
+        metavar="ENDPOINT",
+        help="where the hub of DIR/zenohd.json5 listens (default: tls/0.0.0.0:7447)",
+    )
 
     def run(args: argparse.Namespace) -> int:
         robots = [r.strip() for r in args.robots.split(",") if r.strip()]
-        made = init_keys(args.directory, robots, args.overwrite)
+        made = init_keys(args.directory, robots, args.overwrite, args.hub_listen)
         print(
-            f"{len(made)} key files written in {args.directory}"
+            f"{len(made)} files written in {args.directory} (keys, certificates, zenohd.json5)"
             if made
             else f"every key already in {args.directory}: nothing written"
         )

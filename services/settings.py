@@ -29,6 +29,7 @@ __all__ = [
     "ServiceSettings",
     "WritableDirectory",
     "ZenohSettings",
+    "read_secret",
     "zenoh_client_config",
 ]
 
@@ -212,11 +213,16 @@ class TokenSettings(BaseModel):
     @model_validator(mode="after")
     def _read_token_file(self) -> TokenSettings:
         if self.token_file is not None:
-            try:
-                text = self.token_file.read_text().strip()
-            except OSError as error:
-                raise ValueError(f"token_file {self.token_file}: {error.strerror}") from None
-            if not text:
-                raise ValueError(f"token_file {self.token_file} is empty")
-            self.token = SecretStr(text)
+            self.token = read_secret("token_file", self.token_file)
         return self
+
+
+def read_secret(field: str, path: Path) -> SecretStr:
+    """A token kept in a file (its first line), or a ValueError naming ``field``."""
+    try:
+        text = path.read_text().strip()
+    except OSError as error:
+        raise ValueError(f"{field} {path}: {error.strerror}") from None
+    if not text:
+        raise ValueError(f"{field} {path} is empty")
+    return SecretStr(text)

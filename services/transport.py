@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,14 @@ from cryptography.x509.oid import NameOID
 
 from services.security import write_file
 
-__all__ = ["ACCESS", "client_tls", "identities", "make_tls", "router_config"]
+__all__ = [
+    "ACCESS",
+    "client_tls",
+    "identities",
+    "make_tls",
+    "router_config",
+    "write_router_config",
+]
 
 SERVICE_NAMES = ("localhost", "zenoh", "link", "robot", "teleop", "estimator", "recorder")
 RECORDER_STATS = "pcsa/_recorder/stats"
@@ -206,3 +214,21 @@ def router_config(listen: list[str], tls: Path) -> dict[str, Any]:
             "policies": policies,
         },
     }
+
+
+def write_router_config(directory: Path, listen: str) -> list[Path]:
+    """``directory/zenohd.json5``: the hub's config for these certificates, their paths as
+    given (a container mounting ``directory`` at the same path reads it as it is: compose's
+    ``/keys``). Rewritten whenever the certificates or the endpoint change; [] if unchanged."""
+    if not endpoint_is_tls(listen):
+        raise ValueError(f"hub_listen: {listen!r} is not a tls/ endpoint (mutual TLS only)")
+    path = directory / "zenohd.json5"
+    text = json.dumps(router_config([listen], directory.absolute() / "tls"), indent=2) + "\n"
+    if path.is_file() and path.read_text() == text:
+        return []
+    write_file(path, text.encode(), 0o644)
+    return [path]
+
+
+def endpoint_is_tls(endpoint: str) -> bool:
+    return endpoint.startswith(("tls/", "quic/"))

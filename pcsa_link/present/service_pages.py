@@ -7,7 +7,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pcsa_link.reproducibility import TIMING_REPRODUCIBILITY
+from pcsa_link.stats import paired_comparison
 
 __all__ = ["chaos_markdown", "link_markdown", "live_markdown", "record_markdown"]
 
@@ -110,18 +113,49 @@ def _security_section(data: dict[str, Any]) -> list[str]:
             ("estimator real-time factor", "estimator_rtf"),
             ("estimator update p99 (ms)", "update_ms_p99"),
         ]
+        paired = {
+            k: paired_comparison(
+                np.array([r[k] for r in data["repeats"]]),
+                np.array([r[k] for r in data["insecure_repeats"]]),
+            )
+            for _, k in rows
+        }
         lines += [
             "## Security on against off",
             "",
             "Each repeat started the stack twice, one after the other: with signed commands "
-            "and telemetry (the default) and with `--insecure`. Medians over the repeats.",
+            "and telemetry, mutual TLS and access control (the default) and with "
+            "`--insecure`. Medians over the repeats; the paired difference is the mean of the "
+            "repeats' differences with its 95% confidence interval and the paired t-test's p.",
             "",
-            "| measure | signed | unsigned | difference |",
-            "|---|---|---|---|",
+            "| measure | signed | unsigned | difference of medians | paired difference | p |",
+            "|---|---|---|---|---|---|",
             *[
-                f"| {label} | {on[k]:.2f} | {off[k]:.2f} | {on[k] - off[k]:+.2f} |"
+                f"| {label} | {on[k]:.2f} | {off[k]:.2f} | {on[k] - off[k]:+.2f} | "
+                f"{paired[k].difference.mean:+.2f} ± {paired[k].difference.half_width:.2f} | "
+                f"{paired[k].t_pvalue:.2g} |"
                 for label, k in rows
             ],
+            "",
+        ]
+    if "transport" in data:
+        t = data["transport"]
+        lines += [
+            "### The hub alone",
+            "",
+            f"The same path without the rest of the stack (`services/bench_transport.py`): "
+            f"operator → hub → link → hub → robot, each a Zenoh session with its own "
+            f"certificate, our hub in its own process, {t['messages_per_block']:.0f} commands "
+            f"per block at {t['rate']:.0f}/s one at a time, {t['blocks']:.0f} blocks each way "
+            "alternately; pooled quantiles.",
+            "",
+            "| hub | commands | p50 (ms) | p99 (ms) |",
+            "|---|---|---|---|",
+            f"| mutual TLS, access control | {t['tls']['n']:.0f} | {t['tls']['p50']:.3f} | "
+            f"{t['tls']['p99']:.3f} |",
+            f"| plain TCP | {t['tcp']['n']:.0f} | {t['tcp']['p50']:.3f} | {t['tcp']['p99']:.3f} |",
+            f"| difference | | {t['tls']['p50'] - t['tcp']['p50']:+.3f} | "
+            f"{t['tls']['p99'] - t['tcp']['p99']:+.3f} |",
             "",
         ]
     if "signing" in data:

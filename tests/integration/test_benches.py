@@ -57,6 +57,8 @@ def test_bench_live_measures_a_running_stack(tmp_path):
             "20",
             "--security",
             "both",
+            "--hub-commands",
+            "30",
             "--json",
             str(tmp_path / "l.json"),
             "--report",
@@ -68,6 +70,8 @@ def test_bench_live_measures_a_running_stack(tmp_path):
     repeat = data["repeats"][0]
     assert len(data["insecure_repeats"]) == 1 and data["signing"]["verify_us"] > 0
     assert "## Security on against off" in (tmp_path / "l.md").read_text()
+    hub = data["transport"]  # the hub alone, both ways, 3 blocks of 30 commands each
+    assert hub["tls"]["n"] == hub["tcp"]["n"] == 90 and 0 < hub["tls"]["p50"] < 1000
     assert repeat["commands"] > 40  # 40 commands/s for 2 s
     assert repeat["failed_requests"] == 0 and 40 <= repeat["achieved_rate"] <= 55
     for key in ("transport_ms_p50", "applied_ms_p99", "pose_ms_p99", "estimator_rtf"):

@@ -17,22 +17,17 @@ from tests.integration.conftest import free_port, wait_for
 pytestmark = pytest.mark.integration
 
 
-@pytest.fixture
-def tls_hub():
+@pytest.fixture(params=["--tls", "--zenoh-config"])
+def tls_hub(request):
+    """The hub told --tls DIR/tls, or given the zenohd.json5 keys init writes (compose's)."""
     keys = Path(tempfile.mkdtemp())
-    init_keys(keys, ["r1"])
     endpoint = f"tls/127.0.0.1:{free_port()}"
+    init_keys(keys, ["r1"], hub_listen=endpoint)
+    source = ["--listen", endpoint, "--tls", str(keys / "tls")]
+    if request.param == "--zenoh-config":
+        source = ["--zenoh-config", str(keys / "zenohd.json5")]
     hub = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "hub",
-            "--listen",
-            endpoint,
-            "--tls",
-            str(keys / "tls"),
-        ],
+        [sys.executable, "-m", "services.cli", "hub", *source],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,
     )

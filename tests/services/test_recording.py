@@ -193,3 +193,39 @@ def test_rotation_by_duration_starts_new_files(tmp_path, monkeypatch):
     sink.close()
     assert len(sink.files) == 3
     assert [sum(1 for _ in read_recording(p)) for p in sink.files] == [len(messages)] * 3
+
+
+def test_the_recorder_reads_a_token_protected_estimator_config_with_its_token(tmp_path):
+    import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    from services.recorder import run_metadata
+
+    class Estimator(BaseHTTPRequestHandler):
+        def do_GET(self):
+            allowed = self.headers.get("authorization") == "Bearer s3cret"
+            body = json.dumps({"algorithm": "ekf"} if allowed else {"detail": "token"}).encode()
+            self.send_response(200 if allowed else 401)
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Estimator)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{server.server_address[1]}"
+    try:
+        token_file = tmp_path / "token"
+        token_file.write_text("s3cret\n")
+        with_token = RecorderSettings(estimator_url=url, estimator_token_file=token_file)
+        assert run_metadata(with_token)["estimator"] == {"algorithm": "ekf"}
+        # without it: refused at once (a 401 is not waited out), the rest of the metadata kept
+        without = run_metadata(RecorderSettings(estimator_url=url))
+        assert "estimator" not in without and "pcsa-link" in without
+    finally:
+        server.shutdown()
+        server.server_close()
+    with pytest.raises(ValueError, match="estimator_token_file"):
+        RecorderSettings(estimator_token_file=tmp_path / "missing")

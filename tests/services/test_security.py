@@ -52,6 +52,7 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
         "robot-r1.key",
         "robot-r1.pub",
         "tls",
+        "zenohd.json5",
     }
     tls = keys / "tls"
     assert stat.S_IMODE(tls.stat().st_mode) == 0o700
@@ -62,6 +63,28 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
     before = (keys / "operator.key").read_bytes()
     assert init_keys(keys, ["r1"]) == []  # existing keys are kept
     assert (keys / "operator.key").read_bytes() == before
+
+
+def test_keys_init_writes_the_hub_config_for_its_certificates(keys):
+    import json
+
+    from services.hub import HubSettings
+
+    config = json.loads((keys / "zenohd.json5").read_text())
+    assert config["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
+    tls = config["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] and tls["listen_private_key"] == str(keys.absolute() / "tls/hub.key")
+    control = config["access_control"]
+    assert control["enabled"] and control["default_permission"] == "deny"
+    assert {"robot-r1", "operator", "link", "estimator"} <= {s["id"] for s in control["subjects"]}
+    # another endpoint rewrites it; plain TCP is refused with the field named
+    assert init_keys(keys, ["r1"], hub_listen="tls/127.0.0.1:7999") == [keys / "zenohd.json5"]
+    with pytest.raises(ValueError, match="hub_listen"):
+        init_keys(keys, ["r1"], hub_listen="tcp/0.0.0.0:7447")
+    with pytest.raises(ValueError, match="zenoh_config"):
+        HubSettings(zenoh_config=keys / "zenohd.json5", tls=keys / "tls")
+    with pytest.raises(ValueError, match="zenoh_config"):
+        HubSettings(zenoh_config=keys / "missing.json5")
 
 
 def test_a_sealed_message_verifies_and_any_change_to_it_does_not(keys, stranger):
