@@ -37,14 +37,16 @@ results-chaos: install
 results-slam: install
 	$(BIN)/pcsa-link bench slam --json docs/results/slam.json --plot docs/figures --tum out/tum --report docs/results-slam.md
 	$(BIN)/pcsa-link bench slam --association unknown --sweep-seeds 0 --json docs/results/slam-unknown.json --plot docs/figures/unknown --report docs/results-slam-unknown.md
+	$(BIN)/pcsa-link bench slam --observe-every 9 --sweep-seeds 0 --scenarios bailey-webmap --algorithms fastslam2,pcsa-fastslam2,ekf-slam,isam2,dead-reckoning --json docs/results/slam-every9.json --report docs/results-slam-every9.md
 
 # Speed and scale on one core (run on an idle machine; about 15 minutes).
 results-speed: install
 	$(BIN)/pcsa-link bench scale --json docs/results/scale.json --plot docs/figures --report docs/results-speed.md
 
-# FastSLAM 2.0 consistency over the first minute, N = 100 and 1000, 20 seeds.
+# Consistency over the first minute, 20 seeds: FastSLAM 2.0 at N = 100 and 1000, EKF-SLAM,
+# iSAM2 and dead reckoning.
 results-nees: install
-	$(BIN)/pcsa-link bench nees --plot docs/figures/slam_nees.png --report docs/results-nees.md
+	$(BIN)/pcsa-link bench nees --algorithm fastslam2,ekf-slam,isam2,dead-reckoning --plot docs/figures/slam_nees.png --report docs/results-nees.md
 
 # The link emulator's added latency and highest sustained rate (run on an idle machine).
 results-link: install

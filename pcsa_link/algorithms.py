@@ -1,9 +1,11 @@
 """Every algorithm by name, in one table per problem, outside any benchmark.
 
-A row says what the algorithm is made of: for SLAM the proposal (FastSLAM 1.0's motion model
-or FastSLAM 2.0's refined Gaussian), the move step (PCSA, GFA, resample-move or none) and the
-resampling policy; for the 1-D particle filter the move step and the resampling policy; the
-colour it has in every figure, and any speed aim the benchmarks report against. ``make_slam``
+A row says what the algorithm is made of: for SLAM its family (a particle filter, the
+joint-state EKF, the iSAM2 smoother, dead reckoning) and, for the particle filters, the
+proposal (FastSLAM 1.0's motion model or FastSLAM 2.0's refined Gaussian), the move step
+(PCSA, GFA, resample-move or none) and the resampling policy; for the 1-D particle filter
+the move step and the resampling policy; the colour it has in every figure, and any speed
+aim the benchmarks report against. ``make_slam``
 and ``make_filter`` build a filter from its row, so the benchmarks, the figures, the reports,
 the live estimator and replay all take an algorithm by name from here. A new algorithm is its
 move (or proposal) class, a member of the enum and one row.
@@ -19,12 +21,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pcsa_link.dead_reckoning import DeadReckoning
+from pcsa_link.ekf_slam import EKFSLAM
 from pcsa_link.fastslam import Association, FastSLAM, FastSLAMConfig, Proposal
 from pcsa_link.filter import ParticleFilter
 from pcsa_link.models import GrowthModel
 from pcsa_link.moves import GFAMove, MetropolisMove, MoveStep, PCSAMove
 from pcsa_link.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
 from pcsa_link.scenario import Scenario
+from pcsa_link.slam_api import JointSLAMConfig, SLAMFilter
 from pcsa_link.validation import parse_enum
 
 __all__ = [
@@ -34,6 +39,7 @@ __all__ = [
     "PFAlgorithmSpec",
     "SLAMAlgorithm",
     "SLAMAlgorithmSpec",
+    "SLAMFamily",
     "colour_of",
     "make_filter",
     "make_slam",
@@ -47,6 +53,16 @@ class SLAMAlgorithm(enum.StrEnum):
     PCSA = "pcsa-fastslam2"  # PCSA step, then FastSLAM 2.0's resampling rule
     PCSA_NEVER = "pcsa-fastslam2+never"  # PCSA step replacing resampling, as the paper says
     RESAMPLE_MOVE = "rm-fastslam2"
+    EKF = "ekf-slam"  # one joint Gaussian over the pose and the map (Bailey's ekfslam)
+    ISAM2 = "isam2"  # GTSAM's incremental smoother, one pose per scan
+    DEAD_RECKONING = "dead-reckoning"  # the controls integrated, the scans unused
+
+
+class SLAMFamily(enum.StrEnum):
+    PARTICLE = "particle filter"
+    EKF = "joint-state EKF"
+    SMOOTHER = "factor-graph smoother"
+    DEAD_RECKONING = "dead reckoning"
 
 
 class PFAlgorithm(enum.StrEnum):
@@ -64,11 +80,17 @@ def _no_move() -> MoveStep | None:
 
 @dataclass(frozen=True)
 class SLAMAlgorithmSpec:
-    proposal: Proposal
+    proposal: Proposal | None  # the particle filters' (None for the others)
     move: Callable[[], MoveStep | None]
-    resampling: ResamplingPolicy  # ESS: Bailey's stratified resampling when N_eff < 0.75·N
+    resampling: ResamplingPolicy | None  # ESS: Bailey's stratified resampling, N_eff < 0.75·N
     colour: str  # in every figure
     speed_aim: float | None = None  # real-time factor at N = 100 on bailey-webmap (issue 3)
+    family: SLAMFamily = SLAMFamily.PARTICLE
+
+    @property
+    def particles(self) -> bool:
+        """Whether it has particles (a number of them to choose, an N_eff, a move step)."""
+        return self.family is SLAMFamily.PARTICLE
 
 
 @dataclass(frozen=True)
@@ -90,6 +112,12 @@ SLAM_ALGORITHMS: Mapping[SLAMAlgorithm, SLAMAlgorithmSpec] = {
     SLAMAlgorithm.PCSA:          SLAMAlgorithmSpec(_FS2, PCSAMove,       _ESS,   "tab:green", 100),
     SLAMAlgorithm.PCSA_NEVER:    SLAMAlgorithmSpec(_FS2, PCSAMove,       _NEVER, "tab:olive"),
     SLAMAlgorithm.RESAMPLE_MOVE: SLAMAlgorithmSpec(_FS2, MetropolisMove, _ESS,   "tab:red"),
+    SLAMAlgorithm.EKF:           SLAMAlgorithmSpec(None, _no_move,       None,   "tab:brown",
+                                                   family=SLAMFamily.EKF),
+    SLAMAlgorithm.ISAM2:         SLAMAlgorithmSpec(None, _no_move,       None,   "tab:pink",
+                                                   family=SLAMFamily.SMOOTHER),
+    SLAMAlgorithm.DEAD_RECKONING: SLAMAlgorithmSpec(None, _no_move,      None,   "tab:gray",
+                                                    family=SLAMFamily.DEAD_RECKONING),
 }
 
 PF_ALGORITHMS: Mapping[PFAlgorithm, PFAlgorithmSpec] = {
@@ -118,11 +146,17 @@ def make_slam(
     rng: np.random.Generator,
     association: Association | str = Association.KNOWN,
     max_landmarks: int | None = None,
-) -> FastSLAM:
-    """The filter ``algorithm`` names, with the scenario's noise and sensor models and Bailey's
-    resampling (stratified when N_eff < 0.75·N) where its row resamples on N_eff; with unknown
-    association, at most ``max_landmarks`` landmarks per particle."""
+) -> SLAMFilter:
+    """The estimator ``algorithm`` names, with the scenario's noise and sensor models: for the
+    particle filters Bailey's resampling (stratified when N_eff < 0.75·N) where the row
+    resamples on N_eff; with unknown association, at most ``max_landmarks`` landmarks (per
+    particle). The joint-state estimators take neither ``n_particles`` nor ``rng``: they
+    draw nothing."""
     spec = SLAM_ALGORITHMS[parse_enum(SLAMAlgorithm, algorithm, "algorithm")]
+    association = parse_enum(Association, association, "association")
+    if not spec.particles:
+        return _make_joint(spec.family, scenario, association, max_landmarks)
+    assert spec.proposal is not None and spec.resampling is not None
     if spec.resampling is ResamplingPolicy.ESS:
         rule = ResamplingRule(ResamplingPolicy.ESS, 0.75, ResamplingScheme.STRATIFIED)
     else:
@@ -135,12 +169,34 @@ def make_slam(
         proposal=spec.proposal,
         resampling=rule,
         move=spec.move(),
-        association=parse_enum(Association, association, "association"),
+        association=association,
         sensor_range=scenario.sensor_range,
         sensor_half_fov=scenario.sensor_half_fov,
         max_landmarks=max_landmarks,
     )
     return FastSLAM(config, rng, scenario.start)
+
+
+def _make_joint(
+    family: SLAMFamily,
+    scenario: Scenario,
+    association: Association,
+    max_landmarks: int | None,
+) -> SLAMFilter:
+    config = JointSLAMConfig(
+        control_covariance=scenario.control_covariance,
+        observation_covariance=scenario.observation_covariance,
+        wheelbase=scenario.wheelbase,
+        association=association,
+        max_landmarks=max_landmarks,
+    )
+    if family is SLAMFamily.SMOOTHER:
+        from pcsa_link.smoother import ISAM2Config, ISAM2Smoother  # GTSAM: imported when used
+
+        return ISAM2Smoother(ISAM2Config(**vars(config)), scenario.start)
+    if family is SLAMFamily.EKF:
+        return EKFSLAM(config, scenario.start)
+    return DeadReckoning(config, scenario.start)
 
 
 def make_filter(

@@ -26,17 +26,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link import kernels
-from pcsa_link.geometry import PoseSpace, circular_mean, wrap_angle
+from pcsa_link.geometry import PoseSpace, circular_mean
 from pcsa_link.landmarks import LandmarkEstimate, ParticleMaps, ScanAssociation
 from pcsa_link.moves import MoveContext, MoveStage, move_and_resample
 from pcsa_link.proposals import PoseDraw, PoseGaussian, make_proposal
 from pcsa_link.sensor_model import RangeBearingSensor
+from pcsa_link.slam_api import PoseEstimate, UpdateReport, check_control, usable_observations
 from pcsa_link.slam_config import Association, FastSLAMConfig, MoveWeight, Proposal
 from pcsa_link.validation import require_at_least
 from pcsa_link.vehicle_model import BicycleModel
@@ -57,24 +57,6 @@ IntArray = NDArray[np.intp]
 
 _POSE_FLOOR = 1e-12  # Bailey resets Pv to eps·I after sampling; we floor at this
 POSE_SPACE = PoseSpace()
-
-
-@dataclass(frozen=True)
-class PoseEstimate:
-    mean: FloatArray  # (3,) x, y, heading
-    covariance: FloatArray  # (3, 3)
-
-
-@dataclass(frozen=True)
-class UpdateReport:
-    matched: int  # observation-particle pairs used as re-observations (summed over particles)
-    new: int  # landmarks initialised (summed over particles)
-    ambiguous: int  # pairs neither matched nor new (unknown association only)
-    dropped: int  # observations rejected before association (range < min_range, not finite)
-    ess: float  # after weighting and any move, before resampling
-    resampled: bool
-    moves_accepted: int = 0  # move-step proposals kept (PCSA, GFA, resample-move)
-    moves_proposed: int = 0
 
 
 class FastSLAM:
@@ -109,6 +91,14 @@ class FastSLAM:
     def n_particles(self) -> int:
         return self.config.n_particles
 
+    @property
+    def association(self) -> Association:
+        return self.config.association
+
+    def smoothed_trajectory(self) -> None:
+        """None: a filter never revises its past."""
+        return None
+
     # the maps' arrays, by the names the tests and benchmarks read
     landmark_means = property(lambda self: self.maps.means)
     landmark_covariances = property(lambda self: self.maps.covariances)
@@ -120,8 +110,7 @@ class FastSLAM:
     # -- prediction -------------------------------------------------------------------------
     def predict(self, speed: float, steer: float, dt: float) -> None:
         """Move every particle by one control period with the measured (speed, steer)."""
-        if not (math.isfinite(speed) and math.isfinite(steer) and math.isfinite(dt)) or dt < 0:
-            raise ValueError(f"control must be finite with dt ≥ 0, got {speed}, {steer}, {dt}")
+        check_control(speed, steer, dt)
         if dt > 0.0:
             self.proposal.predict(self, speed, steer, dt)
 
@@ -201,25 +190,8 @@ class FastSLAM:
         self, measurements: FloatArray, landmark_ids: IntArray | None
     ) -> tuple[FloatArray, IntArray | None, int]:
         """The observations an update can use (bearings wrapped), their ids, how many not."""
-        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 2)
-        keep = np.isfinite(z).all(axis=1) & (z[:, 0] >= self.config.min_range)
-        ids = None
-        if self.config.association is Association.KNOWN:
-            if landmark_ids is None:
-                raise ValueError("known data association needs landmark ids")
-            ids = np.asarray(landmark_ids).reshape(-1)
-            if ids.shape[0] != z.shape[0]:
-                raise ValueError("landmark_ids and measurements differ in length")
-            keep &= ids >= 0
-            # one observation per landmark and scan: a repeated id is dropped, not used
-            # against a landmark that this very scan would initialise
-            first = np.zeros(ids.shape[0], dtype=bool)
-            first[np.unique(ids, return_index=True)[1]] = True
-            keep &= first
-            ids = ids[keep]
-        z = z[keep].copy()
-        z[:, 1] = wrap_angle(z[:, 1])
-        return z, ids, int((~keep).sum())
+        cfg = self.config
+        return usable_observations(measurements, landmark_ids, cfg.association, cfg.min_range)
 
     def _likelihood(
         self, z: FloatArray, association: ScanAssociation

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.fastslam import FastSLAM, UpdateReport
+from pcsa_link.slam_api import SLAMFilter, UpdateReport
 
 __all__ = ["RobotEstimator", "StreamCounts"]
 
@@ -110,9 +110,11 @@ class _PendingScan:
 class RobotEstimator:
     """One robot's filter and the bookkeeping of its telemetry streams."""
 
+    start_stamp: float | None = None  # stamp of the filter's time zero (a checkpoint may lack it)
+
     def __init__(
         self,
-        make_filter: Callable[[], FastSLAM],
+        make_filter: Callable[[], SLAMFilter],
         *,
         scan_tolerance: float = 0.1,
         max_pending_scans: int = 16,
@@ -164,6 +166,7 @@ class RobotEstimator:
             self.slam = self._make_filter()
             self.stamp = None
             self.first_odometry_seq = None
+            self.start_stamp = None
             self.last_report = None
             self._pending.clear()
             self.odometry.last = self.scans.last = None
@@ -210,6 +213,7 @@ class RobotEstimator:
             return []
         if self.first_odometry_seq is None:
             self.first_odometry_seq = seq
+            self.start_stamp = stamp - dt  # the filter's time zero on the telemetry's clock
         bridge = min(gap, self.max_bridge)
         if bridge:
             # the last bridging step also covers any missing messages beyond max_bridge
@@ -281,7 +285,7 @@ class RobotEstimator:
         state["_make_filter"] = None
         return state
 
-    def reattach(self, make_filter: Callable[[], FastSLAM]) -> None:
+    def reattach(self, make_filter: Callable[[], SLAMFilter]) -> None:
         self._make_filter = make_filter
 
     @property

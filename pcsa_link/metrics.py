@@ -1,5 +1,7 @@
 """Accuracy metrics as pure functions of arrays (as ``evo``'s are): pose error (eq. 19), RMSE
-per axis, landmark RMSE with known or unknown ids, pose NEES."""
+per axis, landmark RMSE with known or unknown ids, pose NEES and the fraction of NEES values
+inside the χ² band, and the position error left after the best rigid alignment (evo's SE(3)
+alignment ``-a``, here SE(2): what a rigid offset of the whole trajectory does not explain)."""
 
 from __future__ import annotations
 
@@ -11,6 +13,8 @@ from numpy.typing import NDArray
 from pcsa_link.geometry import wrap_angle
 
 __all__ = [
+    "aligned_position_errors",
+    "fraction_in_band",
     "landmark_rmse_by_id",
     "landmark_rmse_nearest",
     "pose_nees",
@@ -57,3 +61,30 @@ def pose_nees(mean: FloatArray, covariance: FloatArray, truth: FloatArray) -> fl
     error = truth - mean
     error[2] = float(wrap_angle(np.array(error[2])))
     return float(error @ np.linalg.solve(covariance + np.eye(3) * 1e-12, error))
+
+
+def fraction_in_band(values: FloatArray, dof: int = 3, level: float = 0.99) -> float:
+    """The fraction of NEES values inside the two-sided ``level`` band of χ²(``dof``) (NaN
+    for none): a consistent estimator's are there at about ``level`` of the times."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return math.nan
+    from scipy import stats  # imported where used: it is slow to import
+
+    tail = (1.0 - level) / 2.0
+    low, high = stats.chi2.ppf([tail, 1.0 - tail], dof)
+    return float(np.mean((values >= low) & (values <= high)))
+
+
+def aligned_position_errors(estimates: FloatArray, truth: FloatArray) -> FloatArray:
+    """ρ_k after rotating and translating the estimated positions onto the true ones with
+    the least squared error (Kabsch/Umeyama without scale, in the plane): (K,)."""
+    est, tru = estimates[:, :2], truth[:, :2]
+    est_mean, tru_mean = est.mean(axis=0), tru.mean(axis=0)
+    cross = (est - est_mean).T @ (tru - tru_mean)
+    u, _, vt = np.linalg.svd(cross)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rotation = vt.T @ np.diag([1.0, d]) @ u.T
+    aligned = (est - est_mean) @ rotation.T + tru_mean
+    result: FloatArray = np.hypot(*(aligned - tru).T)
+    return result

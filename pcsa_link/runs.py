@@ -19,9 +19,9 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.fastslam import FastSLAM, UpdateReport
 from pcsa_link.metrics import pose_nees
 from pcsa_link.simulation import Scan, SimulatedRun
+from pcsa_link.slam_api import SLAMFilter, UpdateReport
 
 __all__ = ["Collector", "Costs", "Estimates", "ScanNEES", "Step", "drive", "step_through"]
 
@@ -42,7 +42,7 @@ class Step:
 
 
 def step_through(
-    slam: FastSLAM, run: SimulatedRun, steps: int | None = None, clock: Clock | None = None
+    slam: SLAMFilter, run: SimulatedRun, steps: int | None = None, clock: Clock | None = None
 ) -> Iterator[Step]:
     """Predict and update ``slam`` over the first ``steps`` control steps of ``run`` (all by
     default), yielding after each."""
@@ -59,11 +59,11 @@ def step_through(
 
 
 class Collector(Protocol):
-    def __call__(self, slam: FastSLAM, step: Step) -> None: ...
+    def __call__(self, slam: SLAMFilter, step: Step) -> None: ...
 
 
 def drive(
-    slam: FastSLAM,
+    slam: SLAMFilter,
     run: SimulatedRun,
     *collectors: Collector,
     steps: int | None = None,
@@ -85,7 +85,7 @@ class Estimates:
     def __post_init__(self) -> None:
         self.poses = np.empty((self.steps, 3))
 
-    def __call__(self, slam: FastSLAM, step: Step) -> None:
+    def __call__(self, slam: SLAMFilter, step: Step) -> None:
         self.poses[step.index] = slam.pose_mean()
 
 
@@ -97,7 +97,7 @@ class ScanNEES:
     values: list[float] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
 
-    def __call__(self, slam: FastSLAM, step: Step) -> None:
+    def __call__(self, slam: SLAMFilter, step: Step) -> None:
         if step.scan is None:
             return
         estimate = slam.pose_estimate()
@@ -118,7 +118,7 @@ class Costs:
     estimate_seconds: float = 0.0
     updates: int = 0
 
-    def __call__(self, slam: FastSLAM, step: Step) -> None:
+    def __call__(self, slam: SLAMFilter, step: Step) -> None:
         start = self.clock()
         slam.pose_mean()
         self.estimate_seconds += self.clock() - start

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from pcsa_link.algorithms import SLAMAlgorithm
+from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMAlgorithm
 from pcsa_link.bench.consistency import pose_anees
 from pcsa_link.bench.pf import PFBenchConfig, run_pf_benchmark
 from pcsa_link.bench.scale import ScaleConfig, run_scale_benchmark
@@ -41,7 +41,8 @@ from pcsa_link.present.tables import (
     format_scale_tables,
     format_slam_tables,
 )
-from services.options import add_config_options, config_from_args, int_list
+from pcsa_link.validation import parse_enum
+from services.options import add_config_options, config_from_args, int_list, name_list
 
 __all__ = [
     "add_bench_parser",
@@ -172,6 +173,8 @@ def run_bench_slam(args: argparse.Namespace) -> int:
     scenarios = {}
     for name in config.scenarios:
         scenario = load_scenario(name)
+        if config.observe_every:  # the same course, scanned every observe_every-th step
+            scenario = scenario.model_copy(update={"observe_every": config.observe_every})
         scenarios[scenario.name] = scenario
     config = dataclasses.replace(config, scenarios=tuple(scenarios))  # names as loaded
     tasks = [(scenarios[s], r) for s, r in config.tasks()]
@@ -304,12 +307,15 @@ def _add_nees_parser(kinds: argparse._SubParsersAction[argparse.ArgumentParser])
     nees.add_argument("--scenario", default="bailey-webmap")
     nees.add_argument(
         "--algorithm",
-        type=SLAMAlgorithm,
-        default=SLAMAlgorithm.FASTSLAM2,
-        choices=list(SLAMAlgorithm),
+        type=_slam_algorithms,
+        default=(SLAMAlgorithm.FASTSLAM2,),
+        help="one or more, comma-separated: " + ", ".join(a.value for a in SLAMAlgorithm),
     )
     nees.add_argument(
-        "--particles", type=int_list, default=(100, 1000), help="particle counts, comma-separated"
+        "--particles",
+        type=int_list,
+        default=(100, 1000),
+        help="particle counts, comma-separated (the particle filters only)",
     )
     nees.add_argument("--seeds", type=int, default=20)
     nees.add_argument("--horizon", type=float, default=60.0, help="simulated seconds")
@@ -325,24 +331,37 @@ def _add_nees_parser(kinds: argparse._SubParsersAction[argparse.ArgumentParser])
     nees.set_defaults(handler=run_bench_nees)
 
 
+def _slam_algorithms(text: str) -> tuple[SLAMAlgorithm, ...]:
+    return tuple(parse_enum(SLAMAlgorithm, name, "algorithm") for name in name_list(text))
+
+
 def run_bench_nees(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     results = {}
     lines = []
-    for n in args.particles:
-        result = pose_anees(
-            scenario, args.algorithm, n, args.seeds, args.horizon, args.seed, args.level
-        )
-        results[n] = result
-        lines.append(format_nees_line(args.algorithm, n, args.horizon, args.level, result))
-        print(lines[-1])
+    for algorithm in args.algorithm:
+        # a Gaussian estimator has no particle count: it runs once
+        counts = args.particles if SLAM_ALGORITHMS[algorithm].particles else args.particles[:1]
+        for n in counts:
+            result = pose_anees(
+                scenario, algorithm, n, args.seeds, args.horizon, args.seed, args.level
+            )
+            particles = SLAM_ALGORITHMS[algorithm].particles
+            results[f"{algorithm.value}, N = {n}" if particles else algorithm.value] = result
+            lines.append(
+                format_nees_line(
+                    algorithm, n if particles else None, args.horizon, args.level, result
+                )
+            )
+            print(lines[-1])
+    names = ", ".join(a.value for a in args.algorithm)
     if args.plot:
         from pcsa_link.present.figures import plot_anees
 
-        plot_anees(results, args.plot, f"{args.algorithm.value} on {scenario.name}")
+        plot_anees(results, args.plot, f"{names} on {scenario.name}")
         log.info("wrote %s", args.plot)
     if args.report:
-        title = f"{args.algorithm.value} on {scenario.name}"
+        title = f"{names} on {scenario.name}"
         figures = {"anees": args.plot} if args.plot else {}
         from pcsa_link.present.pages import nees_markdown
 

@@ -26,7 +26,7 @@ def test_every_algorithm_has_one_row_and_a_colour_of_its_own():
         assert len(set(colours)) == len(colours)
 
 
-@pytest.mark.parametrize("algorithm", list(SLAMAlgorithm))
+@pytest.mark.parametrize("algorithm", [a for a in SLAMAlgorithm if SLAM_ALGORITHMS[a].particles])
 def test_make_slam_builds_what_the_row_says(algorithm):
     scenario = load_scenario("yard-loop")
     slam = make_slam(algorithm.value, scenario, 12, np.random.default_rng(0))

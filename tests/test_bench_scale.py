@@ -107,8 +107,10 @@ def test_bench_scale_and_nees_commands_print_and_write(tmp_path, capsys):
             "nees",
             "--scenario",
             "paper-table4",
+            "--algorithm",
+            "fastslam2,ekf-slam",
             "--particles",
-            "20",
+            "20,30",
             "--seeds",
             "2",
             "--horizon",
@@ -120,7 +122,9 @@ def test_bench_scale_and_nees_commands_print_and_write(tmp_path, capsys):
         ]
     )
     assert code == 0
-    assert "fastslam2 N=20: 2 seeds" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "fastslam2 N=20: 2 seeds" in out and "fastslam2 N=30: 2 seeds" in out
+    assert out.count("ekf-slam: 2 seeds") == 1  # no particle count: once
     assert (tmp_path / "nees.png").exists()
     assert "inside at" in (tmp_path / "nees.md").read_text()
 

@@ -17,11 +17,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
-from pcsa_link.fastslam import FastSLAM
 from pcsa_link.runs import Costs, drive
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
+from pcsa_link.slam_api import SLAMFilter
 from pcsa_link.validation import require_at_least
 
 __all__ = [
@@ -79,7 +79,7 @@ class CostBreakdown:
         }
 
 
-def profile_run(slam: FastSLAM, run: SimulatedRun, clock: Clock) -> CostBreakdown:
+def profile_run(slam: SLAMFilter, run: SimulatedRun, clock: Clock) -> CostBreakdown:
     """Step ``slam`` through ``run``, timing prediction, scan updates and estimates apart."""
     costs = Costs(clock)
     drive(slam, run, costs, clock=clock)

@@ -22,12 +22,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
-from pcsa_link.fastslam import Association, FastSLAM
-from pcsa_link.metrics import landmark_rmse_by_id, landmark_rmse_nearest, position_errors, rmse
-from pcsa_link.runs import Estimates, drive
+from pcsa_link.fastslam import Association
+from pcsa_link.metrics import (
+    aligned_position_errors,
+    fraction_in_band,
+    landmark_rmse_by_id,
+    landmark_rmse_nearest,
+    position_errors,
+    rmse,
+)
+from pcsa_link.runs import Estimates, ScanNEES, drive
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.simulation import SimulatedRun, simulate_run
+from pcsa_link.slam_api import SLAMFilter
 from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
 from pcsa_link.validation import parse_enum, require_at_least
 
@@ -72,6 +80,9 @@ class RunMetrics:
     duration: float  # simulated seconds
     landmarks_mapped: int = 0  # in the filter's map at the end
     landmarks_seen: int = 0  # distinct true landmarks the sensor saw during the run
+    smoothed_error: float = math.nan  # mean of eq. 19 over the smoothed trajectory (if one)
+    aligned_error: float = math.nan  # mean of eq. 19 after the best rigid alignment
+    nees_inside: float = math.nan  # fraction of scans with pose NEES in the χ²(3) 99% band
 
     @property
     def landmark_count_error(self) -> int:
@@ -86,7 +97,7 @@ class RunMetrics:
     def ms_per_step(self) -> float:
         return 1e3 * self.seconds / self.steps
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float | None]:
         return {
             "mean_error": self.mean_error,
             "error_variance": self.error_variance,
@@ -100,16 +111,25 @@ class RunMetrics:
             "real_time_factor": self.real_time_factor,
             "landmarks_mapped": self.landmarks_mapped,
             "landmarks_seen": self.landmarks_seen,
+            "smoothed_error": _finite_or_none(self.smoothed_error),
+            "aligned_error": self.aligned_error,
+            "nees_inside": _finite_or_none(self.nees_inside),
         }
 
 
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
 def filter_run(
-    slam: FastSLAM, run: SimulatedRun, scenario: Scenario, clock: Clock
+    slam: SLAMFilter, run: SimulatedRun, scenario: Scenario, clock: Clock
 ) -> tuple[RunMetrics, TrajectoryTrace]:
-    """Step ``slam`` through a simulated run; time the filter, then score it."""
-    collected = Estimates(run.steps)
+    """Step ``slam`` through a simulated run; time the filter, then score it: the online
+    estimates after every step, the smoothed trajectory where the algorithm has one (at its
+    poses' times), the pose NEES after every scan."""
+    collected, nees = Estimates(run.steps), ScanNEES(run.true_poses)
     start = clock()
-    drive(slam, run, collected)
+    drive(slam, run, collected, nees)
     seconds = clock() - start
     estimates = collected.poses
     truth = run.true_poses[1:]
@@ -117,10 +137,15 @@ def filter_run(
     landmarks = slam.landmark_estimates()
     ids = np.array([lm.landmark_id for lm in landmarks], dtype=np.intp)
     means = np.array([lm.mean for lm in landmarks]).reshape(-1, 2)
-    if slam.config.association is Association.KNOWN:
+    if slam.association is Association.KNOWN:
         landmark_rmse = landmark_rmse_by_id(means, ids, scenario.landmark_array)
     else:
         landmark_rmse = landmark_rmse_nearest(means, scenario.landmark_array)
+    smoothed = slam.smoothed_trajectory()
+    smoothed_error = math.nan
+    if smoothed is not None:
+        steps = np.rint(smoothed.times / run.dt).astype(np.intp)
+        smoothed_error = float(position_errors(smoothed.poses, run.true_poses[steps]).mean())
     metrics = RunMetrics(
         mean_error=float(errors.mean()),
         error_variance=float(errors.var(ddof=1)) if errors.size > 1 else 0.0,
@@ -133,6 +158,9 @@ def filter_run(
         duration=run.duration,
         landmarks_mapped=int(ids.size),
         landmarks_seen=run.landmarks_seen(),
+        smoothed_error=smoothed_error,
+        aligned_error=float(aligned_position_errors(estimates, truth).mean()),
+        nees_inside=fraction_in_band(np.array(nees.values)),
     )
     return metrics, TrajectoryTrace(estimates, ids, means)
 
@@ -156,12 +184,16 @@ class SLAMBenchConfig:
         SLAMAlgorithm.PCSA,
     )
     association: Annotated[Association, "data association"] = Association.KNOWN
+    observe_every: Annotated[
+        int, "control steps between scans (0: the scenario's; Bailey's code effectively 9)"
+    ] = 0
     seed: Annotated[int, "master seed"] = 52000
 
     def __post_init__(self) -> None:
         require_at_least(self.seeds, 2, "seeds")
         require_at_least(self.sweep_seeds, 0, "sweep_seeds")
         require_at_least(self.particles, 1, "particles")
+        require_at_least(self.observe_every, 0, "observe_every")
         for n in self.sweep_particles:
             require_at_least(n, 1, "sweep_particles")
         if not self.scenarios:
@@ -192,6 +224,7 @@ class SLAMBenchConfig:
             "sweep_seeds": self.sweep_seeds,
             "sweep_algorithms": [a.value for a in self.sweep_algorithms],
             "association": self.association.value,
+            "observe_every": self.observe_every,
             "seed": self.seed,
         }
 
@@ -385,8 +418,19 @@ class SLAMBenchResult:
                         m: self.versus_known(name, a, m).to_dict()
                         for m in ("mean_error", "landmark_rmse")
                     }
+            estimators = {}
+            for a in self.config.algorithms:
+                row: dict[str, Any] = {
+                    "aligned_error": self.summary(name, a, n, "aligned_error").to_dict(),
+                    "nees_inside": float(np.mean(self.values(name, a, n, "nees_inside"))),
+                }
+                smoothed = self.values(name, a, n, "smoothed_error")
+                if np.all(np.isfinite(smoothed)):
+                    row["smoothed_error"] = mean_ci(smoothed).to_dict()
+                estimators[a.value] = row
             out["scenarios"][name] = {
                 "course_completed": all(completed),
+                "online_smoothed_aligned_nees": estimators,
                 "landmark_count": association,
                 "table5_6": table,
                 "paired_vs_fastslam2": paired,

@@ -320,11 +320,12 @@ def plot_scale_benchmark(result: ScaleResult, directory: Path) -> dict[str, Path
     return {"scale": path}
 
 
-def plot_anees(results: dict[int, ConsistencyResult], path: Path, title: str) -> None:
+def plot_anees(results: dict[str, ConsistencyResult], path: Path, title: str) -> None:
+    """ANEES over time, one line per labelled run (``"fastslam2, N = 100"``, ``"isam2"``)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 4))
-    for n, result in results.items():
-        ax.plot(result.times, result.anees, linewidth=1, label=f"N = {n}")
+    for label, result in results.items():
+        ax.plot(result.times, result.anees, linewidth=1, label=label)
     first = next(iter(results.values()))
     ax.axhspan(
         first.low,

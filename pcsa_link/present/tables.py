@@ -124,14 +124,19 @@ def format_scale_tables(result: ScaleResult) -> str:
 
 
 def format_nees_line(
-    algorithm: SLAMAlgorithm, n: int, horizon: float, level: float, result: ConsistencyResult
+    algorithm: SLAMAlgorithm,
+    n: int | None,
+    horizon: float,
+    level: float,
+    result: ConsistencyResult,
 ) -> str:
     """One particle count of ``bench nees``: the interval, the share of scans inside it, when
     the ANEES first left it and where it ended."""
     inside = (result.anees >= result.low) & (result.anees <= result.high)
     leaves = result.times[np.argmax(~inside)] if (~inside).any() else None
     return (
-        f"{algorithm.value} N={n}: {result.seeds} seeds, {result.anees.size} scans in "
+        f"{algorithm.value}{'' if n is None else f' N={n}'}: {result.seeds} seeds, "
+        f"{result.anees.size} scans in "
         f"{horizon:.0f} s; {100 * level:.0f}% interval "
         f"[{result.low:.2f}, {result.high:.2f}]; inside at "
         f"{100 * result.fraction_within():.0f}% of scans; first outside at "

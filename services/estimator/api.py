@@ -11,7 +11,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import (
     APIRouter,
@@ -26,7 +26,7 @@ from fastapi import (
 )
 from fastapi.sse import EventSourceResponse
 from prometheus_client import CollectorRegistry, generate_latest
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from protocols.messages import LandmarkMap, PoseEstimate
 from services.estimator.core import EstimatorCore
@@ -60,6 +60,12 @@ class RobotSummary(BaseModel):
 
 class Trajectory(BaseModel):
     robot_id: str
+    kind: Literal["online", "smoothed"] = Field(
+        "online",
+        description="online: the estimate served at each time; smoothed: the whole "
+        "trajectory as a smoother now re-estimates it (one pose per scan)",
+    )
+    algorithm: str
     columns: tuple[str, str, str, str] = ("stamp", "x", "y", "heading")
     poses: list[tuple[float, float, float, float]]
 
@@ -218,17 +224,35 @@ def landmark_map(robot: Robot) -> LandmarkMap:
     )
 
 
-@robots.get("/robots/{robot_id}/trajectory")
+@robots.get(
+    "/robots/{robot_id}/trajectory",
+    responses={404: {"description": "no such robot, or no smoothed trajectory (a filter)"}},
+)
 def trajectory(
     robot: Robot,
     since: Annotated[float, Query(ge=0.0, description="telemetry time, s")] = 0.0,
     max_points: Annotated[int, Query(ge=1, le=1_000_000)] = 10_000,
+    kind: Annotated[
+        Literal["online", "smoothed"],
+        Query(description="online estimates, or the smoother's whole trajectory (isam2)"),
+    ] = "online",
 ) -> Trajectory:
-    poses = [p for p in robot.trajectory if p[0] >= since]
+    algorithm = robot.stats.algorithm
+    if kind == "smoothed":
+        if robot.smoothed is None and not robot.stats.smoothed:
+            raise HTTPException(
+                404,
+                f"{algorithm} is a filter: it never revises its past, so there is no smoothed "
+                "trajectory (run the estimator with --algorithm isam2 for one)",
+            )
+        source: Any = robot.smoothed or ()
+    else:
+        source = robot.trajectory
+    poses = [p for p in source if p[0] >= since]
     if len(poses) > max_points:  # evenly thinned, keeping the last
         step = math.ceil(len(poses) / max_points)
         poses = poses[::-1][::step][::-1]
-    return Trajectory(robot_id=robot.robot_id, poses=poses)
+    return Trajectory(robot_id=robot.robot_id, kind=kind, algorithm=algorithm, poses=poses)
 
 
 @robots.get("/robots/{robot_id}/stats")

@@ -21,12 +21,13 @@ from types import MappingProxyType
 
 import numpy as np
 
-from pcsa_link.algorithms import make_slam
-from pcsa_link.fastslam import Association, FastSLAM
+from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMFamily, make_slam
+from pcsa_link.fastslam import Association
 from pcsa_link.io import load_scenario
 from pcsa_link.live import RobotEstimator
 from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
+from pcsa_link.slam_api import SLAMFilter
 from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, parse_side_key
 from protocols.messages import (
@@ -45,6 +46,7 @@ from services.estimator.snapshot import (
     RobotStats,
     StreamCountsModel,
     TrajectoryBuffer,
+    TrajectoryPoint,
 )
 from services.security import Rejected, Verifier, robot_identity
 from services.shell import MalformedLog
@@ -71,6 +73,8 @@ class RobotTrack:
     last_published: float = -math.inf
     restored: bool = False  # resumed from a checkpoint
     observations_refused: int = 0  # over max_observations or max_landmarks
+    smoothed: tuple[TrajectoryPoint, ...] | None = None  # a smoother's, when last refreshed
+    smoothed_at: float = -math.inf
 
 
 class EstimatorCore:
@@ -111,12 +115,12 @@ class EstimatorCore:
     def _buffer(self) -> TrajectoryBuffer:
         return TrajectoryBuffer(self.settings.trajectory_limit)
 
-    def _make_filter(self, robot_id: str, first: int = 0) -> Callable[[], FastSLAM]:
+    def _make_filter(self, robot_id: str, first: int = 0) -> Callable[[], SLAMFilter]:
         robot_hash = zlib.crc32(robot_id.encode())
         starts = iter(range(first, 1 << 62))
         s = self.settings
 
-        def make() -> FastSLAM:
+        def make() -> SLAMFilter:
             rng = rng_for(s.seed, robot_hash, next(starts))
             return make_slam(
                 s.algorithm, self.scenario, s.particles, rng, s.association, s.max_landmarks
@@ -203,6 +207,7 @@ class EstimatorCore:
             log.warning("robot %s restarted (new session): its filter starts again", track.robot_id)
             track.trajectory.clear()
             track.landmarks = None
+            track.smoothed, track.smoothed_at = None, -math.inf
         if estimator.stamp is None:
             return  # nothing applied yet: no estimate to serve
         if track.pose is None and estimator.joined_mid_run:
@@ -288,6 +293,7 @@ class EstimatorCore:
             track.landmarks = LandmarkMap(
                 robot_id=track.robot_id, stamp=stamp, wall_time=wall, landmarks=landmarks
             )
+            self._refresh_smoothed(track)
         track.version += 1
         self._publish_snapshot(track)
         if self._publish is not None and self.settings.publish_estimates:
@@ -298,6 +304,23 @@ class EstimatorCore:
                 if track.landmarks is not None and map_changed:
                     self._publish(estimate_key(track.robot_id, "map"), encode(track.landmarks))
 
+    def _refresh_smoothed(self, track: RobotTrack) -> None:
+        """A smoother's whole trajectory, at most every ``smoothed_every`` wall seconds (it
+        costs a full solution), stamped on the telemetry's clock."""
+        now = self._clock()
+        if now - track.smoothed_at < self.settings.smoothed_every:
+            return
+        estimator = track.estimator
+        trajectory = estimator.slam.smoothed_trajectory()
+        if trajectory is None or estimator.start_stamp is None:
+            return
+        track.smoothed_at = now
+        start = estimator.start_stamp
+        track.smoothed = tuple(
+            (start + float(t), float(x), float(y), float(h))
+            for t, (x, y, h) in zip(trajectory.times, trajectory.poses, strict=True)
+        )
+
     def _publish_snapshot(self, track: RobotTrack) -> None:
         snapshot = RobotSnapshot(
             robot_id=track.robot_id,
@@ -307,6 +330,7 @@ class EstimatorCore:
             trajectory=track.trajectory.view(),
             stats=self.robot_stats(track),
             update_p99_seconds=None if track.latency.p99 is None else track.latency.p99 / 1e3,
+            smoothed=track.smoothed,
         )
         self.snapshots = MappingProxyType({**self.snapshots, track.robot_id: snapshot})
 
@@ -315,7 +339,7 @@ class EstimatorCore:
         return RobotStats(
             robot_id=track.robot_id,
             algorithm=str(self.settings.algorithm),
-            particles=self.settings.particles,
+            particles=estimator.slam.n_particles,  # 1 for the Gaussian estimators
             association=str(self.settings.association),
             effective_sample_size=pose.effective_sample_size if pose else None,
             stamp=pose.stamp if pose else None,
@@ -334,6 +358,7 @@ class EstimatorCore:
             restored=track.restored,
             landmarks=len(track.landmarks.landmarks) if track.landmarks else 0,
             observations_refused=track.observations_refused,
+            smoothed=SLAM_ALGORITHMS[self.settings.algorithm].family is SLAMFamily.SMOOTHER,
         )
 
     # -- checkpoints ------------------------------------------------------------------------

@@ -37,6 +37,9 @@ class EstimatorSettings(SignedSettings, TokenSettings):
         2048, ge=1, description="landmark ids per robot; observations of new ids past it dropped"
     )
     trajectory_limit: int = Field(200_000, ge=1, description="poses kept per robot")
+    smoothed_every: float = Field(
+        1.0, gt=0.0, description="wall s between refreshes of a smoother's whole trajectory"
+    )
     queue_limit: int = Field(50_000, ge=1, description="messages waiting for the filter")
     queue_bytes: int = Field(
         256 * 2**20, ge=2**20, description="bytes of messages waiting for the filter"

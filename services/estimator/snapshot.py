@@ -114,6 +114,7 @@ class RobotStats(BaseModel):
     restored: bool
     landmarks: int
     observations_refused: int = 0  # over the per-scan or per-robot landmark caps
+    smoothed: bool = False  # the algorithm smooths: GET trajectory?kind=smoothed serves it
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,8 @@ class RobotSnapshot:
     trajectory: TrajectoryView
     stats: RobotStats
     update_p99_seconds: float | None  # for the metrics
+    # the smoother's whole trajectory as of its last refresh (None: the algorithm has none)
+    smoothed: tuple[TrajectoryPoint, ...] | None = None
 
 
 def empty_snapshots() -> MappingProxyType[str, RobotSnapshot]:

@@ -220,3 +220,44 @@ def test_a_checkpoint_from_other_settings_or_damaged_is_ignored(tmp_path):
     assert EstimatorCore(settings(state_dir=tmp_path, seed=9)).robots == {}
     (tmp_path / "estimator-state.pkl").write_bytes(b"not a pickle")
     assert EstimatorCore(settings(state_dir=tmp_path)).robots == {}
+
+
+@pytest.mark.parametrize("algorithm", ["ekf-slam", "isam2", "dead-reckoning"])
+def test_the_live_estimator_runs_every_estimator_by_name(algorithm):
+    core = EstimatorCore(settings(algorithm=algorithm, smoothed_every=1e-6))  # every scan
+    service = EstimatorService(core)
+    run, messages = telemetry(400)
+    with TestClient(create_app(core.settings, service)) as client:
+        for key, payload in messages:
+            core.process(key, payload)
+        pose = PoseEstimate.model_validate(client.get("/robots/r1/pose").json())
+        assert pose.algorithm == algorithm and pose.n_particles == 1
+        truth = run.true_poses[400]
+        assert math.hypot(pose.x - truth[0], pose.y - truth[1]) < 2.0
+        assert np.all(np.linalg.eigvalsh(np.array(pose.covariance)) > 0)
+        stats = client.get("/robots/r1/stats").json()
+        assert stats["particles"] == 1 and stats["smoothed"] == (algorithm == "isam2")
+        online = client.get("/robots/r1/trajectory").json()
+        assert online["kind"] == "online" and len(online["poses"]) == 400
+        smoothed = client.get("/robots/r1/trajectory?kind=smoothed")
+        if algorithm != "isam2":
+            assert smoothed.status_code == 404 and "filter" in smoothed.json()["detail"]
+            return
+        body = smoothed.json()
+        assert body["kind"] == "smoothed" and body["algorithm"] == "isam2"
+        stamps = np.array([p[0] for p in body["poses"]])
+        # one pose per scan from time zero, on the telemetry's clock (0.2 s apart)
+        assert stamps[0] == pytest.approx(0.0) and np.all(np.diff(stamps) > 0)
+        assert len(stamps) == 1 + stats["messages"]["scan"]["applied"]
+        index = np.rint(stamps / run.dt).astype(int)
+        positions = np.array([p[1:3] for p in body["poses"]])
+        assert np.hypot(*(positions - run.true_poses[index, :2]).T).mean() < 1.0
+
+
+def test_a_filter_has_no_smoothed_trajectory(served):
+    core, _, client = served
+    for key, payload in telemetry(50)[1]:
+        core.process(key, payload)
+    response = client.get("/robots/r1/trajectory?kind=smoothed")
+    assert response.status_code == 404 and "never revises its past" in response.json()["detail"]
+    assert client.get("/robots/r1/trajectory?kind=sideways").status_code == 422

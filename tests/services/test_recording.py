@@ -161,9 +161,10 @@ def test_replay_with_the_live_settings_reproduces_every_live_estimate(tmp_path):
     assert summary["mean_error"] < 1.0
 
 
-def test_replay_with_another_algorithm_differs_and_is_scored(tmp_path):
+@pytest.mark.parametrize("algorithm", ["fastslam2", "ekf-slam", "isam2"])
+def test_replay_with_another_algorithm_differs_and_is_scored(tmp_path, algorithm):
     settings, path, _ = live_run(tmp_path)
-    other = settings.model_copy(update={"algorithm": "fastslam2", "seed": 8})
+    other = settings.model_copy(update={"algorithm": algorithm, "seed": 8})
     summary = replay_recording(path, other).summary()["robots"]["r1"]
     assert summary["live_reproduced"] < summary["live_estimates"] // 2
     assert summary["mean_error"] < 1.0
