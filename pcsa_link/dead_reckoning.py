@@ -15,7 +15,7 @@ from pcsa_link.slam_api import (
     check_control,
     usable_observations,
 )
-from pcsa_link.vehicle import motion_jacobians, vehicle_step
+from pcsa_link.vehicle import predict_gaussian
 
 __all__ = ["DeadReckoning"]
 
@@ -40,10 +40,9 @@ class DeadReckoning:
         if dt == 0.0:
             return
         cfg = self.config
-        gv, gu = (m[0] for m in motion_jacobians(self.pose[None], speed, steer, dt, cfg.wheelbase))
-        self.pose[:3] = vehicle_step(self.pose[None, :3], speed, steer, dt, cfg.wheelbase)[0]
-        p = gv @ self.covariance @ gv.T + gu @ cfg.control_covariance @ gu.T
-        self.covariance = 0.5 * (p + p.T)
+        self.pose, self.covariance, _ = predict_gaussian(
+            self.pose, self.covariance, speed, steer, dt, cfg.wheelbase, cfg.control_covariance
+        )
 
     def flush_prediction(self) -> None:
         """Nothing deferred."""

@@ -18,6 +18,8 @@ state before the scan's update.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -30,17 +32,13 @@ from pcsa_link.slam_api import (
     check_control,
     usable_observations,
 )
-from pcsa_link.vehicle import (
-    inverse_observation,
-    motion_jacobians,
-    observation_jacobians,
-    vehicle_step,
-)
+from pcsa_link.vehicle import inverse_observation, observation_jacobians, predict_gaussian
 
-__all__ = ["EKFSLAM", "nearest_neighbour"]
+__all__ = ["EKFSLAM", "associate", "nearest_neighbour"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
+BoolArray = NDArray[np.bool_]
 
 
 class EKFSLAM:
@@ -69,11 +67,10 @@ class EKFSLAM:
         if dt == 0.0:
             return
         cfg = self.config
-        pose = self.x[None, :3]
-        gv, gu = (m[0] for m in motion_jacobians(pose, speed, steer, dt, cfg.wheelbase))
-        self.x[:3] = vehicle_step(self.x[None, :3], speed, steer, dt, cfg.wheelbase)[0]
         p = self.P
-        p[:3, :3] = gv @ p[:3, :3] @ gv.T + gu @ cfg.control_covariance @ gu.T
+        self.x[:3], p[:3, :3], gv = predict_gaussian(
+            self.x[:3], p[:3, :3], speed, steer, dt, cfg.wheelbase, cfg.control_covariance
+        )
         if p.shape[0] > 3:
             p[:3, 3:] = gv @ p[:3, 3:]
             p[3:, :3] = p[:3, 3:].T
@@ -91,14 +88,9 @@ class EKFSLAM:
         z, ids, dropped = usable_observations(
             measurements, landmark_ids, cfg.association, cfg.min_range
         )
-        if ids is not None:
-            slots = np.array([self._slot_of.get(int(i), -1) for i in ids], dtype=np.intp)
-            matched, new = slots >= 0, slots < 0
-        else:
-            slots, matched, new = nearest_neighbour(self.x, self.P, z, cfg)
-        if cfg.max_landmarks is not None:  # no new landmark past the cap
-            room = max(cfg.max_landmarks - self.n_landmarks, 0)
-            new &= np.cumsum(new) <= room
+        slots, matched, new = associate(
+            z, ids, self._slot_of, cfg, lambda: nearest_neighbour(self.x, self.P, z, cfg)
+        )
         if matched.any():
             self._correct(z[matched], slots[matched])
         for i in np.flatnonzero(new):
@@ -179,9 +171,30 @@ class EKFSLAM:
         return None
 
 
+def associate(
+    z: FloatArray,
+    ids: IntArray | None,
+    slot_of: dict[int, int],
+    config: JointSLAMConfig,
+    nearest: Callable[[], tuple[IntArray, BoolArray, BoolArray]],
+) -> tuple[IntArray, BoolArray, BoolArray]:
+    """Each observation's landmark slot, whether it re-observes one, whether it starts one:
+    by id (known association) or by ``nearest`` (unknown); no new landmark past
+    ``max_landmarks``."""
+    if ids is not None:
+        slots = np.array([slot_of.get(int(i), -1) for i in ids], dtype=np.intp)
+        matched, new = slots >= 0, slots < 0
+    else:
+        slots, matched, new = nearest()
+    if config.max_landmarks is not None:
+        room = max(config.max_landmarks - len(slot_of), 0)
+        new &= np.cumsum(new) <= room
+    return slots, matched, new
+
+
 def nearest_neighbour(
     x: FloatArray, p: FloatArray, z: FloatArray, config: JointSLAMConfig
-) -> tuple[IntArray, NDArray[np.bool_], NDArray[np.bool_]]:
+) -> tuple[IntArray, BoolArray, BoolArray]:
     """Bailey's gated nearest neighbour of each observation among the state's landmarks:
     (slots, matched, new). Each landmark's innovation covariance comes from the joint P."""
     k, m = z.shape[0], (x.shape[0] - 3) // 2

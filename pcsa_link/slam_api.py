@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.landmarks import LandmarkEstimate
-from pcsa_link.slam_config import Association
+from pcsa_link.slam_config import Association, check_noise
 from pcsa_link.validation import parse_enum, require_at_least, require_positive
 
 __all__ = [
@@ -157,15 +157,9 @@ class JointSLAMConfig:
             )
         if self.max_landmarks is not None:
             require_at_least(self.max_landmarks, 1, "max_landmarks")
-        for name in ("control_covariance", "observation_covariance"):
-            matrix = np.asarray(getattr(self, name), dtype=np.float64)
-            if matrix.shape != (2, 2) or not np.allclose(matrix, matrix.T):
-                raise ValueError(f"{name} must be a symmetric 2×2 matrix")
-            if np.any(np.linalg.eigvalsh(matrix) < 0):
-                raise ValueError(f"{name} must be positive semi-definite")
-            object.__setattr__(self, name, matrix)
-        if np.any(np.linalg.eigvalsh(self.observation_covariance) <= 0):
-            raise ValueError("observation_covariance must be positive definite")
+        q, r = check_noise(self.control_covariance, self.observation_covariance)
+        object.__setattr__(self, "control_covariance", q)
+        object.__setattr__(self, "observation_covariance", r)
         object.__setattr__(
             self, "association", parse_enum(Association, self.association, "association")
         )

@@ -14,7 +14,7 @@ from pcsa_link.moves import MoveStep
 from pcsa_link.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
 from pcsa_link.validation import parse_enum, require_at_least, require_positive
 
-__all__ = ["Association", "FastSLAMConfig", "MoveWeight", "Proposal"]
+__all__ = ["Association", "FastSLAMConfig", "MoveWeight", "Proposal", "check_noise"]
 
 FloatArray = NDArray[np.float64]
 
@@ -106,14 +106,7 @@ class FastSLAMConfig:
                 f"existence_max, got {self.existence_initial}, {self.existence_confirm}, "
                 f"{self.existence_max}"
             )
-        for name in ("control_covariance", "observation_covariance"):
-            matrix = np.asarray(getattr(self, name), dtype=np.float64)
-            if matrix.shape != (2, 2) or not np.allclose(matrix, matrix.T):
-                raise ValueError(f"{name} must be a symmetric 2×2 matrix")
-            if np.any(np.linalg.eigvalsh(matrix) < 0):
-                raise ValueError(f"{name} must be positive semi-definite")
-        if np.any(np.linalg.eigvalsh(self.observation_covariance) <= 0):
-            raise ValueError("observation_covariance must be positive definite")
+        check_noise(self.control_covariance, self.observation_covariance)
         object.__setattr__(self, "proposal", parse_enum(Proposal, self.proposal, "proposal"))
         object.__setattr__(
             self, "association", parse_enum(Association, self.association, "association")
@@ -121,3 +114,19 @@ class FastSLAMConfig:
         object.__setattr__(
             self, "move_weight", parse_enum(MoveWeight, self.move_weight, "move_weight")
         )
+
+
+def check_noise(control: FloatArray, observation: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Q and R as float arrays, or a ValueError naming the one that is not a symmetric 2×2
+    covariance (positive semi-definite; R positive definite)."""
+    matrices = []
+    for name, value in (("control_covariance", control), ("observation_covariance", observation)):
+        matrix = np.asarray(value, dtype=np.float64)
+        if matrix.shape != (2, 2) or not np.allclose(matrix, matrix.T):
+            raise ValueError(f"{name} must be a symmetric 2×2 matrix")
+        if np.any(np.linalg.eigvalsh(matrix) < 0):
+            raise ValueError(f"{name} must be positive semi-definite")
+        matrices.append(matrix)
+    if np.any(np.linalg.eigvalsh(matrices[1]) <= 0):
+        raise ValueError("observation_covariance must be positive definite")
+    return matrices[0], matrices[1]

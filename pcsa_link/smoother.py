@@ -11,6 +11,9 @@ One pose per scan (a keyframe ``X(i)``) and one point per landmark (``L(j)``):
   initial value is its inverse observation from the keyframe's initial value;
 - ``ISAM2`` updates once per scan, relinearising variables whose update exceeds
   ``relinearize_threshold`` every ``relinearize_skip`` updates (0.1 and 1 by default).
+  A landmark's marginal covariance (for the served map and for unknown association) is
+  recomputed when a scan observes it and for every landmark every ``marginals_every``
+  updates (25: 5 s of scans); its mean is always the current solution's.
 
 The online estimate (what the API serves at each time) is the newest keyframe of the current
 solution composed with the controls integrated since, its covariance the keyframe's marginal
@@ -32,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.ekf_slam import nearest_neighbour
+from pcsa_link.ekf_slam import associate, nearest_neighbour
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.landmarks import LandmarkEstimate
 from pcsa_link.slam_api import (
@@ -43,7 +46,7 @@ from pcsa_link.slam_api import (
     check_control,
     usable_observations,
 )
-from pcsa_link.vehicle import inverse_observation, motion_jacobians, vehicle_step
+from pcsa_link.vehicle import inverse_observation, predict_gaussian
 
 __all__ = ["ISAM2Config", "ISAM2Smoother"]
 
@@ -58,6 +61,9 @@ _ODOMETRY_FLOOR = 1e-6
 class ISAM2Config(JointSLAMConfig):
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
+    # a landmark's marginal covariance is recomputed when a scan observes it, and every
+    # landmark's every ``marginals_every`` updates (each marginal costs ~0.3 ms at 30 landmarks)
+    marginals_every: int = 25
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -67,6 +73,8 @@ class ISAM2Config(JointSLAMConfig):
             )
         if self.relinearize_skip < 1:
             raise ValueError(f"relinearize_skip must be ≥ 1, got {self.relinearize_skip}")
+        if self.marginals_every < 1:
+            raise ValueError(f"marginals_every must be ≥ 1, got {self.marginals_every}")
 
 
 class ISAM2Smoother:
@@ -95,7 +103,8 @@ class ISAM2Smoother:
         self._moved = False
         self._keyframe = start.copy()  # its current estimate
         self._keyframe_cov: FloatArray | None = np.diag(_PRIOR_SIGMAS**2)
-        self._landmark_cache: list[LandmarkEstimate] | None = None
+        self._covariances: dict[int, FloatArray] = {}  # per landmark slot, while fresh enough
+        self._updates = 0
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(
             gtsam.PriorFactorPose2(
@@ -119,11 +128,9 @@ class ISAM2Smoother:
         if dt == 0.0:
             return
         cfg = self.config
-        delta = self._delta[None]
-        gv, gu = (m[0] for m in motion_jacobians(delta, speed, steer, dt, cfg.wheelbase))
-        self._delta = vehicle_step(delta, speed, steer, dt, cfg.wheelbase)[0]
-        cov = gv @ self._delta_cov @ gv.T + gu @ cfg.control_covariance @ gu.T
-        self._delta_cov = 0.5 * (cov + cov.T)
+        self._delta, self._delta_cov, _ = predict_gaussian(
+            self._delta, self._delta_cov, speed, steer, dt, cfg.wheelbase, cfg.control_covariance
+        )
         self.elapsed += dt
         self._moved = True
 
@@ -142,14 +149,7 @@ class ISAM2Smoother:
         z, ids, dropped = usable_observations(
             measurements, landmark_ids, cfg.association, cfg.min_range
         )
-        if ids is not None:
-            slots = np.array([self._slot_of.get(int(i), -1) for i in ids], dtype=np.intp)
-            matched, new = slots >= 0, slots < 0
-        else:
-            slots, matched, new = self._associate(z)
-        if cfg.max_landmarks is not None:
-            room = max(cfg.max_landmarks - len(self.landmark_ids), 0)
-            new &= np.cumsum(new) <= room
+        slots, matched, new = associate(z, ids, self._slot_of, cfg, lambda: self._associate(z))
         if not (self._moved or matched.any() or new.any()):
             return UpdateReport(0, 0, int(z.shape[0]), dropped, 1.0, False)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -159,6 +159,7 @@ class ISAM2Smoother:
         pose = self.pose_mean()
         for i in np.flatnonzero(matched | new):
             slot = int(slots[i])
+            self._covariances.pop(slot, None)  # observed: its marginal is recomputed
             if new[i]:
                 slot = len(self.landmark_ids)
                 landmark = slot if ids is None else int(ids[i])
@@ -212,7 +213,9 @@ class ISAM2Smoother:
         estimate = self._isam.calculateEstimatePose2(_x(key))
         self._keyframe = np.array([estimate.x(), estimate.y(), estimate.theta()])
         self._keyframe_cov = None
-        self._landmark_cache = None
+        self._updates += 1
+        if self._updates % self.config.marginals_every == 0:
+            self._covariances.clear()
 
     def _associate(self, z: FloatArray) -> tuple[IntArray, Any, Any]:
         """Gated nearest neighbour against the marginals (``JointSLAMConfig``'s gates)."""
@@ -252,15 +255,17 @@ class ISAM2Smoother:
         return PoseEstimate(self.pose_mean(), 0.5 * (cov + cov.T))
 
     def landmark_estimates(self) -> list[LandmarkEstimate]:
-        """Each landmark's current estimate and marginal covariance."""
-        if self._landmark_cache is None:
-            estimates = []
-            for slot, landmark in enumerate(self.landmark_ids):
-                mean = np.asarray(self._isam.calculateEstimatePoint2(_l(slot)), dtype=float)
+        """Each landmark's current estimate and its marginal covariance (recomputed when the
+        landmark was last observed, or at the last refresh of them all)."""
+        estimates = []
+        for slot, landmark in enumerate(self.landmark_ids):
+            mean = np.asarray(self._isam.calculateEstimatePoint2(_l(slot)), dtype=float)
+            cov = self._covariances.get(slot)
+            if cov is None:
                 cov = np.asarray(self._isam.marginalCovariance(_l(slot)), dtype=float)
-                estimates.append(LandmarkEstimate(landmark, mean, 0.5 * (cov + cov.T)))
-            self._landmark_cache = estimates
-        return list(self._landmark_cache)
+                cov = self._covariances[slot] = 0.5 * (cov + cov.T)
+            estimates.append(LandmarkEstimate(landmark, mean, cov))
+        return estimates
 
     def effective_sample_size(self) -> float:
         return 1.0

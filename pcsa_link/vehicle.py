@@ -69,6 +69,23 @@ def motion_jacobians(
     return gv, gu
 
 
+def predict_gaussian(
+    pose: FloatArray,
+    covariance: FloatArray,
+    speed: float,
+    steer: float,
+    dt: float,
+    wheelbase: float,
+    control_covariance: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One control period for a Gaussian pose (3,), (3, 3): the moved pose, its covariance
+    Gv·P·Gvᵀ + Gu·Q·Guᵀ (made symmetric), and Gv (for cross-covariances)."""
+    gv, gu = (m[0] for m in motion_jacobians(pose[None], speed, steer, dt, wheelbase))
+    moved = vehicle_step(pose[None], speed, steer, dt, wheelbase)[0]
+    p = gv @ covariance @ gv.T + gu @ control_covariance @ gu.T
+    return moved, 0.5 * (p + p.T), gv
+
+
 def observe(poses: FloatArray, landmarks: FloatArray) -> FloatArray:
     """Predicted (range, bearing) (..., 2) of landmarks (..., 2) from poses (..., 3)."""
     dx = landmarks[..., 0] - poses[..., 0]

@@ -407,6 +407,10 @@ class SLAMBenchResult:
                 a.value: self.values(name, a, n, "mean_error").tolist()
                 for a in self.config.algorithms
             }
+            per_seed_aligned = {
+                a.value: self.values(name, a, n, "aligned_error").tolist()
+                for a in self.config.algorithms
+            }
             association: dict[str, Any] = {}
             for a in self.config.algorithms:
                 association[a.value] = {
@@ -436,6 +440,7 @@ class SLAMBenchResult:
                 "paired_vs_fastslam2": paired,
                 "particle_sweep": sweep,
                 "per_seed_mean_error": per_seed,
+                "per_seed_aligned_error": per_seed_aligned,
             }
         return out
 

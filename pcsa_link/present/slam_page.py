@@ -192,6 +192,27 @@ def _estimators(result: SLAMBenchResult, name: str, add: Add) -> None:
         cells.append(f"{100 * float(np.mean(inside)):.0f}%")
         add(f"| {algorithm.value} | " + " | ".join(cells) + " |")
     add("")
+    seed0 = result.seed_zero(name)
+    spread = []
+    for algorithm in cfg.algorithms:
+        online = result.values(name, algorithm, n, "mean_error")
+        aligned = result.values(name, algorithm, n, "aligned_error")
+        zero = seed0.metrics.get((algorithm, n))
+        first = (
+            "" if zero is None else f"seed 0 {zero.mean_error:.2f} → {zero.aligned_error:.2f} m; "
+        )
+        spread.append(
+            f"{algorithm.value}: {first}SD over seeds {online.std(ddof=1):.2f} → "
+            f"{aligned.std(ddof=1):.2f} m"
+        )
+    add(
+        "What the spread over seeds is made of, online error → after rigid alignment: "
+        + "; ".join(spread)
+        + ". Where alignment removes most of it, a seed's error was mostly a rigid offset "
+        "of the whole trajectory (typically a heading error at a loop closure carried on); "
+        "what stays is the trajectory's shape."
+    )
+    add("")
     pairs = [
         (SLAMAlgorithm.ISAM2, SLAMAlgorithm.EKF),
         (SLAMAlgorithm.ISAM2, SLAMAlgorithm.FASTSLAM2),
