@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-record results-chaos test lint typecheck unit clean
+.PHONY: browser check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-record results-chaos test lint typecheck unit clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "pcsa-link needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -71,7 +71,7 @@ typecheck: install
 # pytest's exit code 5 (no tests collected) is not a failure of the suite.
 PYTEST_NO_TESTS_OK = rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$rc
 unit: install
-	$(BIN)/python -m pytest; $(PYTEST_NO_TESTS_OK)
+	$(BIN)/python -m pytest -m "not browser"; $(PYTEST_NO_TESTS_OK)
 
 # The suite but its integration tests again, in a second floating-point environment: numba
 # compiling for the generic CPU of this architecture (no AVX, FMA…) into a cache of its own,
@@ -82,7 +82,12 @@ NUMPY_DISPATCH = $$($(BIN)/python -c 'import numpy._core._multiarray_umath as m;
 unit-fp-generic: install
 	NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(VENV)/numba-cache-generic \
 	NPY_DISABLE_CPU_FEATURES="$(NUMPY_DISPATCH)" \
-	$(BIN)/python -m pytest -m "not integration" -p no:cacheprovider; $(PYTEST_NO_TESTS_OK)
+	$(BIN)/python -m pytest -m "not integration and not browser" -p no:cacheprovider; $(PYTEST_NO_TESTS_OK)
+
+# The live page in a real browser: Debian's Chromium (installed if missing: root or sudo),
+# headless, driven by Playwright; a screenshot is kept in out/test-artifacts/.
+browser: install
+	ci/browser.sh
 
 # The docker compose smoke test with a real Docker Engine (installs docker.io from Debian and
 # starts dockerd when root; Compose v2 from the venv).
@@ -90,7 +95,7 @@ compose-smoke: install
 	ci/compose-smoke.sh
 
 # Each step in turn; a failure names its step and the steps that did not run.
-TEST_STEPS = lint typecheck unit unit-fp-generic compose-smoke
+TEST_STEPS = lint typecheck unit unit-fp-generic browser compose-smoke
 test: install
 	@ci/run-steps.sh $(TEST_STEPS)
 

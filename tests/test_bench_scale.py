@@ -73,7 +73,7 @@ def test_bench_scale_and_nees_commands_print_and_write(tmp_path, capsys):
             "--scenario",
             "paper-table4",
             "--algorithms",
-            "fastslam2",
+            "fastslam2,ekf-slam,isam2",
             "--repeats",
             "1",
             "--n-sweep",
@@ -99,7 +99,8 @@ def test_bench_scale_and_nees_commands_print_and_write(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Real-time factor on paper-table4" in out and "M=30" in out
     assert (tmp_path / "fig" / "slam_scale.png").read_bytes().startswith(b"\x89PNG")
-    assert "| fastslam2 |" in (tmp_path / "speed.md").read_text()
+    speed = (tmp_path / "speed.md").read_text()
+    assert all(f"| {name} |" in speed for name in ("fastslam2", "ekf-slam", "isam2"))
 
     code = main(
         [

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import pathlib
 import time
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
@@ -324,4 +325,21 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
     app.state.registry.register(EstimatorCollector(service))
     for router in (health, robots, service_routes):
         app.include_router(router)
+    add_live_page(app)
     return app
+
+
+STATIC = pathlib.Path(__file__).with_name("static")
+
+
+def add_live_page(app: FastAPI) -> None:
+    """The live map at ``/`` (``static/``: HTML, script and style from this package, nothing
+    from a CDN). The page is public; the data it reads needs the read token if one is set."""
+    from fastapi.responses import FileResponse
+    from fastapi.staticfiles import StaticFiles
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def live_page() -> FileResponse:
+        return FileResponse(STATIC / "index.html", media_type="text/html")

@@ -1,0 +1,119 @@
+"""The live map in a real browser: Debian's Chromium, headless, driven by Playwright.
+
+The estimator's app is served by uvicorn on loopback while a thread feeds it a simulated run's
+telemetry at 4× real time (its core, no Zenoh: the page and the API are what is tested here).
+`make browser` installs Chromium first (ci/browser.sh); these tests are the `browser` marker.
+"""
+
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import uvicorn
+
+from services.estimator import EstimatorCore, EstimatorService, EstimatorSettings, create_app
+from services.shell import free_port
+from tests.integration.conftest import wait_for
+from tests.services.test_estimator_api import telemetry
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = os.environ.get("PCSA_CHROMIUM", "/usr/bin/chromium")
+ARTEFACTS = Path(__file__).resolve().parents[2] / "out" / "test-artifacts"
+
+
+@pytest.fixture
+def served_page():
+    core = EstimatorCore(EstimatorSettings(scenario="yard-loop", particles=30, insecure=True))
+    service = EstimatorService(core)
+    port = free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(
+            create_app(core.settings, service), host="127.0.0.1", port=port, log_level="warning"
+        )
+    )
+    threading.Thread(target=server.run, daemon=True).start()
+    wait_for(lambda: server.started, 15.0, "the estimator's server up")
+    run, messages = telemetry(1900)
+    stop = threading.Event()
+
+    def feed():  # odometry at 4× real time, each scan right after its step's odometry
+        for key, payload in messages:
+            if stop.is_set():
+                return
+            service.submit(key, payload)
+            if key.endswith("/odom"):
+                time.sleep(run.dt / 4)
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        yield f"http://127.0.0.1:{port}/"
+    finally:
+        stop.set()
+        feeder.join(timeout=10)
+        server.should_exit = True
+
+
+@pytest.fixture
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"no Chromium at {CHROMIUM}: run `make browser` (ci/browser.sh installs it)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        instance = playwright.chromium.launch(executable_path=CHROMIUM, headless=True)
+        try:
+            yield instance
+        finally:
+            instance.close()
+
+
+def test_the_live_page_loads_clean_and_follows_the_robot(served_page, browser):
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    problems = []
+    page.on(
+        "console",
+        lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None,
+    )
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.on("requestfailed", lambda r: problems.append(f"failed: {r.url} {r.failure}"))
+    page.on(
+        "response",
+        lambda r: problems.append(f"HTTP {r.status}: {r.url}") if r.status >= 400 else None,
+    )
+    external = []
+    page.on(
+        "request", lambda r: external.append(r.url) if not r.url.startswith(served_page) else None
+    )
+    started = time.monotonic()
+    page.goto(served_page)
+    page.wait_for_function("window.pcsaView && window.pcsaView.poseEvents > 0", timeout=15_000)
+    first_pose = time.monotonic() - started
+    state = lambda: page.evaluate(  # noqa: E731
+        "JSON.stringify({pose: window.pcsaView.pose, landmarks: window.pcsaView.landmarks.length,"
+        " events: window.pcsaView.poseEvents, path: window.pcsaView.trajectory.length})"
+    )
+    before = json.loads(state())
+    page.wait_for_function(
+        f"window.pcsaView.landmarks.length > {before['landmarks']} && "
+        f"window.pcsaView.trajectory.length > {before['path'] + 40}",
+        timeout=20_000,
+    )
+    after = json.loads(state())
+    moved = abs(after["pose"]["x"] - before["pose"]["x"]) + abs(
+        after["pose"]["y"] - before["pose"]["y"]
+    )
+    assert moved > 1.0, (before["pose"], after["pose"])  # the robot marker follows the robot
+    assert after["events"] > before["events"]
+    shown = page.locator('#stats dd[data-field="landmarks"]').inner_text()
+    assert int(shown) >= after["landmarks"] > 0  # the panel says what the map draws
+    assert page.locator("#connection").inner_text() == "live"
+    assert page.locator("#robot option").all_inner_texts() == ["r1"]
+    ARTEFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTEFACTS / "live-page.png"))
+    assert problems == [] and external == []
+    print(f"first pose on the page {first_pose:.2f} s after navigation")
