@@ -71,6 +71,8 @@ def running_up(args: list[str], secure: bool = True) -> Iterator[RunningStack]:
         str(stack.api),
         "--link-port",
         str(stack.link),
+        "--foxglove-port",
+        "0",  # no Foxglove server unless the benchmark asks for one
         *(["--keys", str(keys)] if keys else ["--insecure"]),
         *args,
     ]

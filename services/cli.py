@@ -198,6 +198,15 @@ _COMMANDS = (
         "RecorderSettings",
         aliases=["recorder"],
     ),
+    _service_command(
+        "foxglove",
+        "the live run on a Foxglove WebSocket server (default ws://127.0.0.1:8765)",
+        "Subscribes to every message on the hub and logs the channels a recording has (one "
+        "per key with its JSON Schema, and the Foxglove poses, trajectories, landmarks and "
+        "logs) onto a Foxglove SDK WebSocket server: connect Foxglove to ws://127.0.0.1:8765.",
+        "services.foxglove_live",
+        "FoxgloveSettings",
+    ),
     _Command(
         ("replay",),
         "feed a recording's telemetry into a filter offline and score it, or republish it",

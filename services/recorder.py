@@ -6,7 +6,9 @@ messages in the order this process received them, and writes:
 - a channel per key with the JSON Schema of its message type (``pcsa.Odometry`` …, from
   ``protocols``), log time = arrival, publish time = the sender's wall-clock stamp when the
   message has one; payloads that are not valid messages of their key's type are counted and
-  not recorded (a garbage-free file every JSON reader can open);
+  not recorded (a garbage-free file every JSON reader can open); a signed message is
+  recorded as its JSON, without its envelope (the services verified it when it arrived; a
+  recording keeps what was said, not the signatures);
 - Foxglove channels beside them (``pcsa/{id}/foxglove/…``): ``foxglove.PoseInFrame`` of the
   true and estimated poses, ``foxglove.PosesInFrame`` of both trajectories (once a second),
   ``foxglove.SceneUpdate`` of the estimated landmarks, ``foxglove.Log`` of the robot's state
@@ -33,21 +35,17 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from pydantic import BaseModel, Field, SecretStr, model_validator
+from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.io import McapRecorder
-from protocols import foxglove
 from protocols.codec import DecodeError, decode, model_for_key, schema_name
-from protocols.keys import robot_id_of
+from protocols.envelope import split
 from protocols.messages import (
-    GroundTruth,
-    LandmarkMap,
     Message,
     MotionCommand,
-    PoseEstimate,
-    RobotStatus,
 )
+from services.foxglove_channels import FoxgloveDerivation, schema_of
 from services.settings import ZenohSettings, read_secret
 from services.shell import MalformedLog, stop_event
 
@@ -55,9 +53,6 @@ __all__ = ["STATS_KEY", "RecorderSettings", "RecordingSink", "main"]
 
 log = logging.getLogger("pcsa_link.recorder")
 
-FOXGLOVE_SCHEMAS = {
-    name: model.model_json_schema() for name, model in foxglove.FOXGLOVE_TYPES.items()
-}
 _SCHEMAS: dict[type[Message], dict[str, Any]] = {}
 # a Zenoh query here answers {"received", "recorded", "malformed", "files"}
 STATS_KEY = "pcsa/_recorder/stats"
@@ -120,9 +115,7 @@ class RecordingSink:
         self._index = 0
         self._recorder: McapRecorder | None = None
         self._opened_at = 0.0
-        self._trajectories: dict[tuple[str, str], list[tuple[float, float, float]]] = {}
-        self._last_trajectory: dict[str, int] = {}
-        self._states: dict[str, str] = {}
+        self._derivation = FoxgloveDerivation(settings.trajectory_every)
 
     def _path(self) -> Path:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
@@ -166,11 +159,12 @@ class RecordingSink:
         except DecodeError as error:
             self.malformed.drop(key.rsplit("/", 1)[-1], str(error))
             return
+        framed = split(payload)  # decode read through any envelope: it is whole
         self._put(
             key,
             schema_name(model),
             _schema(model),
-            payload,
+            payload if framed is None else framed[2],  # JSON, as the channel says
             log_time,
             _publish_time(message),
         )
@@ -190,41 +184,10 @@ class RecordingSink:
         recorder.write(key, name, schema, payload, log_time, publish_time)
         self.messages += 1
 
-    def _fox(self, topic: str, message: BaseModel, log_time: int) -> None:
-        name = message.model_config.get("title")
-        assert name is not None
-        self._put(topic, name, FOXGLOVE_SCHEMAS[name], message.model_dump_json().encode(),
-                  log_time, None)  # fmt: skip
-
     def _foxglove(self, key: str, message: Message, log_time: int) -> None:
-        robot_id = robot_id_of(key) or "unknown"
-        base = f"pcsa/{robot_id}/foxglove"
-        if isinstance(message, GroundTruth | PoseEstimate):
-            which = "truth" if isinstance(message, GroundTruth) else "estimate"
-            self._fox(f"{base}/{which}_pose", foxglove.pose_in_frame(message, log_time), log_time)
-            path = self._trajectories.setdefault((robot_id, which), [])
-            if not path or (path[-1][0] - message.x) ** 2 + (path[-1][1] - message.y) ** 2 > 0.04:
-                path.append((message.x, message.y, message.heading))
-            last = self._last_trajectory.get(robot_id, 0)
-            if log_time - last >= self.settings.trajectory_every * 1e9:
-                self._last_trajectory[robot_id] = log_time
-                for (rid, kind), poses in self._trajectories.items():
-                    if rid == robot_id:
-                        self._fox(
-                            f"{base}/{kind}_trajectory",
-                            foxglove.poses_in_frame(poses, log_time),
-                            log_time,
-                        )
-        elif isinstance(message, LandmarkMap):
-            self._fox(f"{base}/landmarks", foxglove.landmark_scene(message, log_time), log_time)
-        elif isinstance(message, RobotStatus) and key.split("/")[2] == "ground":
-            previous = self._states.get(robot_id)
-            if previous != message.state:
-                self._states[robot_id] = message.state
-                level = 2 if message.state in ("driving", "holding") else 3
-                text = f"robot {robot_id}: {previous or 'start'} → {message.state}"
-                self._fox(f"{base}/log", foxglove.log_message(text, "robot", log_time, level),
-                          log_time)  # fmt: skip
+        for topic, derived in self._derivation.derive(key, message, log_time):
+            name, schema = schema_of(derived)
+            self._put(topic, name, schema, derived.model_dump_json().encode(), log_time, None)
 
     def flush(self) -> None:
         if self._recorder is not None:
@@ -244,7 +207,7 @@ class RecordingSink:
             recorder.close()
             log.info("closed %s (%d messages)", recorder.path, recorder.messages)
             self._recorder = None
-            self._trajectories.clear()
+            self._derivation.forget_trajectories()  # a new file starts its own
 
     def close(self) -> None:
         if self._recorder is not None:

@@ -71,6 +71,9 @@ class UpSettings(ServiceSettings):
     api_port: int = Field(8000, ge=1, le=65535, description="estimator API")
     link_port: int = Field(8001, ge=1, le=65535, description="link control API")
     hub_port: int = Field(7447, ge=1, le=65535, description="Zenoh hub on 127.0.0.1")
+    foxglove_port: int = Field(
+        8765, ge=0, le=65535, description="Foxglove WebSocket server of the live run (0: none)"
+    )
     auto_rearm: bool = Field(True, description="the autopilot re-arms after comms lost")
     exit_when_done: bool = Field(False, description="stop the stack when the course is done")
     record: Path | None = Field(None, description="record every message into MCAP files here")
@@ -86,7 +89,8 @@ class UpSettings(ServiceSettings):
     )
 
 
-RESTARTABLE = ("estimator", "recorder")  # the robot and the operator do not depend on them
+# the robot and the operator do not depend on them
+RESTARTABLE = ("estimator", "recorder", "foxglove")
 
 
 def service_commands(
@@ -126,6 +130,9 @@ def service_commands(
                 ],
             )
         ]
+    if settings.foxglove_port:
+        port = ["--host", settings.host, "--port", str(settings.foxglove_port)]
+        recorder.append(("foxglove", ["foxglove", *port, *connect]))
     return [
         ("hub", ["hub", "--listen", hub, *(["--tls", tls[1]] if tls else [])]),
         (
@@ -259,6 +266,10 @@ def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
         (settings.link_port, settings.host, "the link control API", "--link-port"),
         (settings.api_port, settings.host, "the estimator API", "--api-port"),
     ]
+    if settings.foxglove_port:
+        wanted.append(
+            (settings.foxglove_port, settings.host, "the Foxglove server", "--foxglove-port")
+        )
     busy = []
     for port, host, what, option in wanted:
         with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
@@ -311,7 +322,12 @@ class _Stack:
         """Every service in order, each ready before the next starts: the robot's first
         message finds the link, the estimator and the recorder listening."""
         s, launched = self.settings, time.time()
-        ports = {"hub": s.hub_port, "link": s.link_port, "estimator": s.api_port}
+        ports = {
+            "hub": s.hub_port,
+            "link": s.link_port,
+            "estimator": s.api_port,
+            "foxglove": s.foxglove_port,
+        }
         for name in self.commands:
             child = self.launch(name)
             self.children.append(child)
@@ -367,12 +383,14 @@ class _Stack:
         with self.lock:
             print(
                 "\npcsa-link is up:\n"
+                f"  live map   {base}/\n"
                 f"  pose       curl {base}/robots/{s.robot_id}/pose\n"
                 f"  map        curl {base}/robots/{s.robot_id}/map\n"
                 f"  stats      curl {base}/robots/{s.robot_id}/stats\n"
                 f"  API docs   {base}/docs\n"
                 f"  link       curl http://{s.host}:{s.link_port}/links\n"
-                f"  Zenoh hub  {self.commands['hub'][2]}"
+                + (f"  Foxglove   ws://{s.host}:{s.foxglove_port}\n" if s.foxglove_port else "")
+                + f"  Zenoh hub  {self.commands['hub'][2]}"
                 f"{' (mutual TLS: certificates in the run directory)' if self.secure else ''}\n"
                 "Ctrl-C stops everything.\n",
                 flush=True,

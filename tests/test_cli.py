@@ -101,7 +101,7 @@ def test_parser_is_built_fresh_each_time():
 
 HEAVY = ("numba", "scipy", "matplotlib", "zenoh", "uvicorn")
 COMMANDS = [
-    ["up"], ["estimator"], ["link"], ["robot"], ["teleop"], ["record"], ["hub"],
+    ["up"], ["estimator"], ["link"], ["robot"], ["teleop"], ["record"], ["hub"], ["foxglove"],
     ["replay"], ["recover"], ["export"], ["healthcheck"], ["bench", "pf"], ["bench", "slam"],
     ["bench", "scale"], ["bench", "nees"], ["bench", "link"], ["bench", "live"],
     ["bench", "record"],

@@ -116,7 +116,17 @@ def test_the_layering_check_catches_a_forbidden_import(tmp_path):
     assert {top(m) for m in imported_modules(sneaky)} & FORBIDDEN_IN_LIBRARY == {"zenoh", "time"}
 
 
-LIVE_SERVICES = ("estimator", "up", "replay", "robot", "teleop", "link", "recorder", "hub")
+LIVE_SERVICES = (
+    "estimator",
+    "up",
+    "replay",
+    "robot",
+    "teleop",
+    "link",
+    "recorder",
+    "hub",
+    "foxglove_live",
+)
 
 
 @pytest.mark.parametrize("name", LIVE_SERVICES)

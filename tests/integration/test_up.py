@@ -33,7 +33,12 @@ def up_command(ports, *args):
 
 
 def up(*args):
-    ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
+    ports = {
+        "--hub-port": free_port(),
+        "--api-port": free_port(),
+        "--link-port": free_port(),
+        "--foxglove-port": free_port(),
+    }
     log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed by the caller)
     process = subprocess.Popen(
         up_command(ports, *args), stdout=log, stderr=subprocess.STDOUT, text=True
@@ -130,13 +135,18 @@ def test_ctrl_c_stops_every_service_cleanly():
         raise AssertionError("the estimator still answers after up stopped")
 
 
-@pytest.mark.parametrize("option", ["--hub-port", "--api-port", "--link-port"])
+@pytest.mark.parametrize("option", ["--hub-port", "--api-port", "--link-port", "--foxglove-port"])
 def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(option):
     with socket.socket() as squatter:
         squatter.bind(("127.0.0.1", 0))
         squatter.listen()
         taken = squatter.getsockname()[1]
-        ports = {"--hub-port": free_port(), "--api-port": free_port(), "--link-port": free_port()}
+        ports = {
+            "--hub-port": free_port(),
+            "--api-port": free_port(),
+            "--link-port": free_port(),
+            "--foxglove-port": free_port(),
+        }
         ports[option] = taken
         result = subprocess.run(up_command(ports), capture_output=True, text=True, timeout=30)
     assert result.returncode == 2

@@ -230,3 +230,20 @@ def test_the_recorder_reads_a_token_protected_estimator_config_with_its_token(tm
         server.server_close()
     with pytest.raises(ValueError, match="estimator_token_file"):
         RecorderSettings(estimator_token_file=tmp_path / "missing")
+
+
+def test_signed_messages_are_recorded_as_json_every_reader_can_parse(tmp_path):
+    from services.security import Signer, init_keys
+
+    keys = tmp_path / "keys"
+    init_keys(keys, ["r1"])
+    signer = Signer.load(keys, "robot-r1")
+    sink = sink_in(tmp_path / "rec")
+    _, messages = telemetry(20)
+    for i, (key, payload) in enumerate(messages):
+        sink.write(key, signer.seal(payload), 1_000 + i)
+    sink.close()
+    with open(sink.files[0], "rb") as handle:
+        recorded = [m for _, c, m in make_reader(handle).iter_messages() if "/ground/" in c.topic]
+    assert len(recorded) == len(messages)
+    assert all(json.loads(m.data)["robot_id"] == "r1" for m in recorded)

@@ -1,0 +1,118 @@
+"""``pcsa-link foxglove``: the live run on a Foxglove WebSocket server (``ws://127.0.0.1:8765``).
+
+Subscribes to ``keys`` on the hub (``pcsa/**``, as the observer identity) and logs onto a
+Foxglove SDK server the channels a recording has (``services.recorder``): one per message key
+with its message's JSON Schema (``pcsa.Odometry`` …, signed messages as their JSON), and the
+derived Foxglove channels (``services.foxglove_channels``: poses, trajectories, landmarks, the
+robot's state changes), with the same schemas, so Foxglove shows the live run with the layout
+of a recording. Open Foxglove, "Open connection", Foxglove WebSocket, ``ws://127.0.0.1:8765``.
+A malformed message is counted and dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from typing import Any, ClassVar
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from protocols.codec import DecodeError, decode, model_for_key, schema_name
+from protocols.envelope import split
+from services.foxglove_channels import FoxgloveDerivation, schema_of
+from services.settings import ZenohSettings
+from services.shell import MalformedLog, stop_event
+
+__all__ = ["FoxgloveBridge", "FoxgloveSettings", "main"]
+
+log = logging.getLogger("pcsa_link.foxglove")
+
+
+class FoxgloveSettings(ZenohSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_FOXGLOVE_", extra="forbid")
+    section: ClassVar[str] = "foxglove"
+
+    host: str = Field("127.0.0.1", description="where the Foxglove WebSocket server listens")
+    port: int = Field(8765, ge=0, le=65535, description="its port (0: any free one)")
+    keys: list[str] = Field(default_factory=lambda: ["pcsa/**"])
+    trajectory_every: float = Field(1.0, gt=0.0, description="s between trajectory messages")
+
+
+class FoxgloveBridge:
+    """Our messages onto Foxglove channels, made on first use; single-threaded."""
+
+    def __init__(self, trajectory_every: float = 1.0, context: Any = None) -> None:
+        self.context = context
+        self.channels: dict[str, Any] = {}
+        self.malformed = MalformedLog(log)
+        self.logged = 0
+        self._derivation = FoxgloveDerivation(trajectory_every)
+        self._lock = threading.Lock()
+
+    def _channel(self, topic: str, name: str, schema: dict[str, Any]) -> Any:
+        channel = self.channels.get(topic)
+        if channel is None:
+            import foxglove
+
+            definition = foxglove.Schema(
+                name=name, encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            channel = self.channels[topic] = foxglove.Channel(
+                topic, schema=definition, message_encoding="json", context=self.context
+            )
+        return channel
+
+    def on_message(self, key: str, payload: bytes, log_time: int) -> None:
+        with self._lock:  # Zenoh calls back from several threads
+            self._on_message(key, payload, log_time)
+
+    def _on_message(self, key: str, payload: bytes, log_time: int) -> None:
+        model = model_for_key(key)
+        if model is None:
+            return  # a key of no message type (a query's, the recorder's stats)
+        try:
+            message = decode(payload, model)
+        except DecodeError as error:
+            self.malformed.drop(key.rsplit("/", 1)[-1], str(error))
+            return
+        framed = split(payload)
+        data = payload if framed is None else framed[2]
+        self._channel(key, schema_name(model), model.model_json_schema()).log(
+            data, log_time=log_time
+        )
+        self.logged += 1
+        for topic, derived in self._derivation.derive(key, message, log_time):
+            name, schema = schema_of(derived)
+            channel = self._channel(topic, name, schema)
+            channel.log(derived.model_dump_json().encode(), log_time=log_time)
+            self.logged += 1
+
+
+def main(settings: FoxgloveSettings) -> int:
+    import foxglove
+
+    stop = stop_event()
+    bridge = FoxgloveBridge(settings.trajectory_every)
+    server = foxglove.start_server(
+        name="pcsa-link", host=settings.host, port=settings.port, context=bridge.context
+    )
+    log.info("foxglove: WebSocket server on ws://%s:%d", settings.host, server.port)
+    with settings.open_session() as session:
+        subscribers = [
+            session.declare_subscriber(
+                pattern,
+                lambda sample: bridge.on_message(
+                    str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()
+                ),
+            )
+            for pattern in settings.keys
+        ]
+        stop.wait()
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    server.stop()
+    log.info("foxglove: stopped after %d messages", bridge.logged)
+    return 0
