@@ -34,6 +34,8 @@ x-zenoh-client: &zenoh-client
   PCSA_TELEOP_ZENOH_TLS: /keys/tls
   PCSA_ESTIMATOR_ZENOH_TLS: /keys/tls
   PCSA_RECORDER_ZENOH_TLS: /keys/tls
+  PCSA_FOXGLOVE_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_FOXGLOVE_ZENOH_TLS: /keys/tls
 
 services:
   zenoh:
@@ -105,6 +107,19 @@ services:
       PCSA_RECORDER_LINK_URL: http://link:8001
     volumes: ["${PCSA_RECORDINGS:-./recordings}:/recordings", "keys:/keys:ro"]
     user: "0:0"  # writes into the host's ./recordings, whoever owns it
+    depends_on:
+      estimator:
+        condition: service_healthy
+
+  # the live run for Foxglove: connect it to ws://127.0.0.1:8765
+  foxglove:
+    <<: *pcsa
+    command: ["foxglove", "--host", "0.0.0.0"]
+    environment:
+      <<: *zenoh-client
+      PCSA_HEALTHCHECK: tcp://127.0.0.1:8765
+    ports: ["127.0.0.1:${PCSA_FOXGLOVE_PORT:-8765}:8765"]
+    volumes: ["keys:/keys:ro"]
     depends_on:
       estimator:
         condition: service_healthy

@@ -35,6 +35,7 @@ PY=python3
 [ -x .venv/bin/python ] && PY=.venv/bin/python
 free_port() { $PY -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 export PCSA_API_PORT=${PCSA_API_PORT:-$(free_port)} PCSA_LINK_PORT=${PCSA_LINK_PORT:-$(free_port)}
+export PCSA_FOXGLOVE_PORT=${PCSA_FOXGLOVE_PORT:-$(free_port)}
 API=http://127.0.0.1:$PCSA_API_PORT
 LINK=http://127.0.0.1:$PCSA_LINK_PORT
 
@@ -146,7 +147,7 @@ step health
 import json, sys
 text = sys.stdin.read().strip()
 rows = json.loads(text) if text.startswith("[") else [json.loads(l) for l in text.splitlines()]
-want = {"zenoh", "link", "estimator", "recorder", "robot", "teleop"}
+want = {"zenoh", "link", "estimator", "recorder", "foxglove", "robot", "teleop"}
 seen = {r["Service"]: (r["State"], r.get("Health", "")) for r in rows}
 bad = {s: seen.get(s) for s in want if seen.get(s) != ("running", "healthy")}
 sys.exit(f"not running and healthy: {bad}" if bad else 0)

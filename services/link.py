@@ -73,6 +73,10 @@ class LinkSettings(ZenohSettings, TokenSettings):
     downlink: LinkPresetName = "perfect"
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
+    cors_origins: list[str] = Field(
+        default_factory=list,
+        description="web origins whose pages may call this API (the estimator's live map)",
+    )
 
 
 class LinkBridge:

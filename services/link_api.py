@@ -232,4 +232,13 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
     app.state.link, app.state.settings, app.state.token = state, settings, settings.token
     for router in (health, reading, changing):
         app.include_router(router)
+    if settings.cors_origins:  # a page from these origins (the live map) may call the API
+        from starlette.middleware.cors import CORSMiddleware
+
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "PUT", "PATCH", "POST", "DELETE"],
+            allow_headers=["authorization", "content-type"],
+        )
     return app

@@ -147,6 +147,11 @@ def service_commands(
                 settings.uplink,
                 "--downlink",
                 settings.downlink,
+                *[
+                    word
+                    for h in _page_hosts(settings.host)
+                    for word in ("--cors-origins", f"http://{h}:{settings.api_port}")
+                ],
                 *connect,
             ],
         ),
@@ -166,6 +171,8 @@ def service_commands(
                 str(settings.particles),
                 "--seed",
                 str(settings.seed),
+                "--link-url",
+                f"http://{settings.host}:{settings.link_port}",
                 *checkpoints,
                 *security,
                 *connect,
@@ -175,6 +182,11 @@ def service_commands(
         ("robot", ["robot", *common, *scale, "--seed", str(settings.seed), *security, *connect]),
         ("teleop", teleop),
     ]
+
+
+def _page_hosts(host: str) -> list[str]:
+    """The names a browser may reach the estimator's page by, for the link API's CORS."""
+    return ["127.0.0.1", "localhost"] if host in ("127.0.0.1", "localhost") else [host]
 
 
 def _die_with_parent() -> Callable[[], None] | None:

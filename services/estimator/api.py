@@ -79,6 +79,7 @@ class ServiceStats(BaseModel):
     queue_overflow: int
     worker_errors: int
     unauthenticated: dict[str, int] = {}  # telemetry refused by cause (signed runs)
+    link_url: str | None = None  # the link's API, where the live map's controls go
 
 
 class Identity(BaseModel):
@@ -275,6 +276,7 @@ def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
         queue_overflow=service.overflow,
         worker_errors=service.worker_errors,
         unauthenticated=dict(core.unauthenticated),
+        link_url=core.settings.link_url,
     )
 
 

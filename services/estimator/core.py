@@ -37,6 +37,7 @@ from protocols.messages import (
     Observation,
     Odometry,
     PoseEstimate,
+    RobotStatus,
 )
 from services.estimator.checkpoint import read_checkpoint, write_checkpoint
 from services.estimator.settings import EstimatorSettings
@@ -75,6 +76,7 @@ class RobotTrack:
     observations_refused: int = 0  # over max_observations or max_landmarks
     smoothed: tuple[TrajectoryPoint, ...] | None = None  # a smoother's, when last refreshed
     smoothed_at: float = -math.inf
+    status: RobotStatus | None = None  # the robot's latest, verified as its telemetry is
 
 
 class EstimatorCore:
@@ -157,7 +159,7 @@ class EstimatorCore:
     def process(self, key: str, payload: bytes) -> None:
         """One message from ``pcsa/{id}/ground/{odom,scan}``; malformed ones are counted."""
         parsed = parse_side_key(key)
-        if parsed is None or parsed[1] != "ground" or parsed[2] not in ("odom", "scan"):
+        if parsed is None or parsed[1] != "ground" or parsed[2] not in ("odom", "scan", "status"):
             return
         robot_id, _, kind = parsed
         if self.robot_keys is not None:
@@ -171,13 +173,24 @@ class EstimatorCore:
                 )
                 self.malformed.drop(f"{kind} ({rejected.cause})", str(rejected))
                 return
-        message: Odometry | LandmarkScan
+        message: Odometry | LandmarkScan | RobotStatus
         try:
-            message = decode(payload, Odometry) if kind == "odom" else decode(payload, LandmarkScan)
+            if kind == "odom":
+                message = decode(payload, Odometry)
+            elif kind == "scan":
+                message = decode(payload, LandmarkScan)
+            else:
+                message = decode(payload, RobotStatus)
             if message.robot_id != robot_id:
                 raise DecodeError(f"robot_id {message.robot_id!r} on {key}")
         except DecodeError as error:
             self.malformed.drop(kind, str(error))
+            return
+        if isinstance(message, RobotStatus):  # what the robot says of itself, for the page
+            known = self.robots.get(robot_id)
+            if known is not None:
+                known.status = message
+                self._publish_snapshot(known)
             return
         track = self.track(robot_id)
         if track is not None:
@@ -359,6 +372,8 @@ class EstimatorCore:
             landmarks=len(track.landmarks.landmarks) if track.landmarks else 0,
             observations_refused=track.observations_refused,
             smoothed=SLAM_ALGORITHMS[self.settings.algorithm].family is SLAMFamily.SMOOTHER,
+            robot_state=None if track.status is None else track.status.state,
+            link_quality=None if track.status is None else track.status.link_quality,
         )
 
     # -- checkpoints ------------------------------------------------------------------------

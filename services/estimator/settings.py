@@ -53,6 +53,9 @@ class EstimatorSettings(SignedSettings, TokenSettings):
     stale_after: float = Field(
         2.0, gt=0.0, description="wall s without applied telemetry: the estimate is stale"
     )
+    link_url: str | None = Field(
+        None, description="the link API, for the live map's controls (its page calls it)"
+    )
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
 

@@ -115,6 +115,8 @@ class RobotStats(BaseModel):
     landmarks: int
     observations_refused: int = 0  # over the per-scan or per-robot landmark caps
     smoothed: bool = False  # the algorithm smooths: GET trajectory?kind=smoothed serves it
+    robot_state: str | None = None  # from the robot's status: driving, holding, comms_lost …
+    link_quality: float | None = None  # the share of commands the robot received lately
 
 
 @dataclass(frozen=True)

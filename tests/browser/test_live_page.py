@@ -117,3 +117,61 @@ def test_the_live_page_loads_clean_and_follows_the_robot(served_page, browser):
     page.screenshot(path=str(ARTEFACTS / "live-page.png"))
     assert problems == [] and external == []
     print(f"first pose on the page {first_pose:.2f} s after navigation")
+
+
+def test_an_outage_from_the_link_api_shows_on_the_page(browser):
+    """The whole stack (pcsa-link up, mutual TLS, signed messages): the page shows the robot
+    driving, then what an uplink outage does to it, as the robot reports it."""
+    import httpx2
+
+    from tests.integration.test_up import answers, output, up
+
+    process, log, ports = up("--time-scale", "2", "--foxglove-port", "0")
+    try:
+        base = f"http://127.0.0.1:{ports['--api-port']}/"
+        wait_for(answers(process, log, f"{base}readyz"), 60.0, "the stack up")
+        page = browser.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(base)
+        page.wait_for_function(
+            "document.getElementById('state').textContent === 'driving'", timeout=20_000
+        )
+        started = time.monotonic()
+        response = httpx2.post(
+            f"http://127.0.0.1:{ports['--link-port']}/links/uplink/outage",
+            json={"seconds": 3.0},
+            timeout=5,
+        )
+        assert response.status_code == 200, response.text
+        page.wait_for_function(
+            "document.getElementById('state').textContent !== 'driving'", timeout=10_000
+        )
+        shown = time.monotonic() - started
+        assert page.locator("#state").inner_text() in ("holding", "comms lost")
+        ARTEFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(ARTEFACTS / "live-page-outage.png"))
+        # and the robot drives again once commands get through
+        page.wait_for_function(
+            "document.getElementById('state').textContent === 'driving'", timeout=20_000
+        )
+        # the page's own control: the link API called from the page (CORS), the same effect
+        page.fill("#outage-seconds", "3")
+        page.click("#outage button")
+        page.wait_for_function(
+            "document.getElementById('outage-result').textContent.startsWith('command link cut')",
+            timeout=5_000,
+        )
+        page.wait_for_function(
+            "document.getElementById('state').textContent !== 'driving'", timeout=10_000
+        )
+        stats = httpx2.get(f"http://127.0.0.1:{ports['--link-port']}/links/uplink/stats").json()
+        assert stats["dropped"]["outage"] > 0
+        assert errors == []
+        print(f"the outage showed on the page {shown:.2f} s after the link API call")
+    finally:
+        process.terminate()
+        process.wait(timeout=60)
+        text = output(log)
+        log.close()
+    assert "Traceback" not in text, text[-3000:]

@@ -1,6 +1,6 @@
 // pcsa-link's live map: the estimator's own API, nothing from elsewhere.
 // The pose arrives as a server-sent event stream (read with fetch, so a read token can be sent);
-// the map, the trajectory and the stats are polled once a second.
+// the map, the trajectory and the stats are polled twice a second.
 "use strict";
 
 const view = {
@@ -135,6 +135,11 @@ async function pollRobot(robot) {
     view.smoothed = (await getJSON(`${base}/trajectory?kind=smoothed&max_points=100000`)).poses;
   }
   const lost = Object.values(stats.messages).reduce((sum, s) => sum + s.lost, 0);
+  const state = document.getElementById("state");
+  state.textContent = stats.robot_state ? stats.robot_state.replace("_", " ") : "no status";
+  state.className = `badge state-${stats.robot_state || "unknown"}`;
+  const quality = stats.link_quality == null ? "—" : `${Math.round(100 * stats.link_quality)}%`;
+  document.getElementById("link").textContent = `command link ${quality}`;
   fill("stats", {
     algorithm: stats.algorithm,
     particles: String(stats.particles),
@@ -257,8 +262,41 @@ function draw() {
   }
 }
 
+// -- the link control: the link's own API, with its own token -----------------------------
+async function cutLink(event) {
+  event.preventDefault();
+  const result = document.getElementById("outage-result");
+  const seconds = Number(document.getElementById("outage-seconds").value);
+  try {
+    const service = await getJSON("stats");
+    if (!service.link_url) throw new Error("this estimator was not told the link API's URL");
+    const send = (token) =>
+      fetch(`${service.link_url}/links/uplink/outage`, {
+        method: "POST",
+        headers: {
+          "content-type": "application/json",
+          ...(token ? { Authorization: `Bearer ${token}` } : {}),
+        },
+        body: JSON.stringify({ seconds }),
+      });
+    let response = await send(sessionStorage.getItem("pcsa-link-token"));
+    if (response.status === 401) {
+      const token = window.prompt("The link API needs its token:");
+      if (token) sessionStorage.setItem("pcsa-link-token", token);
+      response = await send(token);
+    }
+    const body = await response.json();
+    result.textContent = response.ok
+      ? `command link cut for ${seconds} s`
+      : `refused (${response.status}): ${JSON.stringify(body.detail)}`;
+  } catch (error) {
+    result.textContent = `not sent: ${error.message}`;
+  }
+}
+
+document.getElementById("outage").addEventListener("submit", cutLink);
 document.getElementById("robot").addEventListener("change", (e) => choose(e.target.value));
 window.addEventListener("resize", () => (view.dirty = true));
 requestAnimationFrame(draw);
 poll();
-setInterval(poll, 1000);
+setInterval(poll, 500);
