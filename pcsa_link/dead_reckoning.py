@@ -69,5 +69,9 @@ class DeadReckoning:
     def effective_sample_size(self) -> float:
         return 1.0
 
+    def particles(self) -> None:
+        """None: one Gaussian, no particles."""
+        return None
+
     def smoothed_trajectory(self) -> None:
         return None

@@ -166,6 +166,10 @@ class EKFSLAM:
     def effective_sample_size(self) -> float:
         return 1.0
 
+    def particles(self) -> None:
+        """None: one Gaussian, no particles."""
+        return None
+
     def smoothed_trajectory(self) -> None:
         """None: a filter never revises its past."""
         return None

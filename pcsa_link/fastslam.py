@@ -99,6 +99,10 @@ class FastSLAM:
         """None: a filter never revises its past."""
         return None
 
+    def particles(self) -> tuple[FloatArray, FloatArray]:
+        """The particles' poses (N, 3) and normalised weights (N,), copies."""
+        return self.poses.copy(), self.weights()
+
     # the maps' arrays, by the names the tests and benchmarks read
     landmark_means = property(lambda self: self.maps.means)
     landmark_covariances = property(lambda self: self.maps.covariances)

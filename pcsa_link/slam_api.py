@@ -96,6 +96,8 @@ class SLAMFilter(Protocol):
 
     def smoothed_trajectory(self) -> Trajectory | None: ...
 
+    def particles(self) -> tuple[FloatArray, FloatArray] | None: ...  # poses (N, 3), weights
+
 
 def usable_observations(
     measurements: FloatArray,

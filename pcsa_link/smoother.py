@@ -270,6 +270,10 @@ class ISAM2Smoother:
     def effective_sample_size(self) -> float:
         return 1.0
 
+    def particles(self) -> None:
+        """None: one Gaussian, no particles."""
+        return None
+
     def smoothed_trajectory(self) -> Trajectory:
         """Every keyframe's pose in the current solution, at its time."""
         solution = self._isam.calculateEstimate()

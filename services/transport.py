@@ -10,7 +10,8 @@ the identity the hub's access control matches. Who may do what (default deny):
                     of the downlink, publishes the other sides
     robot-{id}      publishes pcsa/{id}/robot/* and its truth, reads pcsa/{id}/robot/cmd
     operator        publishes pcsa/*/ground/cmd and its progress, reads status, truth, estimate
-    estimator       reads the ground-side telemetry, publishes pcsa/*/estimate/*
+    estimator       reads the ground-side telemetry (and a simulated robot's truth, for its live
+                    map), publishes pcsa/*/estimate/*
     recorder        reads everything, answers its stats query
     observer        reads everything, may query (tests, benchmarks, a viewer)
     fuzzer          may publish anything (``bench chaos``: an insider the signatures stop)
@@ -68,7 +69,8 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str]]] = {
         [],
         [],
     ),
-    "estimator": (["pcsa/*/estimate/*"], ["pcsa/*/ground/*"], [], []),  # one subscriber, in order
+    # the telemetry on one subscriber (in order); the simulator's truth for the live map
+    "estimator": (["pcsa/*/estimate/*"], ["pcsa/*/ground/*", "pcsa/*/truth/pose"], [], []),
     "recorder": ([], ["pcsa/**"], [RECORDER_STATS], []),
     "observer": ([], ["pcsa/**"], [], ["pcsa/**"]),
     "fuzzer": (["pcsa/**"], ["pcsa/**"], [], ["pcsa/**"]),

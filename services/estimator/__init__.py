@@ -36,7 +36,7 @@ import time
 from typing import Any
 
 from pcsa_link import kernels
-from protocols.keys import ground_key
+from protocols.keys import ground_key, truth_key
 from services.estimator.api import create_app
 from services.estimator.core import EstimatorCore, RobotTrack
 from services.estimator.settings import EstimatorSettings
@@ -68,9 +68,9 @@ def main(settings: EstimatorSettings) -> int:
         # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
         subscribers: list[Any] = [
             session.declare_subscriber(
-                ground_key("*", "*"),
-                lambda s: service.submit(str(s.key_expr), s.payload.to_bytes()),
+                pattern, lambda s: service.submit(str(s.key_expr), s.payload.to_bytes())
             )
+            for pattern in (ground_key("*", "*"), truth_key("*"))  # truth: the live map's
         ]
         log.info(
             "estimator: %s, %d particles, %s association; API on http://%s:%d",

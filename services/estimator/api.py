@@ -61,10 +61,11 @@ class RobotSummary(BaseModel):
 
 class Trajectory(BaseModel):
     robot_id: str
-    kind: Literal["online", "smoothed"] = Field(
+    kind: Literal["online", "smoothed", "truth"] = Field(
         "online",
         description="online: the estimate served at each time; smoothed: the whole "
-        "trajectory as a smoother now re-estimates it (one pose per scan)",
+        "trajectory as a smoother now re-estimates it (one pose per scan); truth: a simulated "
+        "robot's true path (every 5 cm), for comparison",
     )
     algorithm: str
     columns: tuple[str, str, str, str] = ("stamp", "x", "y", "heading")
@@ -235,8 +236,11 @@ def trajectory(
     since: Annotated[float, Query(ge=0.0, description="telemetry time, s")] = 0.0,
     max_points: Annotated[int, Query(ge=1, le=1_000_000)] = 10_000,
     kind: Annotated[
-        Literal["online", "smoothed"],
-        Query(description="online estimates, or the smoother's whole trajectory (isam2)"),
+        Literal["online", "smoothed", "truth"],
+        Query(
+            description="online estimates, the smoother's whole trajectory (isam2), or a "
+            "simulated robot's true path"
+        ),
     ] = "online",
 ) -> Trajectory:
     algorithm = robot.stats.algorithm
@@ -248,6 +252,12 @@ def trajectory(
                 "trajectory (run the estimator with --algorithm isam2 for one)",
             )
         source: Any = robot.smoothed or ()
+    elif kind == "truth":
+        if robot.truth is None:
+            raise HTTPException(
+                404, f"no true path of {robot.robot_id!r}: only a simulated robot publishes one"
+            )
+        source = robot.truth
     else:
         source = robot.trajectory
     poses = [p for p in source if p[0] >= since]
@@ -255,6 +265,31 @@ def trajectory(
         step = math.ceil(len(poses) / max_points)
         poses = poses[::-1][::step][::-1]
     return Trajectory(robot_id=robot.robot_id, kind=kind, algorithm=algorithm, poses=poses)
+
+
+class Particles(BaseModel):
+    robot_id: str
+    algorithm: str
+    columns: tuple[str, str, str, str] = ("x", "y", "heading", "weight")
+    particles: list[tuple[float, float, float, float]]
+
+
+@robots.get(
+    "/robots/{robot_id}/particles",
+    responses={404: {"description": "no such robot, or no particles (a Gaussian estimator)"}},
+)
+def particles(robot: Robot) -> Particles:
+    """The particle filter's particles after its last scan (x, y, heading, normalised weight)."""
+    algorithm = robot.stats.algorithm
+    if robot.particles is None:
+        if robot.stats.particles == 1:
+            raise HTTPException(
+                404,
+                f"{algorithm} has no particles: its uncertainty is the pose covariance "
+                "(GET /robots/{id}/pose)",
+            )
+        return Particles(robot_id=robot.robot_id, algorithm=algorithm, particles=[])
+    return Particles(robot_id=robot.robot_id, algorithm=algorithm, particles=list(robot.particles))
 
 
 @robots.get("/robots/{robot_id}/stats")

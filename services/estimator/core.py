@@ -29,8 +29,9 @@ from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
 from pcsa_link.slam_api import SLAMFilter
 from protocols.codec import DecodeError, decode, encode
-from protocols.keys import estimate_key, parse_side_key
+from protocols.keys import estimate_key, parse_side_key, robot_id_of, truth_key
 from protocols.messages import (
+    GroundTruth,
     Landmark,
     LandmarkMap,
     LandmarkScan,
@@ -77,6 +78,8 @@ class RobotTrack:
     smoothed: tuple[TrajectoryPoint, ...] | None = None  # a smoother's, when last refreshed
     smoothed_at: float = -math.inf
     status: RobotStatus | None = None  # the robot's latest, verified as its telemetry is
+    truth: TrajectoryBuffer | None = None  # a simulated robot's true path, for the live map
+    particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, w
 
 
 class EstimatorCore:
@@ -159,6 +162,10 @@ class EstimatorCore:
     def process(self, key: str, payload: bytes) -> None:
         """One message from ``pcsa/{id}/ground/{odom,scan}``; malformed ones are counted."""
         parsed = parse_side_key(key)
+        truth_of = robot_id_of(key) if parsed is None else None
+        if truth_of is not None and key == truth_key(truth_of):
+            self._truth(truth_of, payload)
+            return
         if parsed is None or parsed[1] != "ground" or parsed[2] not in ("odom", "scan", "status"):
             return
         robot_id, _, kind = parsed
@@ -196,6 +203,23 @@ class EstimatorCore:
         if track is not None:
             self._apply(track, message)
 
+    def _truth(self, robot_id: str, payload: bytes) -> None:
+        """A simulated robot's true pose (unsigned: the simulator's, not the robot's word),
+        kept every 5 cm for the live map; never given to the filter."""
+        track = self.robots.get(robot_id)
+        if track is None:
+            return
+        try:
+            truth = decode(payload, GroundTruth)
+        except DecodeError as error:
+            self.malformed.drop("truth", str(error))
+            return
+        if track.truth is None:
+            track.truth = self._buffer()
+        last = track.truth.last()
+        if last is None or (last[1] - truth.x) ** 2 + (last[2] - truth.y) ** 2 >= 0.0025:
+            track.truth.append((truth.stamp, truth.x, truth.y, truth.heading))
+
     def _apply(self, track: RobotTrack, message: Odometry | LandmarkScan) -> None:
         estimator = track.estimator
         restarts, updates = estimator.restarts, estimator.updates
@@ -220,6 +244,7 @@ class EstimatorCore:
             log.warning("robot %s restarted (new session): its filter starts again", track.robot_id)
             track.trajectory.clear()
             track.landmarks = None
+            track.particles = None
             track.smoothed, track.smoothed_at = None, -math.inf
         if estimator.stamp is None:
             return  # nothing applied yet: no estimate to serve
@@ -307,6 +332,13 @@ class EstimatorCore:
                 robot_id=track.robot_id, stamp=stamp, wall_time=wall, landmarks=landmarks
             )
             self._refresh_smoothed(track)
+            particles = slam.particles()
+            if particles is not None:
+                poses, weights = particles
+                track.particles = tuple(
+                    (float(p[0]), float(p[1]), float(p[2]), float(w))
+                    for p, w in zip(poses, weights, strict=True)
+                )
         track.version += 1
         self._publish_snapshot(track)
         if self._publish is not None and self.settings.publish_estimates:
@@ -344,6 +376,8 @@ class EstimatorCore:
             stats=self.robot_stats(track),
             update_p99_seconds=None if track.latency.p99 is None else track.latency.p99 / 1e3,
             smoothed=track.smoothed,
+            truth=None if track.truth is None else track.truth.view(),
+            particles=track.particles,
         )
         self.snapshots = MappingProxyType({**self.snapshots, track.robot_id: snapshot})
 
@@ -374,6 +408,7 @@ class EstimatorCore:
             smoothed=SLAM_ALGORITHMS[self.settings.algorithm].family is SLAMFamily.SMOOTHER,
             robot_state=None if track.status is None else track.status.state,
             link_quality=None if track.status is None else track.status.link_quality,
+            has_truth=track.truth is not None,
         )
 
     # -- checkpoints ------------------------------------------------------------------------

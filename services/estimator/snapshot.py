@@ -65,6 +65,11 @@ class TrajectoryBuffer:
         while self._chunks and self._size - len(self._chunks[0]) >= self.limit:
             self._size -= len(self._chunks.popleft())
 
+    def last(self) -> TrajectoryPoint | None:
+        if self._current:
+            return self._current[-1]
+        return self._chunks[-1][-1] if self._chunks else None
+
     def last_stamp(self) -> float | None:
         if self._current:
             return self._current[-1][0]
@@ -117,6 +122,7 @@ class RobotStats(BaseModel):
     smoothed: bool = False  # the algorithm smooths: GET trajectory?kind=smoothed serves it
     robot_state: str | None = None  # from the robot's status: driving, holding, comms_lost …
     link_quality: float | None = None  # the share of commands the robot received lately
+    has_truth: bool = False  # a true path to compare with: GET trajectory?kind=truth
 
 
 @dataclass(frozen=True)
@@ -132,6 +138,8 @@ class RobotSnapshot:
     update_p99_seconds: float | None  # for the metrics
     # the smoother's whole trajectory as of its last refresh (None: the algorithm has none)
     smoothed: tuple[TrajectoryPoint, ...] | None = None
+    truth: TrajectoryView | None = None  # a simulated robot's true path (None: none seen)
+    particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, weight
 
 
 def empty_snapshots() -> MappingProxyType[str, RobotSnapshot]:

@@ -130,13 +130,20 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
     try:
         base = f"http://127.0.0.1:{ports['--api-port']}/"
         wait_for(answers(process, log, f"{base}readyz"), 60.0, "the stack up")
-        page = browser.new_page()
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
         errors = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(base)
         page.wait_for_function(
             "document.getElementById('state').textContent === 'driving'", timeout=20_000
         )
+        # the simulator's true path and the filter's 100 particles are drawn too
+        page.wait_for_function(
+            "window.pcsaView.truth.length > 10 && window.pcsaView.particles.length === 100",
+            timeout=20_000,
+        )
+        ARTEFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(ARTEFACTS / "live-page-stack.png"))
         started = time.monotonic()
         response = httpx2.post(
             f"http://127.0.0.1:{ports['--link-port']}/links/uplink/outage",

@@ -8,7 +8,7 @@ from fastapi.testclient import TestClient
 from pcsa_link.io import load_scenario
 from pcsa_link.simulation import simulate_run
 from protocols.codec import encode
-from protocols.messages import LandmarkScan, Observation, Odometry, PoseEstimate
+from protocols.messages import GroundTruth, LandmarkScan, Observation, Odometry, PoseEstimate
 from services.estimator import EstimatorCore, EstimatorService, EstimatorSettings, create_app
 
 SCENARIO = "yard-loop"
@@ -261,3 +261,39 @@ def test_a_filter_has_no_smoothed_trajectory(served):
     response = client.get("/robots/r1/trajectory?kind=smoothed")
     assert response.status_code == 404 and "never revises its past" in response.json()["detail"]
     assert client.get("/robots/r1/trajectory?kind=sideways").status_code == 422
+
+
+def test_particles_and_the_true_path_for_the_live_map(served):
+    core, _, client = served
+    run, messages = telemetry(100)
+    for key, payload in messages[:60]:
+        core.process(key, payload)
+    assert client.get("/robots/r1/stats").json()["has_truth"] is False
+    assert client.get("/robots/r1/trajectory?kind=truth").status_code == 404
+    for k in range(100):  # the simulator's truth, as the robot publishes it
+        truth = GroundTruth(
+            robot_id="r1", session=1, seq=k, stamp=(k + 1) * run.dt, wall_time=1.0,
+            x=float(run.true_poses[k + 1, 0]), y=float(run.true_poses[k + 1, 1]),
+            heading=float(run.true_poses[k + 1, 2]), speed=3.0, steer=0.0,
+        )  # fmt: skip
+        core.process("pcsa/r1/truth/pose", encode(truth))
+    for key, payload in messages[60:]:  # the next estimates publish it
+        core.process(key, payload)
+    truth_path = client.get("/robots/r1/trajectory?kind=truth").json()
+    assert truth_path["kind"] == "truth" and 0 < len(truth_path["poses"]) <= 100
+    steps = np.hypot(*np.diff(np.array(truth_path["poses"])[:, 1:3], axis=0).T)
+    assert np.all(steps >= 0.05 - 1e-9)  # kept every 5 cm
+    body = client.get("/robots/r1/particles").json()
+    assert len(body["particles"]) == 20 and body["columns"][3] == "weight"
+    assert sum(p[3] for p in body["particles"]) == pytest.approx(1.0)
+    core.process("pcsa/r1/truth/pose", b"{not json")  # counted, dropped
+    assert client.get("/stats").json()["malformed"].get("truth") == 1
+
+
+def test_a_gaussian_estimator_has_no_particles():
+    core = EstimatorCore(settings(algorithm="ekf-slam"))
+    with TestClient(create_app(core.settings, EstimatorService(core))) as client:
+        for key, payload in telemetry(50)[1]:
+            core.process(key, payload)
+        response = client.get("/robots/r1/particles")
+        assert response.status_code == 404 and "covariance" in response.json()["detail"]

@@ -9,6 +9,8 @@ const view = {
   landmarks: [],
   trajectory: [],
   smoothed: [],
+  truth: [],
+  particles: [],
   stats: null,
   poseEvents: 0,
   dirty: true,
@@ -134,6 +136,10 @@ async function pollRobot(robot) {
   if (stats.smoothed) {
     view.smoothed = (await getJSON(`${base}/trajectory?kind=smoothed&max_points=100000`)).poses;
   }
+  if (stats.has_truth) {
+    view.truth = (await getJSON(`${base}/trajectory?kind=truth&max_points=20000`)).poses;
+  }
+  if (stats.particles > 1) view.particles = (await getJSON(`${base}/particles`)).particles;
   const lost = Object.values(stats.messages).reduce((sum, s) => sum + s.lost, 0);
   const state = document.getElementById("state");
   state.textContent = stats.robot_state ? stats.robot_state.replace("_", " ") : "no status";
@@ -161,6 +167,8 @@ function choose(robot) {
   view.robot = robot;
   view.trajectory = [];
   view.smoothed = [];
+  view.truth = [];
+  view.particles = [];
   view.landmarks = [];
   view.pose = null;
   view.dirty = true;
@@ -240,6 +248,14 @@ function draw() {
   for (let gy = Math.ceil(box.y0 / 10) * 10; gy <= box.y1; gy += 10) {
     const [, sy] = toScreen(0, gy);
     ctx.beginPath(), ctx.moveTo(0, sy), ctx.lineTo(w, sy), ctx.stroke();
+  }
+  ctx.setLineDash([4, 4]);
+  path(ctx, toScreen, view.truth, "#98a2b3", 1.5);
+  ctx.setLineDash([]);
+  ctx.fillStyle = "rgba(102, 112, 133, 0.5)";
+  for (const p of view.particles) {
+    const [sx, sy] = toScreen(p[0], p[1]);
+    ctx.fillRect(sx - 1, sy - 1, 2, 2);
   }
   path(ctx, toScreen, view.smoothed, "#e377c2", 2);
   path(ctx, toScreen, view.trajectory, "#1f77b4", 1.5);
