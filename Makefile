@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: browser check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-record results-chaos test lint typecheck unit clean
+.PHONY: browser check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-view results-record results-chaos test lint typecheck unit clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "pcsa-link needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -56,6 +56,11 @@ results-link: install
 # (three stacks one after another; run on an idle machine).
 results-live: install
 	$(BIN)/pcsa-link bench live --security both --repeats 6 --json docs/results/live.json --report docs/results-live.md
+
+# What watching costs: the live map in Chromium and a Foxglove client attached against not
+# (needs Debian's chromium: make browser installs it; run on an idle machine).
+results-view: install
+	$(BIN)/pcsa-link bench view --json docs/results/view.json --report docs/results-view.md
 
 # Recorder throughput and replay speed (run on an idle machine).
 results-record: install

@@ -99,11 +99,13 @@ def add_bench_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPar
     from services.bench_link import add_link_bench_parser
     from services.bench_live import add_live_bench_parser
     from services.bench_record import add_record_bench_parser
+    from services.bench_view import add_view_bench_parser
 
     add_link_bench_parser(kinds)
     add_live_bench_parser(kinds)
     add_record_bench_parser(kinds)
     add_chaos_bench_parser(kinds)
+    add_view_bench_parser(kinds)
 
 
 def run_bench_pf(args: argparse.Namespace) -> int:

@@ -182,3 +182,19 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
         text = output(log)
         log.close()
     assert "Traceback" not in text, text[-3000:]
+
+
+def test_bench_view_measures_the_stack_watched_and_not(tmp_path):
+    from services.cli import main
+
+    code = main(
+        ["bench", "view", "--repeats", "1", "--seconds", "2", "--warmup", "1",
+         "--scenario", "yard-loop", "--json", str(tmp_path / "v.json"),
+         "--report", str(tmp_path / "v.md")]
+    )  # fmt: skip
+    assert code == 0
+    data = json.loads((tmp_path / "v.json").read_text())
+    watched = data["runs"]["with"][0]
+    assert watched["page_updates_per_s"] > 1 and watched["foxglove_messages_per_s"] > 10
+    assert watched["rtf"] > 0 and data["runs"]["without"][0]["rtf"] > 0
+    assert "nobody watching" in (tmp_path / "v.md").read_text()
