@@ -56,6 +56,7 @@ results-link: install
 # (three stacks one after another; run on an idle machine).
 results-live: install
 	$(BIN)/pcsa-link bench live --security both --repeats 6 --json docs/results/live.json --report docs/results-live.md
+	$(BIN)/pcsa-link bench live --algorithm isam2 --json docs/results/live-isam2.json --report docs/results-live-isam2.md
 
 # What watching costs: the live map in Chromium and a Foxglove client attached against not
 # (needs Debian's chromium: make browser installs it; run on an idle machine).

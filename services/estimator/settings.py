@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 from typing import Any, ClassVar
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
@@ -67,6 +67,16 @@ class EstimatorSettings(SignedSettings, TokenSettings):
         "seed",
         "association",
     )
+
+    @model_validator(mode="after")
+    def _smoother_needs_ids(self) -> EstimatorSettings:
+        if self.algorithm is SLAMAlgorithm.ISAM2 and self.association is Association.UNKNOWN:
+            raise ValueError(
+                "association: isam2 takes known landmark ids only (its gated association, "
+                "on marginals without their cross-covariance, diverged on bailey-webmap: "
+                "docs/results-slam-unknown.md); use ekf-slam or a particle filter"
+            )
+        return self
 
     def identity(self) -> dict[str, Any]:
         """The settings that decide the estimates, as plain JSON values."""

@@ -297,3 +297,8 @@ def test_a_gaussian_estimator_has_no_particles():
             core.process(key, payload)
         response = client.get("/robots/r1/particles")
         assert response.status_code == 404 and "covariance" in response.json()["detail"]
+
+
+def test_the_live_estimator_refuses_isam2_without_landmark_ids():
+    with pytest.raises(ValueError, match="isam2 takes known landmark ids only"):
+        settings(algorithm="isam2", association="unknown")
