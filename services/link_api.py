@@ -112,6 +112,11 @@ class OutagesEnded(BaseModel):
     ended: int
 
 
+class OutageState(BaseModel):
+    active: bool  # the direction drops every message now
+    remaining: float  # s until the current outage ends (0 when none)
+
+
 # -- dependencies -------------------------------------------------------------------------
 def get_state(request: Request) -> LinkState:
     state: LinkState = request.app.state.link
@@ -196,6 +201,16 @@ def end_outage(direction: Direction, state: State) -> OutagesEnded:
         ended = sum(1 for _, e in emulator.profile.outages if e > now)
         emulator.set_profile(emulator.profile.model_copy(update={"outages": kept}))
         return OutagesEnded(ended=ended)
+
+
+@reading.get("/links/{direction}/outage")
+def outage_now(direction: Direction, state: State) -> OutageState:
+    """Whether an outage is on now, and for how long still (a page cannot read the service's
+    clock the outage windows are in)."""
+    with state.lock:
+        now = state.now()
+        ends = [e for s, e in state.emulators[direction].profile.outages if s <= now < e]
+    return OutageState(active=bool(ends), remaining=max(ends, default=now) - now)
 
 
 @reading.get("/links/{direction}/stats")

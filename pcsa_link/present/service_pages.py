@@ -270,7 +270,9 @@ def view_markdown(
         "twice, in alternating order: once with nobody watching, once with the live map open "
         "in headless Chromium and a Foxglove WebSocket client subscribed to every channel; "
         f"{cfg['warmup']:.0f} s of warm-up, then {cfg['seconds']:.0f} s measured. Medians "
-        "over the repeats.",
+        "over the repeats. The viewers run on the same two cores as the stack (Chromium "
+        "draws the page, the client decodes every Foxglove message): the difference in "
+        "real-time factor includes their own CPU, not only what serving them costs.",
         "",
         TIMING_REPRODUCIBILITY,
         "",

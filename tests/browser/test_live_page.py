@@ -151,10 +151,13 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
             timeout=5,
         )
         assert response.status_code == 200, response.text
-        page.wait_for_function(
+        page.wait_for_selector("#uplink:not([hidden])", timeout=10_000)  # the link's own word
+        shown = time.monotonic() - started
+        assert page.locator("#uplink").inner_text().startswith("command link cut")
+        page.wait_for_function(  # and the robot's: it brakes to a stop
             "document.getElementById('state').textContent !== 'driving'", timeout=10_000
         )
-        shown = time.monotonic() - started
+        robot_said = time.monotonic() - started
         assert page.locator("#state").inner_text() in ("holding", "comms lost")
         ARTEFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTEFACTS / "live-page-outage.png"))
@@ -175,7 +178,10 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
         stats = httpx2.get(f"http://127.0.0.1:{ports['--link-port']}/links/uplink/stats").json()
         assert stats["dropped"]["outage"] > 0
         assert errors == []
-        print(f"the outage showed on the page {shown:.2f} s after the link API call")
+        print(
+            f"the outage showed on the page {shown:.2f} s after the link API call, "
+            f"the robot's holding {robot_said:.2f} s after"
+        )
     finally:
         process.terminate()
         process.wait(timeout=60)

@@ -278,6 +278,23 @@ function draw() {
   }
 }
 
+// -- the link: its outage state, polled four times a second, and the control ---------------
+let linkUrl = null;
+
+async function pollLink() {
+  try {
+    if (linkUrl === null) linkUrl = (await getJSON("stats")).link_url || "";
+    if (!linkUrl) return;
+    const response = await fetch(`${linkUrl}/links/uplink/outage`);
+    const outage = await response.json();
+    const badge = document.getElementById("uplink");
+    badge.hidden = !outage.active;
+    badge.textContent = `command link cut: ${outage.remaining.toFixed(1)} s left`;
+  } catch (error) {
+    linkUrl = null; // asked again next time
+  }
+}
+
 // -- the link control: the link's own API, with its own token -----------------------------
 async function cutLink(event) {
   event.preventDefault();
@@ -316,3 +333,4 @@ window.addEventListener("resize", () => (view.dirty = true));
 requestAnimationFrame(draw);
 poll();
 setInterval(poll, 500);
+setInterval(pollLink, 250);
