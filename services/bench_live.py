@@ -228,6 +228,27 @@ def signing_cost(repeats: int = 2000) -> dict[str, float]:
     }
 
 
+def _security_costs(args: argparse.Namespace) -> dict[str, Any]:
+    """The hub alone, TLS against TCP (with --security both), and the signatures' cost."""
+    out: dict[str, Any] = {}
+    if args.security == "both" and args.hub_commands > 0:
+        from services.bench_transport import transport_latency
+
+        log.info("the hub alone: plain TCP against mutual TLS and access control")
+        out["transport"] = transport_latency(args.hub_commands)
+        print(
+            "hub alone, command p50/p99 (ms): "
+            + ", ".join(
+                f"{name} {out['transport'][name]['p50']:.3f}/{out['transport'][name]['p99']:.3f}"
+                for name in ("tls", "tcp")
+            )
+        )
+    if args.security != "off":
+        out["signing"] = signing_cost()
+        print("signing: " + json.dumps({k: round(v, 2) for k, v in out["signing"].items()}))
+    return out
+
+
 def run_bench_live(args: argparse.Namespace) -> int:
     if args.repeats < 1 or args.seconds <= 0 or args.rate <= 0 or args.hub_commands < 0:
         raise ValueError(
@@ -287,21 +308,7 @@ def run_bench_live(args: argparse.Namespace) -> int:
             name: statistics.median(float(getattr(r, name)) for r in insecure_repeats)
             for name in asdict(insecure_repeats[0])
         }
-    if args.security == "both" and args.hub_commands > 0:
-        from services.bench_transport import transport_latency
-
-        log.info("the hub alone: plain TCP against mutual TLS and access control")
-        data["transport"] = transport_latency(args.hub_commands)
-        print(
-            "hub alone, command p50/p99 (ms): "
-            + ", ".join(
-                f"{name} {data['transport'][name]['p50']:.3f}/{data['transport'][name]['p99']:.3f}"
-                for name in ("tls", "tcp")
-            )
-        )
-    if args.security != "off":
-        data["signing"] = signing_cost()
-        print("signing: " + json.dumps({k: round(v, 2) for k, v in data["signing"].items()}))
+    data.update(_security_costs(args))
     if args.json:
         write_json(args.json, data)
     if args.report:

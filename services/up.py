@@ -31,6 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import IO, ClassVar
 
@@ -135,58 +136,53 @@ def service_commands(
         recorder.append(("foxglove", ["foxglove", *port, *connect]))
     return [
         ("hub", ["hub", "--listen", hub, *(["--tls", tls[1]] if tls else [])]),
-        (
-            "link",
-            [
-                "link",
-                "--host",
-                settings.host,
-                "--port",
-                str(settings.link_port),
-                "--uplink",
-                settings.uplink,
-                "--downlink",
-                settings.downlink,
-                *[
-                    word
-                    for h in _page_hosts(settings.host)
-                    for word in ("--cors-origins", f"http://{h}:{settings.api_port}")
-                ],
-                *connect,
-            ],
-        ),
-        (
-            "estimator",
-            [
-                "estimator",
-                "--host",
-                settings.host,
-                "--port",
-                str(settings.api_port),
-                "--scenario",
-                settings.scenario,
-                "--algorithm",
-                str(settings.algorithm),
-                "--particles",
-                str(settings.particles),
-                "--seed",
-                str(settings.seed),
-                "--link-url",
-                f"http://{settings.host}:{settings.link_port}",
-                *checkpoints,
-                *security,
-                *connect,
-            ],
-        ),
+        ("link", _link_command(settings, connect)),
+        ("estimator", _estimator_command(settings, [*checkpoints, *security, *connect])),
         *recorder,
         ("robot", ["robot", *common, *scale, "--seed", str(settings.seed), *security, *connect]),
         ("teleop", teleop),
     ]
 
 
-def _page_hosts(host: str) -> list[str]:
-    """The names a browser may reach the estimator's page by, for the link API's CORS."""
-    return ["127.0.0.1", "localhost"] if host in ("127.0.0.1", "localhost") else [host]
+def _link_command(settings: UpSettings, connect: list[str]) -> list[str]:
+    # the estimator's live map may call the link API from the browser, by either name
+    local = settings.host in ("127.0.0.1", "localhost")
+    hosts = ["127.0.0.1", "localhost"] if local else [settings.host]
+    page = [w for h in hosts for w in ("--cors-origins", f"http://{h}:{settings.api_port}")]
+    return [
+        "link",
+        "--host",
+        settings.host,
+        "--port",
+        str(settings.link_port),
+        "--uplink",
+        settings.uplink,
+        "--downlink",
+        settings.downlink,
+        *page,
+        *connect,
+    ]
+
+
+def _estimator_command(settings: UpSettings, extra: list[str]) -> list[str]:
+    return [
+        "estimator",
+        "--host",
+        settings.host,
+        "--port",
+        str(settings.api_port),
+        "--scenario",
+        settings.scenario,
+        "--algorithm",
+        str(settings.algorithm),
+        "--particles",
+        str(settings.particles),
+        "--seed",
+        str(settings.seed),
+        "--link-url",
+        f"http://{settings.host}:{settings.link_port}",
+        *extra,
+    ]
 
 
 def _die_with_parent() -> Callable[[], None] | None:
@@ -222,28 +218,25 @@ def _pump(name: str, stream: IO[str], out: IO[str], lock: threading.Lock) -> Non
             out.flush()
 
 
-def _wait_for_port(port: int, timeout: float, child: _Child) -> None:
+def _wait_until(ready: Callable[[], bool], timeout: float, child: _Child, what: str) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if child.process.poll() is not None:
             raise RuntimeError(f"{child.name} exited with {child.process.returncode}")
-        with socket.socket() as s:
-            s.settimeout(0.2)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"{child.name} did not open port {port} within {timeout} s")
-
-
-def _wait_for_file(directory: Path, since: float, timeout: float, child: _Child) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if child.process.poll() is not None:
-            raise RuntimeError(f"{child.name} exited with {child.process.returncode}")
-        if any(p.stat().st_mtime >= since - 1 for p in directory.glob("*.mcap")):
+        if ready():
             return
         time.sleep(0.05)
-    raise RuntimeError(f"{child.name} did not open a file in {directory} within {timeout} s")
+    raise RuntimeError(f"{child.name} did not {what} within {timeout} s")
+
+
+def _recording(directory: Path, since: float) -> bool:
+    return any(p.stat().st_mtime >= since - 1 for p in directory.glob("*.mcap"))
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def _stop(children: list[_Child]) -> None:
@@ -344,9 +337,11 @@ class _Stack:
             child = self.launch(name)
             self.children.append(child)
             if name in ports:
-                _wait_for_port(ports[name], 30.0, child)
+                ready, what = partial(_listening, ports[name]), f"open port {ports[name]}"
+                _wait_until(ready, 30.0, child, what)
             elif name == "recorder" and s.record is not None:
-                _wait_for_file(s.record, launched, 30.0, child)
+                ready, what = partial(_recording, s.record, launched), f"write in {s.record}"
+                _wait_until(ready, 30.0, child, what)
 
     def watch(self, stop: threading.Event) -> int:
         """Until Ctrl-C or a failure: restart what may be restarted; the exit code."""
