@@ -52,9 +52,11 @@ KIND_MODELS: dict[str, type[Message]] = {
     "teleop/status": TeleopStatus,
     "estimate/pose": PoseEstimate,
     "estimate/map": LandmarkMap,
+    "uplink/stats": LinkStatsMessage,  # pcsa/_link/{direction}/stats, once a second
+    "downlink/stats": LinkStatsMessage,
 }
 
-_ALL: list[type[Message]] = [*KIND_MODELS.values(), LinkStatsMessage]
+_ALL: list[type[Message]] = list(dict.fromkeys(KIND_MODELS.values()))
 MESSAGE_TYPES: dict[str, type[Message]] = {f"pcsa.{model.__name__}": model for model in _ALL}
 
 _KEY = re.compile(r"^pcsa/[A-Za-z0-9_-]{1,64}/(?:(?:ground|robot)/([a-z]+)|([a-z]+/[a-z]+))$")

@@ -9,6 +9,7 @@
 | ``pcsa/{id}/truth/pose`` | robot simulator | never |
 | ``pcsa/{id}/teleop/status`` | teleop | never |
 | ``pcsa/{id}/estimate/{pose,map}`` | estimator | never |
+| ``pcsa/_link/{uplink,downlink}/stats`` | link, once a second | never |
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ __all__ = [
     "UPLINK_KINDS",
     "estimate_key",
     "ground_key",
+    "link_stats_key",
     "parse_side_key",
     "robot_id_of",
     "robot_key",
@@ -73,3 +75,10 @@ def parse_side_key(key: str) -> tuple[str, str, str] | None:
     """(robot_id, side, kind) of a ``pcsa/{id}/{ground|robot}/{kind}`` key, else None."""
     match = _SIDE_KEY.match(key)
     return (match.group(1), match.group(2), match.group(3)) if match else None
+
+
+def link_stats_key(direction: str) -> str:
+    """Where the link publishes a direction's counts (``LinkStatsMessage``) once a second."""
+    if direction not in ("uplink", "downlink"):
+        raise ValueError(f"direction must be uplink or downlink, got {direction!r}")
+    return f"pcsa/_link/{direction}/stats"

@@ -197,6 +197,35 @@ class LinkBridge:
             subscriber.undeclare()
 
 
+def publish_stats(session: Any, state: LinkState, stop: threading.Event) -> None:
+    """Each direction's counts on ``pcsa/_link/{direction}/stats`` once a second (the
+    recorder records them, Foxglove shows them)."""
+    from protocols.keys import link_stats_key
+
+    publishers = {d: session.declare_publisher(link_stats_key(d)) for d in state.emulators}
+    while not stop.wait(1.0):
+        with state.lock:
+            now = state.now()
+            counts = {d: e.stats.to_dict(e.queue_depth(now)) for d, e in state.emulators.items()}
+        for direction, data in counts.items():
+            try:
+                publishers[direction].put(_stats_message(direction, data))
+            except Exception:  # one bad count must not end the stats for good
+                log.exception("link: could not publish the %s stats", direction)
+
+
+def _stats_message(direction: str, data: dict[str, Any]) -> bytes:
+    from protocols.codec import encode
+    from protocols.messages import LinkStatsMessage
+
+    latency = {  # no delivery yet: no percentile (None, not NaN, on the wire)
+        k: v if v is not None and math.isfinite(v) else None for k, v in data["latency_ms"].items()
+    }
+    return encode(
+        LinkStatsMessage.model_validate({**data, "latency_ms": latency, "direction": direction})
+    )
+
+
 def main(settings: LinkSettings) -> int:
     """Run the bridge and the control API until SIGINT or SIGTERM."""
     from services.shell import serve_http, stop_event
@@ -205,6 +234,11 @@ def main(settings: LinkSettings) -> int:
     state = LinkState.from_settings(settings, time.monotonic)
     with settings.open_session() as session:
         bridge = LinkBridge(session, state)
+        stats_stop = threading.Event()
+        stats = threading.Thread(
+            target=publish_stats, args=(session, state, stats_stop), name="link-stats", daemon=True
+        )
+        stats.start()
         log.info(
             "link: uplink %s, downlink %s; control API on http://%s:%d",
             settings.uplink,
@@ -221,6 +255,8 @@ def main(settings: LinkSettings) -> int:
                 settings.access_log,
             )  # returns on SIGINT / SIGTERM
         finally:
+            stats_stop.set()
+            stats.join(timeout=5)
             bridge.close()
             log.info("link: stopped")
     return 0

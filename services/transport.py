@@ -51,7 +51,13 @@ RECORDER_STATS = "pcsa/_recorder/stats"
 # identity → (publishes, subscribes, answers queries on, queries); {id}: each robot's id
 ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str]]] = {
     "link": (
-        ["pcsa/*/robot/cmd", "pcsa/*/ground/odom", "pcsa/*/ground/scan", "pcsa/*/ground/status"],
+        [
+            "pcsa/*/robot/cmd",
+            "pcsa/*/ground/odom",
+            "pcsa/*/ground/scan",
+            "pcsa/*/ground/status",
+            "pcsa/_link/*/stats",  # its counts, once a second
+        ],
         [
             "pcsa/*/ground/cmd",
             "pcsa/*/robot/odom",

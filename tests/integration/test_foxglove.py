@@ -25,6 +25,8 @@ CHANNELS = {
     "pcsa/r1/foxglove/truth_trajectory",
     "pcsa/r1/foxglove/landmarks",
     "pcsa/r1/foxglove/log",
+    "pcsa/_link/uplink/stats",  # the link's counts, once a second
+    "pcsa/_link/downlink/stats",
 }
 
 
@@ -58,6 +60,7 @@ def test_a_foxglove_client_receives_every_channel_of_a_recording_live():
             assert set(channels) >= CHANNELS, sorted(set(CHANNELS) - set(channels))
             assert schemas["pcsa/r1/foxglove/estimate_pose"] == ("json", "foxglove.PoseInFrame")
             assert schemas["pcsa/r1/ground/odom"] == ("json", "pcsa.Odometry")
+            assert schemas["pcsa/_link/uplink/stats"] == ("json", "pcsa.LinkStatsMessage")
             wanted = {i: topic for i, topic in enumerate(sorted(CHANNELS), start=1)}
             ws.send(json.dumps({
                 "op": "subscribe",
@@ -83,6 +86,7 @@ def test_a_foxglove_client_receives_every_channel_of_a_recording_live():
         assert received["pcsa/r1/ground/odom"]["robot_id"] == "r1"
         assert received["pcsa/r1/foxglove/estimate_pose"]["frame_id"] == "map"
         assert "entities" in received["pcsa/r1/foxglove/landmarks"]
+        assert received["pcsa/_link/downlink/stats"]["delivered"] > 0
     finally:
         process.terminate()
         process.wait(timeout=60)

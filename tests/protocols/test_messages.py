@@ -14,6 +14,7 @@ from protocols.codec import (
     encode,
     model_for_key,
 )
+from protocols.keys import link_stats_key
 from protocols.messages import (
     GroundTruth,
     Landmark,
@@ -160,6 +161,7 @@ def test_model_for_key():
     assert model_for_key("pcsa/r1/robot/scan") is LandmarkScan
     assert model_for_key("pcsa/r1/truth/pose") is GroundTruth
     assert model_for_key("pcsa/r1/estimate/map") is LandmarkMap
+    assert model_for_key(link_stats_key("uplink")) is LinkStatsMessage
     assert model_for_key("pcsa/r1/ground/nothing") is None
     assert model_for_key("other/r1/ground/cmd") is None
     assert set(KIND_MODELS) >= {"cmd", "odom", "scan", "status"}

@@ -251,3 +251,17 @@ def test_the_token_comes_from_the_environment_or_a_file_never_the_command_line(
         LinkSettings(token_file=tmp_path / "empty")
     with pytest.raises(pydantic.ValidationError, match=r"token_file .*No such file"):
         LinkSettings(token_file=tmp_path / "missing")
+
+
+def test_the_link_stats_message_has_no_nan_before_any_delivery():
+    import json
+    import time
+
+    from services.link import LinkSettings, _stats_message
+    from services.link_api import LinkState
+
+    state = LinkState.from_settings(LinkSettings(), time.monotonic)
+    for direction, emulator in state.emulators.items():
+        payload = _stats_message(direction, emulator.stats.to_dict(0))
+        body = json.loads(payload)  # strict JSON: a NaN would not parse as a message
+        assert body["direction"] == direction and body["latency_ms"]["p50"] is None
