@@ -1,7 +1,8 @@
 """``pcsa-link up``: the whole stack on this machine, in the foreground, one readable log.
 
-Starts a Zenoh hub on loopback, then the link emulator, the robot simulator, the estimator and
-the teleop autopilot, each as its own process running the same ``pcsa-link <service>`` code
+Starts a Zenoh hub on loopback, then the link emulator, the estimator (and its live map at
+``/``), the Foxglove server (``--foxglove-port``, 0 for none), the robot simulator and the
+teleop autopilot, each as its own process running the same ``pcsa-link <service>`` code
 that docker compose runs. Their logs are merged, each line prefixed with the service's name.
 Ctrl-C (or SIGTERM) stops them all, the operator's side first (teleop, then the robot, then
 the rest together, the hub last).
@@ -11,7 +12,8 @@ its private run directory (0700, deleted at exit): the hub listens on mutual TLS
 service's certificate publish and subscribe only its own keys; the teleop signs its commands,
 the robot its telemetry, and the robot and the estimator refuse what does not verify.
 
-The robot is kept safe first: an estimator or a recorder that dies is restarted (after 1, 2,
+The robot is kept safe first: an estimator, a recorder or the Foxglove server that dies is
+restarted (after 1, 2,
 4 … s, at most ``max_restarts`` times in a minute): the estimator resumes from its checkpoint
 (``--state-dir``, a directory of this run by default), the recorder starts a new file. Any other
 service that dies, or one restarted too often, stops the stack and ``up`` exits non-zero.

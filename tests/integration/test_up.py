@@ -183,8 +183,8 @@ def test_no_service_outlives_up_killed_with_sigkill():
     api = f"http://127.0.0.1:{ports['--api-port']}"
     try:
         wait_for(answers(process, log, f"{api}/healthz"), 60.0, "the estimator to answer")
-        # hub, link, estimator, robot, teleop
-        wait_for(lambda: len(children_of(process.pid)) == 5, 30.0, "all five services")
+        # hub, link, estimator, foxglove, robot, teleop
+        wait_for(lambda: len(children_of(process.pid)) == 6, 30.0, "all six services")
         services = children_of(process.pid)
         process.kill()  # SIGKILL: up gets no chance to stop anything
         process.wait(timeout=10)

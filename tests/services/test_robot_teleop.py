@@ -130,9 +130,12 @@ def test_keyboard_keys_set_a_held_command():
 
 def test_up_starts_every_service_with_the_same_options():
     commands = dict(service_commands(UpSettings(time_scale=3.0, api_port=9000, loops=1)))
-    assert list(commands) == ["hub", "link", "estimator", "robot", "teleop"]
-    with_recorder = dict(service_commands(UpSettings(record="rec")))
+    assert list(commands) == ["hub", "link", "estimator", "foxglove", "robot", "teleop"]
+    with_recorder = dict(service_commands(UpSettings(record="rec", foxglove_port=0)))
     assert list(with_recorder) == ["hub", "link", "estimator", "recorder", "robot", "teleop"]
+    # the live map's controls: the estimator knows the link API, which lets the page call it
+    assert "http://127.0.0.1:8001" in commands["estimator"]
+    assert "http://127.0.0.1:9000" in commands["link"] and "--cors-origins" in commands["link"]
     assert "--estimator-url" in with_recorder["recorder"]
     assert "9000" in commands["estimator"] and "pcsa-fastslam2" in commands["estimator"]
     for name in ("robot", "teleop"):
