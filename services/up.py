@@ -13,8 +13,8 @@ service's certificate publish and subscribe only its own keys; the teleop signs 
 the robot its telemetry, and the robot and the estimator refuse what does not verify.
 
 The robot is kept safe first: an estimator, a recorder or the Foxglove server that dies is
-restarted (after 1, 2,
-4 … s, at most ``max_restarts`` times in a minute): the estimator resumes from its checkpoint
+restarted (after 1, 2, 4 … s, at most ``max_restarts`` times in a minute): the estimator
+resumes from its checkpoint
 (``--state-dir``, a directory of this run by default), the recorder starts a new file. Any other
 service that dies, or one restarted too often, stops the stack and ``up`` exits non-zero.
 """
