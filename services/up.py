@@ -14,9 +14,9 @@ the robot its telemetry, and the robot and the estimator refuse what does not ve
 
 The robot is kept safe first: an estimator, a recorder or the Foxglove server that dies is
 restarted (after 1, 2, 4 … s, at most ``max_restarts`` times in a minute): the estimator
-resumes from its checkpoint
-(``--state-dir``, a directory of this run by default), the recorder starts a new file. Any other
-service that dies, or one restarted too often, stops the stack and ``up`` exits non-zero.
+resumes from its checkpoint (``--state-dir``, a directory of this run by default), the
+recorder starts a new file. Any other service that dies, or one restarted too often, stops
+the stack and ``up`` exits non-zero.
 """
 
 from __future__ import annotations
