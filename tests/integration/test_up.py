@@ -199,6 +199,7 @@ def test_no_service_outlives_up_killed_with_sigkill():
     finally:
         if process.poll() is None:
             process.kill()
+        process.wait(timeout=10)  # reaped here, not left to a later test's garbage collector
         log.close()
 
 
