@@ -24,7 +24,7 @@ from protocols.codec import DecodeError, decode, model_for_key, schema_name
 from protocols.envelope import split
 from services.foxglove_channels import FoxgloveDerivation, schema_of
 from services.settings import ZenohSettings
-from services.shell import MalformedLog, stop_event
+from services.shell import MalformedLog, stop_event, wait_for_stop
 
 __all__ = ["FoxgloveBridge", "FoxgloveSettings", "main"]
 
@@ -110,7 +110,7 @@ def main(settings: FoxgloveSettings) -> int:
             )
             for pattern in settings.keys
         ]
-        stop.wait()
+        wait_for_stop(stop)
         for subscriber in subscribers:
             subscriber.undeclare()
     server.stop()

@@ -17,7 +17,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.settings import ServiceSettings
-from services.shell import stop_event
+from services.shell import stop_event, wait_for_stop
 
 __all__ = ["HubSettings", "main"]
 
@@ -76,6 +76,6 @@ def main(settings: HubSettings) -> int:
     listen = json.loads(config.get_json("listen/endpoints"))
     with zenoh.open(config):
         log.info("hub: Zenoh router listening on %s", listen)
-        stop.wait()
+        wait_for_stop(stop)
     log.info("hub: stopped")
     return 0

@@ -50,11 +50,24 @@ def stop_event() -> threading.Event:
             timer = threading.Timer(STOP_GRACE, _exit_now)
             timer.daemon = True
             timer.start()
+            # and the kernel's own backstop, in case a native call holds the interpreter
+            # so that the timer cannot run: SIGALRM's default action ends the process
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.alarm(math.ceil(STOP_GRACE) + 5)
         stop.set()
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, handle)
     return stop
+
+
+def wait_for_stop(stop: threading.Event) -> None:
+    """Block the main thread until ``stop`` is set, in short timed waits: a stop signal
+    delivered to one of Zenoh's or Foxglove's native threads does not interrupt an untimed
+    wait, and Python runs its handler only when the main thread is back in the interpreter
+    (seen in CI: a service still running 30 s after its SIGTERM)."""
+    while not stop.wait(0.2):
+        pass
 
 
 class MalformedLog:

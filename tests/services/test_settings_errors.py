@@ -76,3 +76,27 @@ def test_a_service_that_does_not_stop_within_the_grace_exits_regardless(tmp_path
         assert process.wait(timeout=20) == 1
         assert time.monotonic() - started < 10
     assert "exiting now" in err.read_text()
+
+
+def test_a_stop_signal_taken_by_a_native_thread_still_stops_the_service():
+    """Zenoh's and Foxglove's native threads may receive the SIGTERM; an untimed wait in the
+    main thread then never returns (Python runs the handler only in the main thread, once it
+    is back in the interpreter). ``wait_for_stop`` waits in short slices: the service stops."""
+    import subprocess
+    import sys
+
+    code = (
+        "import signal, threading, time\n"
+        "from services.shell import stop_event, wait_for_stop\n"
+        "stop = stop_event()\n"
+        "def other_thread():\n"
+        "    time.sleep(0.3)\n"
+        "    signal.pthread_kill(threading.get_ident(), signal.SIGTERM)  # to this thread\n"
+        "threading.Thread(target=other_thread, daemon=True).start()\n"
+        "wait_for_stop(stop)\n"
+        "print('stopped', flush=True)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=20
+    )
+    assert result.returncode == 0 and "stopped" in result.stdout, result.stderr
