@@ -9,10 +9,12 @@ from numpy.typing import NDArray
 
 from pcsa_link.landmarks import LandmarkEstimate
 from pcsa_link.slam_api import (
+    GaussianEstimator,
     JointSLAMConfig,
     PoseEstimate,
     UpdateReport,
     check_control,
+    start_pose,
     usable_observations,
 )
 from pcsa_link.vehicle import predict_gaussian
@@ -23,17 +25,11 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 
-class DeadReckoning:
+class DeadReckoning(GaussianEstimator):
     def __init__(self, config: JointSLAMConfig, initial_pose: FloatArray | None = None) -> None:
-        self.config = config
-        self.pose: FloatArray = np.zeros(3)
-        if initial_pose is not None:
-            self.pose[:] = np.asarray(initial_pose, dtype=float)
+        super().__init__(config)  # it maps nothing: known_slots stays empty
+        self.pose: FloatArray = start_pose(initial_pose)
         self.covariance: FloatArray = np.zeros((3, 3))
-
-    association = property(lambda self: self.config.association)
-    n_particles = property(lambda self: 1)
-    known_slots = property(lambda self: {})  # it maps nothing
 
     def predict(self, speed: float, steer: float, dt: float) -> None:
         check_control(speed, steer, dt)
@@ -43,9 +39,6 @@ class DeadReckoning:
         self.pose, self.covariance, _ = predict_gaussian(
             self.pose, self.covariance, speed, steer, dt, cfg.wheelbase, cfg.control_covariance
         )
-
-    def flush_prediction(self) -> None:
-        """Nothing deferred."""
 
     def update(
         self, measurements: FloatArray, landmark_ids: IntArray | None = None
@@ -65,13 +58,3 @@ class DeadReckoning:
 
     def landmark_estimates(self) -> list[LandmarkEstimate]:
         return []
-
-    def effective_sample_size(self) -> float:
-        return 1.0
-
-    def particles(self) -> None:
-        """None: one Gaussian, no particles."""
-        return None
-
-    def smoothed_trajectory(self) -> None:
-        return None

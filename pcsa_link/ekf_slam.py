@@ -26,10 +26,12 @@ from numpy.typing import NDArray
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.landmarks import LandmarkEstimate
 from pcsa_link.slam_api import (
+    GaussianEstimator,
     JointSLAMConfig,
     PoseEstimate,
     UpdateReport,
     check_control,
+    start_pose,
     usable_observations,
 )
 from pcsa_link.vehicle import inverse_observation, observation_jacobians, predict_gaussian
@@ -41,21 +43,14 @@ IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
 
-class EKFSLAM:
+class EKFSLAM(GaussianEstimator):
     """One robot's joint-state EKF."""
 
     def __init__(self, config: JointSLAMConfig, initial_pose: FloatArray | None = None) -> None:
-        self.config = config
-        self.x: FloatArray = np.zeros(3)
-        if initial_pose is not None:
-            self.x[:] = np.asarray(initial_pose, dtype=float)
+        super().__init__(config)
+        self.x: FloatArray = start_pose(initial_pose)
         self.P: FloatArray = np.zeros((3, 3))
         self.landmark_ids: list[int] = []  # per slot: the id given, or the slot (unknown)
-        self._slot_of: dict[int, int] = {}
-
-    association = property(lambda self: self.config.association)
-    n_particles = property(lambda self: 1)
-    known_slots = property(lambda self: self._slot_of)
 
     @property
     def n_landmarks(self) -> int:
@@ -75,9 +70,6 @@ class EKFSLAM:
             p[:3, 3:] = gv @ p[:3, 3:]
             p[3:, :3] = p[:3, 3:].T
         self.P = 0.5 * (p + p.T)
-
-    def flush_prediction(self) -> None:
-        """Nothing deferred."""
 
     # -- update -----------------------------------------------------------------------------
     def update(
@@ -162,17 +154,6 @@ class EKFSLAM:
             )
             for slot, landmark in enumerate(self.landmark_ids)
         ]
-
-    def effective_sample_size(self) -> float:
-        return 1.0
-
-    def particles(self) -> None:
-        """None: one Gaussian, no particles."""
-        return None
-
-    def smoothed_trajectory(self) -> None:
-        """None: a filter never revises its past."""
-        return None
 
 
 def associate(

@@ -28,6 +28,7 @@ from pcsa_link.slam_config import Association, check_noise
 from pcsa_link.validation import parse_enum, require_at_least, require_positive
 
 __all__ = [
+    "GaussianEstimator",
     "JointSLAMConfig",
     "PoseEstimate",
     "SLAMFilter",
@@ -165,3 +166,44 @@ class JointSLAMConfig:
         object.__setattr__(
             self, "association", parse_enum(Association, self.association, "association")
         )
+
+
+class GaussianEstimator:
+    """What the joint-state estimators share: one Gaussian, so no particles (N_eff = 1), the
+    landmark slots they map (known ids), nothing deferred, and no smoothed trajectory unless
+    the estimator smooths (iSAM2 overrides it)."""
+
+    def __init__(self, config: JointSLAMConfig) -> None:
+        self.config = config
+        self._slot_of: dict[int, int] = {}  # landmark id → its slot
+
+    @property
+    def association(self) -> Association:
+        return self.config.association
+
+    @property
+    def n_particles(self) -> int:
+        return 1
+
+    @property
+    def known_slots(self) -> Mapping[int, int]:
+        return self._slot_of
+
+    def flush_prediction(self) -> None:
+        """Nothing deferred."""
+
+    def effective_sample_size(self) -> float:
+        return 1.0
+
+    def particles(self) -> None:
+        """None: one Gaussian, no particles."""
+        return None
+
+    def smoothed_trajectory(self) -> Trajectory | None:
+        """None: a filter never revises its past."""
+        return None
+
+
+def start_pose(initial_pose: FloatArray | None) -> FloatArray:
+    """The start pose as a fresh (3,) array (the origin when none is given)."""
+    return np.zeros(3) if initial_pose is None else np.array(initial_pose, dtype=float)

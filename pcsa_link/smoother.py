@@ -39,11 +39,13 @@ from pcsa_link.ekf_slam import associate, nearest_neighbour
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.landmarks import LandmarkEstimate
 from pcsa_link.slam_api import (
+    GaussianEstimator,
     JointSLAMConfig,
     PoseEstimate,
     Trajectory,
     UpdateReport,
     check_control,
+    start_pose,
     usable_observations,
 )
 from pcsa_link.vehicle import inverse_observation, predict_gaussian
@@ -77,12 +79,14 @@ class ISAM2Config(JointSLAMConfig):
             raise ValueError(f"marginals_every must be ≥ 1, got {self.marginals_every}")
 
 
-class ISAM2Smoother:
+class ISAM2Smoother(GaussianEstimator):
     """One robot's incremental smoother."""
 
+    config: ISAM2Config
+
     def __init__(self, config: ISAM2Config, initial_pose: FloatArray | None = None) -> None:
-        self.config = config
-        start = np.zeros(3) if initial_pose is None else np.asarray(initial_pose, dtype=float)
+        super().__init__(config)
+        start = start_pose(initial_pose)
         self._start = start
         self._records: list[tuple[Any, ...]] = []  # what the graph was built from
         self._setup(start)
@@ -95,7 +99,7 @@ class ISAM2Smoother:
         params.relinearizeSkip = self.config.relinearize_skip
         self._isam = gtsam.ISAM2(params)
         self.landmark_ids: list[int] = []
-        self._slot_of: dict[int, int] = {}
+        self._slot_of = {}
         self._times: list[float] = [0.0]  # per keyframe
         self.elapsed = 0.0
         self._delta = np.zeros(3)  # controls integrated since the newest keyframe, its frame
@@ -114,10 +118,6 @@ class ISAM2Smoother:
         values.insert(_x(0), _pose2(start))
         self._isam.update(graph, values)
 
-    association = property(lambda self: self.config.association)
-    n_particles = property(lambda self: 1)
-    known_slots = property(lambda self: self._slot_of)
-
     @property
     def keyframes(self) -> int:
         return len(self._times)
@@ -133,9 +133,6 @@ class ISAM2Smoother:
         )
         self.elapsed += dt
         self._moved = True
-
-    def flush_prediction(self) -> None:
-        """Nothing deferred."""
 
     # -- update -----------------------------------------------------------------------------
     def update(
@@ -266,13 +263,6 @@ class ISAM2Smoother:
                 cov = self._covariances[slot] = 0.5 * (cov + cov.T)
             estimates.append(LandmarkEstimate(landmark, mean, cov))
         return estimates
-
-    def effective_sample_size(self) -> float:
-        return 1.0
-
-    def particles(self) -> None:
-        """None: one Gaussian, no particles."""
-        return None
 
     def smoothed_trajectory(self) -> Trajectory:
         """Every keyframe's pose in the current solution, at its time."""
