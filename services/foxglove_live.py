@@ -42,10 +42,15 @@ class FoxgloveSettings(ZenohSettings):
 
 
 class FoxgloveBridge:
-    """Our messages onto Foxglove channels, made on first use; single-threaded."""
+    """Our messages onto Foxglove channels, made on first use, at most ``max_channels`` (a
+    publisher inventing robot ids cannot grow this process without bound: the messages of
+    a channel past the cap are counted and dropped)."""
 
-    def __init__(self, trajectory_every: float = 1.0, context: Any = None) -> None:
+    def __init__(
+        self, trajectory_every: float = 1.0, context: Any = None, max_channels: int = 1024
+    ) -> None:
         self.context = context
+        self.max_channels = max_channels
         self.channels: dict[str, Any] = {}
         self.malformed = MalformedLog(log)
         self.logged = 0
@@ -55,6 +60,9 @@ class FoxgloveBridge:
     def _channel(self, topic: str, name: str, schema: dict[str, Any]) -> Any:
         channel = self.channels.get(topic)
         if channel is None:
+            if len(self.channels) >= self.max_channels:
+                self.malformed.drop("channel", f"{topic}: past {self.max_channels} channels")
+                return None
             import foxglove
 
             definition = foxglove.Schema(
@@ -80,15 +88,17 @@ class FoxgloveBridge:
             return
         framed = split(payload)
         data = payload if framed is None else framed[2]
-        self._channel(key, schema_name(model), model.model_json_schema()).log(
-            data, log_time=log_time
-        )
+        channel = self._channel(key, schema_name(model), model.model_json_schema())
+        if channel is None:
+            return  # past the cap: neither it nor what it would derive
+        channel.log(data, log_time=log_time)
         self.logged += 1
         for topic, derived in self._derivation.derive(key, message, log_time):
             name, schema = schema_of(derived)
             channel = self._channel(topic, name, schema)
-            channel.log(derived.model_dump_json().encode(), log_time=log_time)
-            self.logged += 1
+            if channel is not None:
+                channel.log(derived.model_dump_json().encode(), log_time=log_time)
+                self.logged += 1
 
 
 def main(settings: FoxgloveSettings) -> int:
