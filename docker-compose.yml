@@ -88,6 +88,7 @@ services:
       PCSA_ESTIMATOR_PARTICLES: ${PCSA_PARTICLES:-100}
       PCSA_ESTIMATOR_STATE_DIR: /state  # a restarted estimator resumes its filters
       PCSA_ESTIMATOR_KEYS: /keys  # verifies the robot's signed telemetry
+      PCSA_ESTIMATOR_SHOW_TRUTH: "true"  # the simulator's true path on the live map
       PCSA_HEALTHCHECK: http://127.0.0.1:8000/healthz
     ports: ["127.0.0.1:${PCSA_API_PORT:-8000}:8000"]
     volumes: ["estimator-state:/state", "keys:/keys:ro"]

@@ -183,6 +183,7 @@ def _estimator_command(settings: UpSettings, extra: list[str]) -> list[str]:
         str(settings.seed),
         "--link-url",
         f"http://{settings.host}:{settings.link_port}",
+        "--show-truth",  # the simulator's true path on the live map
         *extra,
     ]
 

@@ -70,7 +70,10 @@ def main(settings: EstimatorSettings) -> int:
             session.declare_subscriber(
                 pattern, lambda s: service.submit(str(s.key_expr), s.payload.to_bytes())
             )
-            for pattern in (ground_key("*", "*"), truth_key("*"))  # truth: the live map's
+            for pattern in [
+                ground_key("*", "*"),
+                *([truth_key("*")] if settings.show_truth else []),
+            ]
         ]
         log.info(
             "estimator: %s, %d particles, %s association; API on http://%s:%d",

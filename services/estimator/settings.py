@@ -53,6 +53,11 @@ class EstimatorSettings(SignedSettings, TokenSettings):
     stale_after: float = Field(
         2.0, gt=0.0, description="wall s without applied telemetry: the estimate is stale"
     )
+    show_truth: bool = Field(
+        False,
+        description="also read a simulated robot's true pose (pcsa/*/truth/pose) to draw it on "
+        "the live map (up turns it on; a real robot has none)",
+    )
     link_url: str | None = Field(
         None, description="the link API, for the live map's controls (its page calls it)"
     )
