@@ -15,6 +15,7 @@ import time
 
 import httpx2
 import pytest
+import zenoh
 
 from protocols.keys import estimate_key, ground_key, robot_key, teleop_key, truth_key
 from services.chaos import garbage_payloads
@@ -195,7 +196,12 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
         estimate_key("r1", "pose"),
         estimate_key("r1", "map"),
     ]
-    publishers = [zenoh_client.declare_publisher(k) for k in keys]
+    # BLOCK: a flood from one client must not be thinned by Zenoh's default drop policy on
+    # the way, so that every garbage payload reaches a service and must be counted there
+    publishers = [
+        zenoh_client.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+        for k in keys
+    ]
     wait_for(lambda: all(p.matching_status.matching for p in publishers[:8]), 10.0, "subscribers")
     for _ in range(3):
         for publisher in publishers:
@@ -206,13 +212,14 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
         stats = s.get("/stats").json()["malformed"]
         return sum(n for k, n in stats.items() if k.split(" ")[0] == kind)
 
+    expected = 3 * (len(_garbage()) - 1)  # signed runs refuse them all as unsigned
+
     def counted():
         status = s.observer.last(ground_key("r1", "status"))
-        return refused("odom") > 0 and refused("scan") > 0 and status.malformed > 0
+        return refused("odom") >= expected and refused("scan") > 0 and status.malformed > 0
 
-    wait_for(counted, 20.0, "the malformed payloads to be counted")
-    # every odometry garbage payload is counted (signed runs refuse them all as unsigned)
-    assert refused("odom") >= 3 * (len(_garbage()) - 1)
+    # every odometry garbage payload is counted, once the estimator has worked through them
+    wait_for(counted, 20.0, "every malformed odometry payload to be counted")
     truths_before = len(s.observer.get(truth_key("r1")))
     wait_for(lambda: len(s.observer.get(truth_key("r1"))) > truths_before + 40, 10.0, "truth")
     assert all(s.alive().values()), s.alive()
