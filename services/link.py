@@ -12,6 +12,10 @@
     GET  /links/{direction}/stats          sent, delivered, dropped by cause, latency …
     POST /reset                            both directions back to "perfect", stats cleared
 
+Each robot's messages meet the direction's (shared) emulator unless the robot has a profile
+of its own; ``/robots/{robot}/links/{direction}`` (GET, PUT, PATCH, DELETE to share again),
+``…/outage`` and ``…/stats`` act on that robot alone, and ``GET /robots`` lists them.
+
 Changes take effect on the next message. A bad profile gets a 422 naming the field. When a
 token is configured (``PCSA_LINK_TOKEN`` or ``--token-file``, never on the command line), a
 request that changes state without ``Authorization: Bearer <token>``
@@ -139,7 +143,7 @@ class LinkBridge:
         payload = sample.payload.to_bytes()
         with self.state.lock:
             now = self.state.now()
-            emulator = self.state.emulator_for(direction, kind)
+            emulator = self.state.emulator_for(direction, kind, robot_id)
             distance = self._distance(robot_id, emulator.profile)
             deliveries = emulator.submit(now, payload, distance)
             generation = self.state.generation

@@ -12,7 +12,7 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Header, Request, Response
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
 
@@ -32,7 +32,11 @@ class Direction(enum.StrEnum):
 
 
 class LinkState:
-    """Both directions' emulators, their lock and the service clock (seconds since start)."""
+    """Both directions' emulators, their lock and the service clock (seconds since start).
+
+    Every robot's messages meet the direction's emulator (one shared radio channel) unless
+    the robot has its own profile for that direction (``/robots/{robot}/links/{direction}``): then
+    they meet the robot's own emulator, and no other robot is affected."""
 
     def __init__(
         self, uplink: LinkProfile, downlink: LinkProfile, clock: Callable[[], float]
@@ -41,7 +45,9 @@ class LinkState:
             Direction.UPLINK: LinkEmulator(uplink),
             Direction.DOWNLINK: LinkEmulator(downlink),
         }
-        self.kind_emulators: dict[tuple[Direction, str], LinkEmulator] = {}
+        self.robot_emulators: dict[tuple[str, Direction], LinkEmulator] = {}
+        # (robot or "" for the shared one, direction, kind) → a kind's own emulator
+        self.kind_emulators: dict[tuple[str, Direction, str], LinkEmulator] = {}
         self.lock = threading.Lock()
         # bumped by /reset: deliveries scheduled before it are dropped, not delivered late
         self.generation = 0
@@ -51,16 +57,33 @@ class LinkState:
         self._clock = clock
         self._start = clock()
 
-    def emulator_for(self, direction: Direction, kind: str) -> LinkEmulator:
-        """The emulator a message of ``kind`` meets: its own if the direction's profile has
-        one for that kind, else the direction's. Call with the lock held."""
-        main = self.emulators[direction]
+    def emulator(
+        self, direction: Direction, robot: str | None = None, create: bool = False
+    ) -> LinkEmulator | None:
+        """The emulator ``robot``'s messages meet in ``direction`` before kinds (the shared
+        one when ``robot`` is None); ``create``: make the robot its own, starting from the
+        shared profile. None: the robot has none of its own. Call with the lock held."""
+        if robot is None:
+            return self.emulators[direction]
+        own = self.robot_emulators.get((robot, direction))
+        if own is None and create:
+            shared = self.emulators[direction].profile
+            own = self.robot_emulators[(robot, direction)] = LinkEmulator(shared)
+        return own
+
+    def emulator_for(self, direction: Direction, kind: str, robot: str = "") -> LinkEmulator:
+        """The emulator a message of ``kind`` from ``robot`` meets: its kind's own if the
+        profile in force has one for that kind, else the robot's own or the shared one.
+        Call with the lock held."""
+        own = self.robot_emulators.get((robot, direction)) if robot else None
+        main = own or self.emulators[direction]
         profile = main.profile.kinds.get(kind)
         if profile is None:
             return main
-        emulator = self.kind_emulators.get((direction, kind))
+        slot = (robot if own else "", direction, kind)
+        emulator = self.kind_emulators.get(slot)
         if emulator is None:
-            emulator = self.kind_emulators[(direction, kind)] = LinkEmulator(profile)
+            emulator = self.kind_emulators[slot] = LinkEmulator(profile)
         elif emulator.profile != profile:
             emulator.set_profile(profile)
         return emulator
@@ -148,40 +171,135 @@ def healthz(state: State, response: Response) -> LinkHealth:
 
 reading = APIRouter(tags=["links"])
 changing = APIRouter(tags=["links"], dependencies=[Depends(require_token)])
+robot_reading = APIRouter(tags=["links of one robot"])
+robot_changing = APIRouter(tags=["links of one robot"], dependencies=[Depends(require_token)])
+
+
+# a robot's links live under /robots/{robot}/links/…: no path of them can be read as one of
+# the direction's (/links/{robot}/{direction} would also match /links/uplink/outage)
+RobotId = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+def _emulator(state: LinkState, direction: Direction, robot: str | None) -> LinkEmulator:
+    """The emulator a state change acts on: the shared one, or the robot's own (made from the
+    shared profile on its first change)."""
+    emulator = state.emulator(direction, robot, create=True)
+    assert emulator is not None
+    return emulator
+
+
+def _in_force(state: LinkState, direction: Direction, robot: str | None) -> LinkEmulator:
+    return state.emulator(direction, robot) or state.emulators[direction]
 
 
 @reading.get("/links")
 def links(state: State) -> dict[Direction, LinkProfile]:
+    """The shared profile of each direction (what every robot without its own meets)."""
     with state.lock:
         return {d: e.profile for d, e in state.emulators.items()}
 
 
+@robot_reading.get("/robots")
+def robot_links(state: State) -> dict[str, dict[Direction, LinkProfile]]:
+    """The robots with a profile of their own, and those profiles."""
+    with state.lock:
+        out: dict[str, dict[Direction, LinkProfile]] = {}
+        for (robot, direction), emulator in sorted(state.robot_emulators.items()):
+            out.setdefault(robot, {})[direction] = emulator.profile
+        return out
+
+
 @reading.get("/links/{direction}")
 def get_link(direction: Direction, state: State) -> LinkProfile:
+    return _get(state, direction, None)
+
+
+@robot_reading.get("/robots/{robot}/links/{direction}")
+def get_robot_link(robot: RobotId, direction: Direction, state: State) -> LinkProfile:
+    """The profile in force for ``robot``: its own, or the shared one."""
+    return _get(state, direction, robot)
+
+
+def _get(state: LinkState, direction: Direction, robot: str | None) -> LinkProfile:
     with state.lock:
-        return state.emulators[direction].profile
+        return _in_force(state, direction, robot).profile
 
 
 @changing.put("/links/{direction}")
 def put_link(direction: Direction, profile: LinkProfile, state: State) -> LinkProfile:
+    return _put(state, direction, None, profile)
+
+
+@robot_changing.put("/robots/{robot}/links/{direction}")
+def put_robot_link(
+    robot: RobotId, direction: Direction, profile: LinkProfile, state: State
+) -> LinkProfile:
+    """Give ``robot`` a profile of its own in ``direction``: only its messages meet it."""
+    return _put(state, direction, robot, profile)
+
+
+def _put(
+    state: LinkState, direction: Direction, robot: str | None, profile: LinkProfile
+) -> LinkProfile:
     with state.lock:
-        state.emulators[direction].set_profile(profile)
+        _emulator(state, direction, robot).set_profile(profile)
         return profile
 
 
 @changing.patch("/links/{direction}")
 def patch_link(direction: Direction, changes: dict[str, Any], state: State) -> LinkProfile:
+    return _patch(state, direction, None, changes)
+
+
+@robot_changing.patch("/robots/{robot}/links/{direction}")
+def patch_robot_link(
+    robot: RobotId, direction: Direction, changes: dict[str, Any], state: State
+) -> LinkProfile:
+    """Merge fields into the profile in force for ``robot``, which becomes its own."""
+    return _patch(state, direction, robot, changes)
+
+
+def _patch(
+    state: LinkState, direction: Direction, robot: str | None, changes: dict[str, Any]
+) -> LinkProfile:
     with state.lock:
-        emulator = state.emulators[direction]
-        profile = _validated(_merge(emulator.profile.model_dump(mode="json"), changes))
-        emulator.set_profile(profile)
+        current = _in_force(state, direction, robot).profile
+        profile = _validated(_merge(current.model_dump(mode="json"), changes))
+        _emulator(state, direction, robot).set_profile(profile)
         return profile
+
+
+@robot_changing.delete(
+    "/robots/{robot}/links/{direction}", responses={404: {"description": "none of its own"}}
+)
+def delete_robot_link(robot: RobotId, direction: Direction, state: State) -> LinkProfile:
+    """``robot`` back on the shared profile (404 if it had none of its own)."""
+    with state.lock:
+        if state.robot_emulators.pop((robot, direction), None) is None:
+            raise HTTPException(404, f"robot {robot!r} has no {direction} profile of its own")
+        for slot in [k for k in state.kind_emulators if k[:2] == (robot, direction)]:
+            del state.kind_emulators[slot]
+        return state.emulators[direction].profile
 
 
 @changing.post("/links/{direction}/outage")
 def start_outage(direction: Direction, request: OutageRequest, state: State) -> OutageWindow:
+    return _start_outage(state, direction, None, request)
+
+
+@robot_changing.post("/robots/{robot}/links/{direction}/outage")
+def start_robot_outage(
+    robot: RobotId, direction: Direction, request: OutageRequest, state: State
+) -> OutageWindow:
+    """Cut ``robot``'s link alone (it gets a profile of its own if it had none)."""
+    return _start_outage(state, direction, robot, request)
+
+
+def _start_outage(
+    state: LinkState, direction: Direction, robot: str | None, request: OutageRequest
+) -> OutageWindow:
     with state.lock:
-        emulator = state.emulators[direction]
+        emulator = _emulator(state, direction, robot)
         start = state.now()
         end = start + request.seconds
         # windows already over can never drop a message again: kept out of the bound
@@ -193,8 +311,19 @@ def start_outage(direction: Direction, request: OutageRequest, state: State) -> 
 
 @changing.delete("/links/{direction}/outage")
 def end_outage(direction: Direction, state: State) -> OutagesEnded:
+    return _end_outage(state, direction, None)
+
+
+@robot_changing.delete("/robots/{robot}/links/{direction}/outage")
+def end_robot_outage(robot: RobotId, direction: Direction, state: State) -> OutagesEnded:
+    return _end_outage(state, direction, robot)
+
+
+def _end_outage(state: LinkState, direction: Direction, robot: str | None) -> OutagesEnded:
     with state.lock:
-        emulator = state.emulators[direction]
+        emulator = state.emulator(direction, robot)
+        if emulator is None:
+            return OutagesEnded(ended=0)
         now = state.now()
         kept = [(s, min(e, now)) for s, e in emulator.profile.outages if s < now]
         kept = [(s, e) for s, e in kept if e > s]
@@ -207,33 +336,64 @@ def end_outage(direction: Direction, state: State) -> OutagesEnded:
 def outage_now(direction: Direction, state: State) -> OutageState:
     """Whether an outage is on now, and for how long still (a page cannot read the service's
     clock the outage windows are in)."""
+    return _outage_now(state, direction, None)
+
+
+@robot_reading.get("/robots/{robot}/links/{direction}/outage")
+def robot_outage_now(robot: RobotId, direction: Direction, state: State) -> OutageState:
+    return _outage_now(state, direction, robot)
+
+
+def _outage_now(state: LinkState, direction: Direction, robot: str | None) -> OutageState:
     with state.lock:
         now = state.now()
-        ends = [e for s, e in state.emulators[direction].profile.outages if s <= now < e]
+        outages = _in_force(state, direction, robot).profile.outages
+        ends = [e for s, e in outages if s <= now < e]
     return OutageState(active=bool(ends), remaining=max(ends, default=now) - now)
 
 
 @reading.get("/links/{direction}/stats")
 def link_stats(direction: Direction, state: State) -> dict[str, Any]:
-    """The direction's counts; messages of a kind with its own profile under ``kinds``."""
+    """The shared emulator's counts; messages of a kind with its own profile under
+    ``kinds``; robots with their own profile are counted in their own stats."""
+    return _stats(state, direction, None)
+
+
+@robot_reading.get(
+    "/robots/{robot}/links/{direction}/stats", responses={404: {"description": "shared"}}
+)
+def robot_link_stats(robot: RobotId, direction: Direction, state: State) -> dict[str, Any]:
+    """The counts of ``robot``'s own emulator (404 while it shares the direction's)."""
+    return _stats(state, direction, robot)
+
+
+def _stats(state: LinkState, direction: Direction, robot: str | None) -> dict[str, Any]:
     with state.lock:
         now = state.now()
-        emulator = state.emulators[direction]
+        emulator = state.emulator(direction, robot)
+        if emulator is None:
+            raise HTTPException(
+                404,
+                f"robot {robot!r} shares the {direction} emulator with the fleet: "
+                f"GET /links/{direction}/stats",
+            )
         stats = emulator.stats.to_dict(emulator.queue_depth(now))
         stats["kinds"] = {
             kind: e.stats.to_dict(e.queue_depth(now))
-            for (d, kind), e in state.kind_emulators.items()
-            if d == direction
+            for (r, d, kind), e in state.kind_emulators.items()
+            if d == direction and r == (robot or "")
         }
         return stats
 
 
 @changing.post("/reset")
 def reset(state: State) -> dict[Direction, LinkProfile]:
+    """Both directions back to "perfect", every robot back on them, stats cleared."""
     with state.lock:
         for emulator in state.emulators.values():
             emulator.set_profile(preset("perfect"))
             emulator.reset()
+        state.robot_emulators.clear()
         state.kind_emulators.clear()
         state.generation += 1  # messages in flight are flushed
         return {d: e.profile for d, e in state.emulators.items()}
@@ -245,7 +405,7 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
         description="Impairment profiles of the simulated wireless link, per direction.",
     )
     app.state.link, app.state.settings, app.state.token = state, settings, settings.token
-    for router in (health, reading, changing):
+    for router in (health, reading, changing, robot_reading, robot_changing):
         app.include_router(router)
     if settings.cors_origins:  # a page from these origins (the live map) may call the API
         from starlette.middleware.cors import CORSMiddleware

@@ -74,30 +74,56 @@ class LinkControl:
     def profiles(self) -> dict[str, LinkProfile]:
         return {d: LinkProfile.model_validate(p) for d, p in self._call("GET", "/links").items()}
 
-    def get(self, direction: str) -> LinkProfile:
-        return LinkProfile.model_validate(self._call("GET", f"/links/{direction}"))
+    def get(self, direction: str, robot: str | None = None) -> LinkProfile:
+        """The profile in force (for ``robot``: its own, or the shared one)."""
+        return LinkProfile.model_validate(self._call("GET", _path(direction, robot)))
 
-    def set(self, uplink: ProfileLike | None = None, downlink: ProfileLike | None = None) -> None:
-        """Replace the given directions' profiles (a LinkProfile, its JSON, or a preset name)."""
+    def set(
+        self,
+        uplink: ProfileLike | None = None,
+        downlink: ProfileLike | None = None,
+        robot: str | None = None,
+    ) -> None:
+        """Replace the given directions' profiles (a LinkProfile, its JSON, or a preset name);
+        with ``robot``, that robot's own, which no other robot meets."""
         for direction, profile in (("uplink", uplink), ("downlink", downlink)):
             if profile is not None:
-                self._call("PUT", f"/links/{direction}", _as_json(profile))
+                self._call("PUT", _path(direction, robot), _as_json(profile))
 
-    def patch(self, direction: str, **changes: Any) -> LinkProfile:
-        return LinkProfile.model_validate(self._call("PATCH", f"/links/{direction}", changes))
+    def patch(self, direction: str, robot: str | None = None, **changes: Any) -> LinkProfile:
+        return LinkProfile.model_validate(self._call("PATCH", _path(direction, robot), changes))
+
+    def share(self, direction: str, robot: str) -> None:
+        """``robot`` back on the direction's shared profile."""
+        self._call("DELETE", _path(direction, robot))
+
+    def robots(self) -> dict[str, dict[str, LinkProfile]]:
+        """The robots with a profile of their own."""
+        return {
+            robot: {d: LinkProfile.model_validate(p) for d, p in profiles.items()}
+            for robot, profiles in self._call("GET", "/robots").items()
+        }
 
     @contextmanager
-    def outage(self, seconds: float, direction: str = "uplink") -> Iterator[dict[str, float]]:
-        """An outage of ``direction`` for ``seconds``, ended early when the block exits."""
-        window = self._call("POST", f"/links/{direction}/outage", {"seconds": seconds})
+    def outage(
+        self, seconds: float, direction: str = "uplink", robot: str | None = None
+    ) -> Iterator[dict[str, float]]:
+        """An outage of ``direction`` (of ``robot``'s alone) for ``seconds``, ended early when
+        the block exits."""
+        path = _path(direction, robot)
+        window = self._call("POST", f"{path}/outage", {"seconds": seconds})
         try:
             yield window
         finally:
-            self._call("DELETE", f"/links/{direction}/outage")
+            self._call("DELETE", f"{path}/outage")
 
-    def stats(self, direction: str) -> dict[str, Any]:
-        result: dict[str, Any] = self._call("GET", f"/links/{direction}/stats")
+    def stats(self, direction: str, robot: str | None = None) -> dict[str, Any]:
+        result: dict[str, Any] = self._call("GET", f"{_path(direction, robot)}/stats")
         return result
 
     def reset(self) -> None:
         self._call("POST", "/reset")
+
+
+def _path(direction: str, robot: str | None) -> str:
+    return f"/links/{direction}" if robot is None else f"/robots/{robot}/links/{direction}"

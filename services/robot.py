@@ -1,7 +1,10 @@
 """``pcsa-link robot``: the robot simulator, in real time (or ``time_scale`` times faster).
 
-Every control period (the scenario's, 25 ms simulated by default) it takes the command gate's
-verdict (``pcsa_link.robot``), moves the true vehicle, and publishes on its side of the link:
+One process hosts one robot (``robot_id``) or a fleet (``--robots N``: ``r1`` … ``rN``, each
+starting on the course where ``pcsa_link.fleet`` puts it, with its own noise stream, its own
+Zenoh session and certificate, and its own signing key). Every control period (the
+scenario's, 25 ms simulated by default) each takes the command gate's verdict
+(``pcsa_link.robot``), moves its true vehicle, and publishes on its side of the link:
 
     pcsa/{id}/robot/odom     Odometry, every period: measured speed and steering (noisy)
     pcsa/{id}/robot/scan     LandmarkScan, every ``observe_every`` periods
@@ -13,14 +16,17 @@ and obeys ``pcsa/{id}/robot/cmd``. Safety timers run on the wall clock.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
-from typing import Any, ClassVar
+from collections.abc import Callable
+from typing import ClassVar
 
 from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
+from pcsa_link.fleet import fleet_ids, robot_index, robot_scenario
 from pcsa_link.io import load_scenario
 from pcsa_link.robot import CommandGate, SafetyConfig, SimulatedRobot, Verdict
 from pcsa_link.seeding import rng_for
@@ -49,9 +55,12 @@ class RobotSettings(SignedSettings):
     section: ClassVar[str] = "robot"
 
     def tls_identity(self) -> str:
-        return f"robot-{self.robot_id}"
+        return robot_identity(self.robot_id)
 
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robots: int = Field(
+        1, ge=1, le=1024, description="simulate a fleet r1…rN in this process (1: robot_id only)"
+    )
     scenario: ScenarioName = "bailey-webmap"
     seed: int = Field(0, ge=0)
     time_scale: float = Field(1.0, gt=0.0, le=100.0, description="simulated s per wall s")
@@ -67,13 +76,19 @@ class RobotSettings(SignedSettings):
             raise ValueError("comms_lost_after must be ≥ command_timeout")
         return self
 
+    def robot_ids(self) -> list[str]:
+        return fleet_ids(self.robots) if self.robots > 1 else [self.robot_id]
+
 
 class RobotNode:
     """The robot's state between the Zenoh callbacks and the control loop."""
 
-    def __init__(self, settings: RobotSettings, session_id: int) -> None:
+    def __init__(
+        self, settings: RobotSettings, session_id: int, robot_id: str | None = None
+    ) -> None:
         self.settings = settings
-        self.scenario = load_scenario(settings.scenario)
+        self.robot_id = robot_id or settings.robot_id
+        self.scenario = robot_scenario(load_scenario(settings.scenario), self.robot_id)
         self.session_id = session_id
         self.gate = CommandGate(
             SafetyConfig(
@@ -83,14 +98,16 @@ class RobotNode:
                 max_speed=settings.max_speed,
             )
         )
-        self.robot = SimulatedRobot(self.scenario, rng_for(settings.seed, 0))
+        self.robot = SimulatedRobot(
+            self.scenario, rng_for(settings.seed, robot_index(self.robot_id))
+        )
         self.malformed = MalformedLog(log)
         # signed commands in, signed telemetry out (None: --insecure)
         self.operators: Verifier | None = None
         self.signer: Signer | None = None
         if settings.keys is not None:
             self.operators = Verifier.load(settings.keys, OPERATOR)
-            self.signer = Signer.load(settings.keys, robot_identity(settings.robot_id))
+            self.signer = Signer.load(settings.keys, robot_identity(self.robot_id))
         self.rejected: dict[str, int] = {}  # unauthenticated commands by cause
         self.lock = threading.Lock()
         self.odom_seq = self.scan_seq = self.status_seq = 0
@@ -113,7 +130,7 @@ class RobotNode:
                 return Verdict.UNAUTHENTICATED
         try:
             command = decode(payload, MotionCommand)
-            if command.robot_id != self.settings.robot_id:
+            if command.robot_id != self.robot_id:
                 raise DecodeError(f"robot_id {command.robot_id!r} on this robot's key")
         except DecodeError as error:
             self.malformed.drop("cmd", str(error))
@@ -132,19 +149,23 @@ class RobotNode:
                 operator=operator,
             )
         if verdict is Verdict.ESTOP:
-            log.warning("e-stop received (seq %d): latched until a re-arm", command.seq)
+            log.warning(
+                "robot %s: e-stop received (seq %d): latched until a re-arm",
+                self.robot_id,
+                command.seq,
+            )
         return verdict
 
     def step(self, now: float) -> list[tuple[str, bytes]]:
         """One control period at wall time ``now``: what to publish, by key."""
-        rid = self.settings.robot_id
+        rid = self.robot_id
         with self.lock:
             target = self.gate.target(now)
             state = self.gate.state
             cmd_seq, cmd_stamp = self.gate.last_seq, self.gate.last_stamp
             cmd_received = self.gate.last_received
         if state is not self._last_state:
-            log.info("state %s → %s", self._last_state, state)
+            log.info("robot %s: state %s → %s", rid, self._last_state, state)
             self._last_state = state
         robot = self.robot
         robot.step(target, self.scenario.control_period, self.settings.brake_decel)
@@ -209,7 +230,7 @@ class RobotNode:
             quality = gate.link_quality(now, 1.0 / self.period)
             counts = gate.counts
             message = RobotStatus(
-                robot_id=self.settings.robot_id,
+                robot_id=self.robot_id,
                 session=self.session_id,
                 seq=self.status_seq,
                 stamp=self.robot.time,
@@ -234,45 +255,68 @@ class RobotNode:
 
 
 def main(settings: RobotSettings) -> int:
-
+    """Every hosted robot stepped in one loop, each through its own session."""
     stop = stop_event()
-    node = RobotNode(settings, time.time_ns())
-    rid = settings.robot_id
-    with settings.open_session() as session:
-        publish = Publishers(session).put
-
-        subscriber: Any = session.declare_subscriber(
-            robot_key(rid, "cmd"), lambda s: node.on_command(s.payload.to_bytes(), time.time())
-        )
+    session_id = time.time_ns()
+    nodes = [RobotNode(settings, session_id, rid) for rid in settings.robot_ids()]
+    with contextlib.ExitStack() as stack:
+        publishers, subscribers = [], []
+        for node in nodes:
+            session = stack.enter_context(settings.open_session(robot_identity(node.robot_id)))
+            publishers.append(Publishers(session).put)
+            subscribers.append(
+                session.declare_subscriber(
+                    robot_key(node.robot_id, "cmd"),
+                    lambda s, node=node: node.on_command(s.payload.to_bytes(), time.time()),
+                )
+            )
         log.info(
-            "robot %s on %s: %.0f Hz control, time scale %g, timeout %g s, comms lost after %g s",
-            rid,
+            "%s on %s: %.0f Hz control, time scale %g, timeout %g s, comms lost after %g s",
+            f"robot {nodes[0].robot_id}" if len(nodes) == 1 else f"{len(nodes)} robots",
             settings.scenario,
-            1.0 / node.period,
+            1.0 / nodes[0].period,
             settings.time_scale,
             settings.command_timeout,
             settings.comms_lost_after,
         )
-        next_tick = next_status = time.monotonic()
         try:
-            while not stop.is_set():
-                now_mono = time.monotonic()
-                if now_mono - next_tick > 0.25:  # fell far behind (a stall): skip ahead
-                    log.warning("control loop %.2f s behind; skipping ahead", now_mono - next_tick)
-                    next_tick = now_mono
-                for key, payload in node.step(time.time()):
-                    publish(key, payload)
-                if now_mono >= next_status:
-                    publish(robot_key(rid, "status"), node.status(time.time()))
-                    next_status += 1.0 / settings.status_rate
-                    if next_status < now_mono:
-                        next_status = now_mono + 1.0 / settings.status_rate
-                next_tick += node.period
-                if sleep_until(next_tick, stop):
-                    break
+            _control_loop(settings, nodes, publishers, stop)
         finally:
-            subscriber.undeclare()
-    log.info(
-        "robot %s stopped (%s, %d commands applied)", rid, node.gate.state, node.gate.counts.applied
-    )
+            for subscriber in subscribers:
+                subscriber.undeclare()
+    for node in nodes:
+        log.info(
+            "robot %s stopped (%s, %d commands applied)",
+            node.robot_id,
+            node.gate.state,
+            node.gate.counts.applied,
+        )
     return 0
+
+
+def _control_loop(
+    settings: RobotSettings,
+    nodes: list[RobotNode],
+    publishers: list[Callable[[str, bytes], None]],
+    stop: threading.Event,
+) -> None:
+    period = nodes[0].period
+    next_tick = next_status = time.monotonic()
+    while not stop.is_set():
+        now_mono = time.monotonic()
+        if now_mono - next_tick > 0.25:  # fell far behind (a stall): skip ahead
+            log.warning("control loop %.2f s behind; skipping ahead", now_mono - next_tick)
+            next_tick = now_mono
+        status_due = now_mono >= next_status
+        for node, publish in zip(nodes, publishers, strict=True):
+            for key, payload in node.step(time.time()):
+                publish(key, payload)
+            if status_due:
+                publish(robot_key(node.robot_id, "status"), node.status(time.time()))
+        if status_due:
+            next_status += 1.0 / settings.status_rate
+            if next_status < now_mono:
+                next_status = now_mono + 1.0 / settings.status_rate
+        next_tick += period
+        if sleep_until(next_tick, stop):
+            break

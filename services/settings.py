@@ -149,9 +149,10 @@ class ZenohSettings(ServiceSettings):
         """The certificate this service presents to the hub (its access-control identity)."""
         return "observer"
 
-    def open_session(self) -> Any:
+    def open_session(self, identity: str | None = None) -> Any:
         """A Zenoh session, retrying once a second while the hub is not up yet (containers
-        start in any order); the last error after ``zenoh_wait`` seconds."""
+        start in any order); the last error after ``zenoh_wait`` seconds. ``identity``: the
+        certificate to present, when not the service's (a simulator hosting many robots)."""
         import time
 
         import zenoh
@@ -160,7 +161,7 @@ class ZenohSettings(ServiceSettings):
         warned = False
         while True:
             try:
-                return zenoh.open(zenoh.Config.from_json5(self.zenoh_config_json()))
+                return zenoh.open(zenoh.Config.from_json5(self.zenoh_config_json(identity)))
             except zenoh.ZError as error:
                 if time.monotonic() >= deadline:
                     raise ValueError(
@@ -172,9 +173,12 @@ class ZenohSettings(ServiceSettings):
                     warned = True
                 time.sleep(1.0)
 
-    def zenoh_config_json(self) -> str:
+    def zenoh_config_json(self, identity: str | None = None) -> str:
         return zenoh_client_config(
-            self.zenoh_mode, self.zenoh_connect, tls=self.zenoh_tls, identity=self.tls_identity()
+            self.zenoh_mode,
+            self.zenoh_connect,
+            tls=self.zenoh_tls,
+            identity=identity or self.tls_identity(),
         )
 
 

@@ -17,22 +17,18 @@ is published on ``pcsa/{id}/teleop/status`` (never crosses the link).
 
 from __future__ import annotations
 
-import csv
 import logging
-import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Protocol
+from typing import Any, ClassVar, Literal
 
-import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
+from pcsa_link.fleet import fleet_ids, robot_scenario
 from pcsa_link.io import load_scenario
 from pcsa_link.scenario import Scenario
-from pcsa_link.vehicle import WaypointFollower
 from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, ground_key, teleop_key, truth_key
 from protocols.messages import (
@@ -42,6 +38,15 @@ from protocols.messages import (
     RobotState,
     RobotStatus,
     TeleopStatus,
+)
+from services.drivers import (
+    Autopilot,
+    Drive,
+    Driver,
+    KeyboardDriver,
+    ScriptedDriver,
+    load_script,
+    read_keys,
 )
 from services.security import OPERATOR, Signer
 from services.settings import ScenarioName, SignedSettings
@@ -70,6 +75,9 @@ class TeleopSettings(SignedSettings):
         return "operator"
 
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robots: int = Field(
+        1, ge=1, le=1024, description="drive a fleet r1…rN by autopilot (1: robot_id only)"
+    )
     scenario: ScenarioName = "bailey-webmap"
     mode: Literal["autopilot", "scripted", "keyboard"] = "autopilot"
     pose_source: Literal["truth", "estimate"] = "truth"
@@ -82,158 +90,14 @@ class TeleopSettings(SignedSettings):
     status_rate: float = Field(5.0, gt=0.0, le=100.0)
     report_every: float = Field(5.0, gt=0.0, description="s between link-quality log lines")
 
+    @model_validator(mode="after")
+    def _fleet_by_autopilot(self) -> TeleopSettings:
+        if self.robots > 1 and self.mode != "autopilot":
+            raise ValueError(f"robots: a fleet is driven by the autopilot, not in {self.mode} mode")
+        return self
 
-@dataclass(frozen=True)
-class Drive:
-    speed: float
-    steer: float
-    estop: bool = False
-    rearm: bool = False
-
-
-class Driver(Protocol):
-    def command(self, sim_time: float, dt: float) -> Drive | None: ...
-
-    @property
-    def done(self) -> bool: ...
-
-
-class Autopilot:
-    """Waypoint following from the latest pose (None: hold still until one arrives).
-
-    The steering it commands evolves by Bailey's rate-limited law from its own previous
-    command, not from the robot's reported steering: with a delayed link, steering from the
-    delayed feedback shrinks the loop gain and the robot circles a waypoint for ever
-    (measured: 100 ms of command delay was enough on yard-loop)."""
-
-    def __init__(self, scenario: Scenario, loops: int | None = None) -> None:
-        self.scenario = scenario
-        self.follower = WaypointFollower(
-            scenario.waypoint_array,
-            scenario.max_steer,
-            scenario.max_steer_rate,
-            scenario.waypoint_reach,
-            loops or scenario.loops,
-        )
-        self.pose: np.ndarray | None = None
-        self.steer = 0.0
-
-    def set_pose(self, x: float, y: float, heading: float) -> None:
-        self.pose = np.array([x, y, heading])
-
-    @property
-    def done(self) -> bool:
-        return self.follower.finished
-
-    def command(self, sim_time: float, dt: float) -> Drive | None:
-        if self.pose is None:
-            return Drive(0.0, 0.0)
-        if self.done:
-            return Drive(0.0, self.steer)
-        self.steer = self.follower.steer(self.pose, self.steer, dt)
-        return Drive(0.0 if self.done else self.scenario.speed, self.steer)
-
-
-def load_script(path: Path) -> list[tuple[float, Drive]]:
-    """Rows of a command script, sorted by time; errors name the line."""
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise ValueError(f"script {path}: {error.strerror}") from None
-    rows = []
-    reader = csv.DictReader(text.splitlines())
-    missing = {"time", "speed", "steer_deg"} - set(reader.fieldnames or [])
-    if missing:
-        raise ValueError(f"script {path}: header lacks {', '.join(sorted(missing))}")
-    for line, row in enumerate(reader, start=2):
-        try:
-            t, speed, steer = float(row["time"]), float(row["speed"]), float(row["steer_deg"])
-            estop = row.get("estop", "0") in ("1", "true")
-            rearm = row.get("rearm", "0") in ("1", "true")
-        except (TypeError, ValueError):
-            raise ValueError(f"script {path} line {line}: not numbers: {row}") from None
-        if not all(math.isfinite(v) for v in (t, speed, steer)) or t < 0:
-            raise ValueError(f"script {path} line {line}: time ≥ 0 and finite values needed")
-        rows.append((t, Drive(speed, math.radians(steer), estop, rearm)))
-    if not rows:
-        raise ValueError(f"script {path}: no rows")
-    return sorted(rows, key=lambda r: r[0])
-
-
-class ScriptedDriver:
-    def __init__(self, rows: list[tuple[float, Drive]]) -> None:
-        self.rows = rows
-        self._time = 0.0
-
-    @property
-    def done(self) -> bool:
-        return self._time >= self.rows[-1][0]
-
-    def command(self, sim_time: float, dt: float) -> Drive | None:
-        self._time = sim_time
-        current = None
-        for t, drive in self.rows:
-            if t > sim_time:
-                break
-            current = drive
-        return current if current is not None else Drive(0.0, 0.0)
-
-
-class KeyboardDriver:
-    """Keys to a held command: the robot keeps what the keys last set."""
-
-    SPEED_STEP = 0.5
-    STEER_STEP = math.radians(5.0)
-
-    def __init__(self, max_speed: float, max_steer: float) -> None:
-        self.max_speed, self.max_steer = max_speed, max_steer
-        self.speed = self.steer = 0.0
-        self.estop = self.rearm = self.quit = False
-
-    @property
-    def done(self) -> bool:
-        return self.quit
-
-    def on_key(self, key: str) -> None:
-        if key == "w":
-            self.speed = min(self.max_speed, self.speed + self.SPEED_STEP)
-        elif key == "s":
-            self.speed = max(-self.max_speed, self.speed - self.SPEED_STEP)
-        elif key == "a":
-            self.steer = min(self.max_steer, self.steer + self.STEER_STEP)
-        elif key == "d":
-            self.steer = max(-self.max_steer, self.steer - self.STEER_STEP)
-        elif key == " ":
-            self.speed = self.steer = 0.0
-        elif key == "e":
-            self.estop, self.speed = True, 0.0
-        elif key == "r":
-            self.estop, self.rearm = False, True
-        elif key == "q":
-            self.quit, self.speed = True, 0.0
-
-    def command(self, sim_time: float, dt: float) -> Drive | None:
-        drive = Drive(self.speed, self.steer, self.estop, self.rearm)
-        self.rearm = False
-        return drive
-
-
-def _read_keys(driver: KeyboardDriver, stop: threading.Event) -> None:
-    import select
-    import sys
-    import termios
-    import tty
-
-    fd = sys.stdin.fileno()
-    saved = termios.tcgetattr(fd)
-    tty.setcbreak(fd)
-    try:
-        while not stop.is_set() and not driver.quit:
-            ready, _, _ = select.select([sys.stdin], [], [], 0.1)
-            if ready:
-                driver.on_key(sys.stdin.read(1))
-    finally:
-        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+    def robot_ids(self) -> list[str]:
+        return fleet_ids(self.robots) if self.robots > 1 else [self.robot_id]
 
 
 class TeleopNode:
@@ -245,9 +109,15 @@ class TeleopNode:
     ``wall`` Unix seconds (the commands' stamp)."""
 
     def __init__(
-        self, settings: TeleopSettings, driver: Driver, session_id: int, start: float
+        self,
+        settings: TeleopSettings,
+        driver: Driver,
+        session_id: int,
+        start: float,
+        robot_id: str | None = None,
     ) -> None:
         self.settings = settings
+        self._robot_id = robot_id or settings.robot_id
         self.driver = driver
         self.session_id = session_id
         self.start = start
@@ -264,7 +134,7 @@ class TeleopNode:
 
     @property
     def robot_id(self) -> str:
-        return self.settings.robot_id
+        return self._robot_id
 
     def on_pose(self, payload: bytes) -> None:
         if not isinstance(self.driver, Autopilot):
@@ -327,7 +197,7 @@ class TeleopNode:
             self._report(status)
         if self.driver.done and not self.done_logged:
             self.done_logged = True
-            log.info("course done after %d commands", self.seq)
+            log.info("robot %s: course done after %d commands", self.robot_id, self.seq)
         return out
 
     @property
@@ -396,42 +266,51 @@ def make_driver(
     if not sys.stdin.isatty():
         raise ValueError("mode: keyboard mode needs a terminal on standard input")
     driver = KeyboardDriver(scenario.speed * 2, scenario.max_steer)
-    threading.Thread(target=_read_keys, args=(driver, stop), daemon=True).start()
+    threading.Thread(target=read_keys, args=(driver, stop), daemon=True).start()
     print(__doc__.split("- ``keyboard``: ")[1].split("\n")[0], file=sys.stderr)
     return driver
 
 
 def main(settings: TeleopSettings) -> int:
+    """One driver per robot (a fleet: one autopilot each, on its own course), one session."""
     stop = stop_event()
-    scenario = load_scenario(settings.scenario)
-    rid = settings.robot_id
-    start = time.monotonic()
-    node = TeleopNode(settings, make_driver(settings, scenario, stop), time.time_ns(), start)
-    period = scenario.control_period / settings.time_scale
-    pose_key = truth_key(rid) if settings.pose_source == "truth" else estimate_key(rid, "pose")
+    start, session_id = time.monotonic(), time.time_ns()
+    base = load_scenario(settings.scenario)
+    nodes = []
+    for rid in settings.robot_ids():
+        driver = make_driver(settings, robot_scenario(base, rid), stop)
+        nodes.append(TeleopNode(settings, driver, session_id, start, rid))
+    period = base.control_period / settings.time_scale
     with settings.open_session() as session:
-        subscribers: list[Any] = [
-            session.declare_subscriber(pose_key, lambda s: node.on_pose(s.payload.to_bytes())),
-            session.declare_subscriber(
-                ground_key(rid, "status"), lambda s: node.on_status(s.payload.to_bytes())
-            ),
-        ]
+        subscribers: list[Any] = []
+        for node in nodes:
+            rid = node.robot_id
+            pose = truth_key(rid) if settings.pose_source == "truth" else estimate_key(rid, "pose")
+            subscribers += [
+                session.declare_subscriber(
+                    pose, lambda s, node=node: node.on_pose(s.payload.to_bytes())
+                ),
+                session.declare_subscriber(
+                    ground_key(rid, "status"),
+                    lambda s, node=node: node.on_status(s.payload.to_bytes()),
+                ),
+            ]
         publishers = Publishers(session)
         log.info(
-            "teleop %s: %s (pose from %s), %.0f commands/s to %s",
-            rid,
+            "teleop %s: %s (pose from %s), %.0f commands/s each",
+            ", ".join(n.robot_id for n in nodes),
             settings.mode,
             settings.pose_source,
             1.0 / period,
-            ground_key(rid, "cmd"),
         )
         next_tick = start
         try:
             while not stop.is_set():
                 now = time.monotonic()
-                for key, payload in node.tick(now, time.time()):
-                    publishers.put(key, payload)
-                if node.finished and now - start > 0:
+                for node in nodes:
+                    for key, payload in node.tick(now, time.time()):
+                        publishers.put(key, payload)
+                if all(node.finished for node in nodes):
                     break
                 next_tick += period
                 if now - next_tick > 0.25:
@@ -441,5 +320,5 @@ def main(settings: TeleopSettings) -> int:
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
-    log.info("teleop %s stopped after %d commands", rid, node.seq)
+    log.info("teleop stopped after %d commands", sum(node.seq for node in nodes))
     return 0

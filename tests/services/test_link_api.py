@@ -265,3 +265,64 @@ def test_the_link_stats_message_has_no_nan_before_any_delivery():
         payload = _stats_message(direction, emulator.stats.to_dict(0))
         body = json.loads(payload)  # strict JSON: a NaN would not parse as a message
         assert body["direction"] == direction and body["latency_ms"]["p50"] is None
+
+
+def _fate(state, robot, direction="uplink", kind="cmd", t=0.0):
+    """Delivered? One message of ``robot`` through the emulator it meets."""
+    with state.lock:
+        return bool(state.emulator_for(direction, kind, robot).submit(t, b"x"))
+
+
+def test_a_robots_own_profile_affects_that_robot_only(clock):
+    state, client = make(clock)
+    cut = {"loss": {"kind": "random", "probability": 1.0}}
+    assert client.put("/robots/r2/links/uplink", json=cut).status_code == 200
+    assert not _fate(state, "r2") and _fate(state, "r1") and _fate(state, "r3")
+    assert _fate(state, "r2", "downlink")  # its other direction still shares the fleet's
+    assert client.get("/robots/r2/links/uplink").json()["loss"]["probability"] == 1.0
+    assert client.get("/robots/r1/links/uplink").json() == client.get("/links/uplink").json()
+    assert set(client.get("/robots").json()) == {"r2"}
+    # the robot's own counts; a robot sharing the fleet's emulator has none of its own
+    assert client.get("/robots/r2/links/uplink/stats").json()["dropped"]["loss"] == 1
+    missing = client.get("/robots/r1/links/uplink/stats")
+    assert missing.status_code == 404 and "GET /links/uplink/stats" in missing.json()["detail"]
+    # back on the shared profile
+    assert client.delete("/robots/r2/links/uplink").status_code == 200
+    assert _fate(state, "r2") and client.get("/robots").json() == {}
+    assert client.delete("/robots/r2/links/uplink").status_code == 404
+
+
+def test_a_robots_outage_and_patch_start_from_the_shared_profile(clock):
+    _, client = make(clock, uplink="lte")
+    shared = client.get("/links/uplink").json()
+    window = client.post("/robots/r5/links/uplink/outage", json={"seconds": 2.0}).json()
+    assert window["end"] - window["start"] == 2.0
+    assert client.get("/robots/r5/links/uplink/outage").json()["active"] is True
+    assert client.get("/links/uplink/outage").json()["active"] is False
+    own = client.get("/robots/r5/links/uplink").json()
+    assert own["delay"] == shared["delay"] and len(own["outages"]) == 1
+    assert client.delete("/robots/r5/links/uplink/outage").json() == {"ended": 1}
+    patched = client.patch("/robots/r7/links/downlink", json={"duplicate": 0.5}).json()
+    assert patched["duplicate"] == 0.5
+    assert client.get("/links/downlink").json()["duplicate"] != 0.5  # the fleet's unchanged
+    client.post("/reset")
+    assert client.get("/robots").json() == {}
+
+
+def test_robot_paths_refuse_bad_ids_and_directions(clock):
+    _, client = make(clock)
+    assert client.get("/robots/r%20x/links/uplink").status_code == 422
+    assert client.get("/robots/r1/links/sideways").status_code == 422
+
+
+def test_link_control_client_speaks_the_robot_paths(clock):
+    state, client = make(clock)
+    control = LinkControl.__new__(LinkControl)
+    control._client = client
+    control.set(uplink={"loss": {"kind": "random", "probability": 1.0}}, robot="r3")
+    assert control.get("uplink", robot="r3").loss.probability == 1.0
+    assert set(control.robots()) == {"r3"}
+    with control.outage(1.0, "downlink", robot="r3"):
+        assert control.get("downlink", robot="r3").outages
+    control.share("uplink", "r3")
+    assert _fate(state, "r3")
