@@ -9,7 +9,9 @@
 | ``pcsa/{id}/truth/pose`` | robot simulator | never |
 | ``pcsa/{id}/teleop/status`` | teleop | never |
 | ``pcsa/{id}/estimate/{pose,map}`` | estimator | never |
+| ``pcsa/{id}/estimate/api/{what}`` | an estimator shard answers queries | never |
 | ``pcsa/_link/{uplink,downlink}/stats`` | link, once a second | never |
+| ``pcsa/_estimators/{shard}`` | an estimator shard's liveliness token | never |
 """
 
 from __future__ import annotations
@@ -18,18 +20,24 @@ import re
 
 __all__ = [
     "DOWNLINK_KINDS",
+    "QUERIES",
+    "SHARDS",
     "UPLINK_KINDS",
     "estimate_key",
+    "estimate_query_key",
     "ground_key",
     "link_stats_key",
     "parse_side_key",
     "robot_id_of",
     "robot_key",
+    "shard_key",
     "teleop_key",
     "truth_key",
 ]
 
 UPLINK_KINDS = ("cmd",)
+SHARDS = "pcsa/_estimators"
+QUERIES = ("pose", "map", "trajectory", "stats", "particles")
 DOWNLINK_KINDS = ("odom", "scan", "status")
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _SIDE_KEY = re.compile(r"^pcsa/([A-Za-z0-9_-]{1,64})/(ground|robot)/([a-z]+)$")
@@ -61,6 +69,19 @@ def teleop_key(robot_id: str) -> str:
 def estimate_key(robot_id: str, kind: str) -> str:
     """``kind``: ``pose`` or ``map``."""
     return f"pcsa/{_check(robot_id)}/estimate/{kind}"
+
+
+def estimate_query_key(robot_id: str, what: str) -> str:
+    """Where the shard serving a robot answers for it (``what``: one of ``QUERIES``, or
+    ``*``)."""
+    if what != "*" and what not in QUERIES:
+        raise ValueError(f"what must be one of {', '.join(QUERIES)}, got {what!r}")
+    return f"pcsa/{_check(robot_id)}/estimate/api/{what}"
+
+
+def shard_key(shard: str) -> str:
+    """An estimator shard's liveliness token (``*``: every shard's)."""
+    return f"{SHARDS}/{_check(shard)}"
 
 
 def robot_id_of(key: str) -> str | None:

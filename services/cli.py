@@ -1,6 +1,6 @@
 """The ``pcsa-link`` console script: one subcommand per job.
 
-Services (``hub``, ``link``, ``robot``, ``teleop``, ``estimator``, ``record``) take one
+Services (``hub``, ``link``, ``robot``, ``teleop``, ``estimator``, ``api``, ``record``) take one
 option per field of their ``Settings`` class (``--time-scale 4``, ``--no-publish-estimates``);
 options override ``PCSA_<SERVICE>_*`` environment variables, which override the
 ``PCSA_CONFIG`` TOML file. ``up`` runs the whole stack; ``replay``, ``recover`` and ``export``
@@ -187,6 +187,15 @@ _COMMANDS = (
         "trajectory, stats, Prometheus metrics and a pose stream over HTTP.",
         "services.estimator",
         "EstimatorSettings",
+    ),
+    _service_command(
+        "api",
+        "the pose API front: any robot's pose, map, trajectory, stats (default :8000)",
+        "Serves every robot's newest estimate from pcsa/*/estimate/pose and asks the estimator "
+        "shard serving a robot, over Zenoh, for the rest; several fronts can share a port "
+        "(--reuse-port). Holds no filter: it scales apart from the estimators.",
+        "services.front",
+        "FrontSettings",
     ),
     _service_command(
         "record",

@@ -20,7 +20,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import ClassVar
 
 from pydantic import Field, model_validator
@@ -297,7 +297,7 @@ def main(settings: RobotSettings) -> int:
 def _control_loop(
     settings: RobotSettings,
     nodes: list[RobotNode],
-    publishers: list[Callable[[str, bytes], None]],
+    publishers: Sequence[Callable[[str, bytes], None]],
     stop: threading.Event,
 ) -> None:
     period = nodes[0].period

@@ -189,11 +189,16 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def serve_http(app: Any, host: str, port: int, log_level: str, access_log: bool) -> None:
-    """Serve ``app`` with uvicorn until SIGINT or SIGTERM."""
+def serve_http(
+    app: Any, host: str, port: int, log_level: str, access_log: bool, reuse_port: bool = False
+) -> None:
+    """Serve ``app`` with uvicorn until SIGINT or SIGTERM. ``reuse_port``: bind with
+    SO_REUSEPORT, so that several processes serve one port (the kernel spreads connections)."""
+    import socket
+
     import uvicorn
 
-    uvicorn.Server(
+    server = uvicorn.Server(
         uvicorn.Config(
             app,
             host=host,
@@ -202,7 +207,16 @@ def serve_http(app: Any, host: str, port: int, log_level: str, access_log: bool)
             access_log=access_log,
             lifespan="on",  # the estimator's lifespan owns its worker
         )
-    ).run()
+    )
+    if not reuse_port:
+        server.run()
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    sock.bind((host, port))
+    server.run(sockets=[sock])
 
 
 def free_port() -> int:

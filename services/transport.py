@@ -11,13 +11,17 @@ the identity the hub's access control matches. Who may do what (default deny):
     robot-{id}      publishes pcsa/{id}/robot/* and its truth, reads pcsa/{id}/robot/cmd
     operator        publishes pcsa/*/ground/cmd and its progress, reads status, truth, estimate
     estimator       reads the ground-side telemetry (and a simulated robot's truth, for its live
-                    map), publishes pcsa/*/estimate/*
+                    map), publishes pcsa/*/estimate/*, answers pcsa/*/estimate/api/* for the
+                    front, declares and watches shard tokens on pcsa/_estimators/*
+    api             the pose API front: reads estimate poses, asks the shards, watches tokens
     recorder        reads everything, answers its stats query
     observer        reads everything, may query (tests, benchmarks, a viewer)
     fuzzer          may publish anything (``bench chaos``: an insider the signatures stop)
 
-The hub itself holds ``hub``. Everything here is configuration; the services open their
-sessions with it (``services.settings.ZenohSettings``).
+The hub itself holds ``hub``; another hub meshed with it (a second site) presents it too,
+and may carry anything (it checks its own clients against its own rules). Everything here
+is configuration; the services open their sessions with it
+(``services.settings.ZenohSettings``).
 """
 
 from __future__ import annotations
@@ -45,11 +49,24 @@ __all__ = [
     "write_router_config",
 ]
 
-SERVICE_NAMES = ("localhost", "zenoh", "link", "robot", "teleop", "estimator", "recorder")
+SERVICE_NAMES = (
+    "localhost",
+    "zenoh",
+    "zenoh-ground",  # the ground site's router in the two-site compose profile
+    "link",
+    "robot",
+    "teleop",
+    "estimator",
+    "recorder",
+    "api",
+)
 RECORDER_STATS = "pcsa/_recorder/stats"
 
-# identity → (publishes, subscribes, answers queries on, queries); {id}: each robot's id
-ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str]]] = {
+# identity → (publishes, subscribes, answers queries on, queries, liveliness); {id}: each
+# robot's id. Liveliness: may declare tokens on, and watch, these keys.
+SHARD_TOKENS = "pcsa/_estimators/*"
+ESTIMATE_QUERIES = "pcsa/*/estimate/api/*"
+ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] = {
     "link": (
         [
             "pcsa/*/robot/cmd",
@@ -67,28 +84,44 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str]]] = {
         ],
         [],
         [],
+        [],
     ),
-    "robot-{id}": (["pcsa/{id}/robot/*", "pcsa/{id}/truth/pose"], ["pcsa/{id}/robot/cmd"], [], []),
+    "robot-{id}": (
+        ["pcsa/{id}/robot/*", "pcsa/{id}/truth/pose"],
+        ["pcsa/{id}/robot/cmd"],
+        [],
+        [],
+        [],
+    ),
     "operator": (
         ["pcsa/*/ground/cmd", "pcsa/*/teleop/status"],
         ["pcsa/*/ground/status", "pcsa/*/truth/pose", "pcsa/*/estimate/pose"],
         [],
         [],
+        [],
     ),
-    # the telemetry on one subscriber (in order); the simulator's truth for the live map
-    "estimator": (["pcsa/*/estimate/*"], ["pcsa/*/ground/*", "pcsa/*/truth/pose"], [], []),
-    "recorder": ([], ["pcsa/**"], [RECORDER_STATS], []),
-    "observer": ([], ["pcsa/**"], [], ["pcsa/**"]),
-    "fuzzer": (["pcsa/**"], ["pcsa/**"], [], ["pcsa/**"]),
+    # the telemetry on one subscriber (in order); the simulator's truth for the live map;
+    # a shard's token, the others' watched; its robots' answers for the pose API front
+    "estimator": (
+        ["pcsa/*/estimate/*"],
+        ["pcsa/*/ground/*", "pcsa/*/truth/pose"],
+        [ESTIMATE_QUERIES],
+        [],
+        [SHARD_TOKENS],
+    ),
+    "api": ([], ["pcsa/*/estimate/pose"], [], [ESTIMATE_QUERIES], [SHARD_TOKENS]),
+    "recorder": ([], ["pcsa/**"], [RECORDER_STATS], [], []),
+    "observer": ([], ["pcsa/**"], [], ["pcsa/**"], [SHARD_TOKENS]),
+    "fuzzer": (["pcsa/**"], ["pcsa/**"], [], ["pcsa/**"], []),
+    # another router of ours (two sites meshed): it carries its own clients' messages, whose
+    # rights it has checked against its own rules
+    "hub": (["pcsa/**"], ["pcsa/**"], ["pcsa/**"], ["pcsa/**"], ["pcsa/**"]),
 }
 
 
 def identities(robots: list[str]) -> list[str]:
     """Every identity of a stack with these robots (and the hub's)."""
-    return [
-        "hub",
-        *(n.replace("{id}", r) for n in ACCESS for r in (robots if "{id}" in n else [""])),
-    ]
+    return [n.replace("{id}", r) for n in ACCESS for r in (robots if "{id}" in n else [""])]
 
 
 def _name(common_name: str) -> x509.Name:
@@ -159,7 +192,7 @@ def client_tls(tls: Path, identity: str) -> dict[str, Any]:
 
 
 def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]:
-    publishes, subscribes, answers, queries = access
+    publishes, subscribes, answers, queries, liveliness = access
     out = []
 
     def rule(suffix: str, messages: list[str], flow: str, keys: list[str]) -> None:
@@ -184,6 +217,9 @@ def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]
     rule("asked", ["query"], "egress", answers)
     rule("ask", ["query"], "ingress", queries)
     rule("answered", ["reply", "declare_queryable"], "egress", queries)
+    alive = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+    rule("alive", alive, "ingress", liveliness)
+    rule("watched", ["liveliness_token", "reply"], "egress", liveliness)
     return out
 
 

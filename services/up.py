@@ -7,16 +7,20 @@ that docker compose runs. Their logs are merged, each line prefixed with the ser
 Ctrl-C (or SIGTERM) stops them all, the operator's side first (teleop, then the robot, then
 the rest together, the hub last).
 
+A fleet: ``--robots N`` (ids ``r1`` … ``rN``, each from its own start on the course, all in
+one simulator, one teleop and one link process); ``--shards K`` splits it among K estimator
+shards behind the pose API front on ``--api-port`` (``services.up_commands``).
+
 Secure by default: unless given ``--keys DIR`` (or ``--insecure``), ``up`` makes fresh keys in
 its private run directory (0700, deleted at exit): the hub listens on mutual TLS and lets each
 service's certificate publish and subscribe only its own keys; the teleop signs its commands,
 the robot its telemetry, and the robot and the estimator refuse what does not verify.
 
-The robot is kept safe first: an estimator, a recorder or the Foxglove server that dies is
-restarted (after 1, 2, 4 … s, at most ``max_restarts`` times in a minute): the estimator
-resumes from its checkpoint (``--state-dir``, a directory of this run by default), the
-recorder starts a new file. Any other service that dies, or one restarted too often, stops
-the stack and ``up`` exits non-zero.
+The robot is kept safe first: an estimator (or shard), a front, a recorder or the Foxglove
+server that dies is restarted (after 1, 2, 4 … s, at most ``max_restarts`` times in a
+minute): the estimator resumes from its checkpoint (``--state-dir``, a directory of this run
+by default), the recorder starts a new file. Any other service that dies, or one restarted
+too often, stops the stack and ``up`` exits non-zero.
 """
 
 from __future__ import annotations
@@ -41,9 +45,11 @@ from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
+from pcsa_link.fleet import fleet_ids
 from services.security import init_keys
 from services.settings import LinkPresetName, ScenarioName, ServiceSettings
 from services.shell import stop_event
+from services.up_commands import RESTARTABLE, restartable, service_commands, shard_port
 
 __all__ = [
     "RESTARTABLE",
@@ -62,6 +68,17 @@ class UpSettings(ServiceSettings):
     section: ClassVar[str] = "up"
 
     robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robots: int = Field(
+        1, ge=1, le=256, description="a fleet r1…rN, each from its own start on the course"
+    )
+    shards: int = Field(
+        1,
+        ge=1,
+        le=16,
+        description="estimator shards splitting the fleet (>1: the pose API "
+        "front on api_port, the shards on api_port+10+i)",
+    )
+    fronts: int = Field(1, ge=1, le=16, description="pose API front processes (with --shards)")
     scenario: ScenarioName = "bailey-webmap"
     algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
     particles: int = Field(100, ge=1, le=100_000)
@@ -90,102 +107,6 @@ class UpSettings(ServiceSettings):
     max_restarts: int = Field(
         5, ge=0, le=100, description="restarts of the estimator or recorder within a minute"
     )
-
-
-# the robot and the operator do not depend on them
-RESTARTABLE = ("estimator", "recorder", "foxglove")
-
-
-def service_commands(
-    settings: UpSettings, state_dir: Path | None = None, keys: Path | None = None
-) -> list[tuple[str, list[str]]]:
-    """(name, pcsa-link arguments) of each service, in start order."""
-    key_dir = keys or settings.keys
-    secure = not settings.insecure and key_dir is not None
-    security = ["--keys", str(key_dir)] if secure else ["--insecure"]
-    state = state_dir or settings.state_dir
-    checkpoints = ["--state-dir", str(state)] if state is not None else []
-    # secure: mutual TLS to the hub, which lets each certificate use only its own keys
-    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{settings.hub_port}"
-    tls = ["--zenoh-tls", str(Path(str(key_dir)) / "tls")] if secure else []
-    connect = ["--zenoh-connect", hub, *tls]
-    common = ["--robot-id", settings.robot_id, "--scenario", settings.scenario]
-    scale = ["--time-scale", str(settings.time_scale)]
-    loops = ["--loops", str(settings.loops)] if settings.loops else []
-    teleop = ["teleop", *common, *scale, *loops, *security, *connect]
-    teleop.append("--auto-rearm" if settings.auto_rearm else "--no-auto-rearm")
-    if settings.exit_when_done:
-        teleop.append("--exit-when-done")
-    recorder = []
-    if settings.record is not None:
-        recorder = [
-            (
-                "recorder",
-                [
-                    "record",
-                    "--output",
-                    str(settings.record),
-                    *connect,
-                    "--estimator-url",
-                    f"http://127.0.0.1:{settings.api_port}",
-                    "--link-url",
-                    f"http://127.0.0.1:{settings.link_port}",
-                ],
-            )
-        ]
-    if settings.foxglove_port:
-        port = ["--host", settings.host, "--port", str(settings.foxglove_port)]
-        recorder.append(("foxglove", ["foxglove", *port, *connect]))
-    return [
-        ("hub", ["hub", "--listen", hub, *(["--tls", tls[1]] if tls else [])]),
-        ("link", _link_command(settings, connect)),
-        ("estimator", _estimator_command(settings, [*checkpoints, *security, *connect])),
-        *recorder,
-        ("robot", ["robot", *common, *scale, "--seed", str(settings.seed), *security, *connect]),
-        ("teleop", teleop),
-    ]
-
-
-def _link_command(settings: UpSettings, connect: list[str]) -> list[str]:
-    # the estimator's live map may call the link API from the browser, by either name
-    local = settings.host in ("127.0.0.1", "localhost")
-    hosts = ["127.0.0.1", "localhost"] if local else [settings.host]
-    page = [w for h in hosts for w in ("--cors-origins", f"http://{h}:{settings.api_port}")]
-    return [
-        "link",
-        "--host",
-        settings.host,
-        "--port",
-        str(settings.link_port),
-        "--uplink",
-        settings.uplink,
-        "--downlink",
-        settings.downlink,
-        *page,
-        *connect,
-    ]
-
-
-def _estimator_command(settings: UpSettings, extra: list[str]) -> list[str]:
-    return [
-        "estimator",
-        "--host",
-        settings.host,
-        "--port",
-        str(settings.api_port),
-        "--scenario",
-        settings.scenario,
-        "--algorithm",
-        str(settings.algorithm),
-        "--particles",
-        str(settings.particles),
-        "--seed",
-        str(settings.seed),
-        "--link-url",
-        f"http://{settings.host}:{settings.link_port}",
-        "--show-truth",  # the simulator's true path on the live map
-        *extra,
-    ]
 
 
 def _die_with_parent() -> Callable[[], None] | None:
@@ -217,7 +138,7 @@ class _Child:
 def _pump(name: str, stream: IO[str], out: IO[str], lock: threading.Lock) -> None:
     for line in stream:
         with lock:
-            out.write(f"{name:<9} | {line}")
+            out.write(f"{name:<11} | {line}")
             out.flush()
 
 
@@ -298,13 +219,17 @@ class _Stack:
         keys = settings.keys
         if keys is None and not settings.insecure:  # secure by default, with no set-up
             keys = run_dir / "keys"
-            init_keys(keys, [settings.robot_id])
+            init_keys(
+                keys, fleet_ids(settings.robots) if settings.robots > 1 else [settings.robot_id]
+            )
         state = settings.state_dir or run_dir / "state"
         self.secure = keys is not None and not settings.insecure
         self.commands = dict(service_commands(settings, state, keys))
         self.children: list[_Child] = []
         self.lock = threading.Lock()
-        self.restarts: dict[str, list[float]] = {name: [] for name in RESTARTABLE}
+        self.restarts: dict[str, list[float]] = {
+            name: [] for name in self.commands if restartable(name)
+        }
         self._die_with_parent = _die_with_parent()
         self._env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -334,7 +259,9 @@ class _Stack:
             "hub": s.hub_port,
             "link": s.link_port,
             "estimator": s.api_port,
+            "api": s.api_port,
             "foxglove": s.foxglove_port,
+            **{f"estimator-{i + 1}": shard_port(s, i) for i in range(s.shards)},
         }
         for name in self.commands:
             child = self.launch(name)
@@ -390,13 +317,16 @@ class _Stack:
     def announce(self) -> None:
         s = self.settings
         base = f"http://{s.host}:{s.api_port}"
+        rid = "r1" if s.robots > 1 else s.robot_id
+        pages = [f"http://{s.host}:{shard_port(s, i)}/" for i in range(s.shards)]
+        fleet = f" ({s.robots} robots: curl {base}/robots)" if s.robots > 1 else ""
         with self.lock:
             print(
                 "\npcsa-link is up:\n"
-                f"  live map   {base}/\n"
-                f"  pose       curl {base}/robots/{s.robot_id}/pose\n"
-                f"  map        curl {base}/robots/{s.robot_id}/map\n"
-                f"  stats      curl {base}/robots/{s.robot_id}/stats\n"
+                f"  live map   {base + '/' if s.shards == 1 else ' '.join(pages)}{fleet}\n"
+                f"  pose       curl {base}/robots/{rid}/pose\n"
+                f"  map        curl {base}/robots/{rid}/map\n"
+                f"  stats      curl {base}/robots/{rid}/stats\n"
                 f"  API docs   {base}/docs\n"
                 f"  link       curl http://{s.host}:{s.link_port}/links\n"
                 + (f"  Foxglove   ws://{s.host}:{s.foxglove_port}\n" if s.foxglove_port else "")

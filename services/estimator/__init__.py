@@ -13,17 +13,25 @@ bridged) and serves:
     GET /robots/{id}/map              landmarks: id, mean, covariance
     GET /robots/{id}/trajectory       estimated poses over time (?since=, ?max_points=)
     GET /robots/{id}/stats            algorithm, particles, N_eff, update latency, messages
-    GET /stats                        service-wide: malformed payloads by kind, queue
+    GET /stats                        service-wide: malformed payloads by kind, queue, shards
     GET /config                       the settings a replay needs
     GET /metrics                      Prometheus text format
     GET /openapi.json                 the OpenAPI document
+
+It answers the same questions over Zenoh (``pcsa/{id}/estimate/api/{pose,map,trajectory,
+stats,particles}``, ``queries.py``) for the pose API front (``pcsa-link api``). With
+``--shard NAME`` it serves a share of a fleet beside other shards and takes over a dead
+shard's robots (``shard.py``).
 
 The package, one responsibility per module:
 
     settings.py    EstimatorSettings (PCSA_ESTIMATOR_*, [estimator])
     core.py        the decode-and-filter loop (replay and ``bench record`` drive it too)
     snapshot.py    the immutable per-robot snapshot handlers read, and the response models
-    checkpoint.py  the filters written to ``state_dir`` and read back
+    tracks.py      one robot on the worker's side, and its stats
+    checkpoint.py  each robot's filter written to ``state_dir`` and read back
+    shard.py       the shards' split of the fleet (liveliness), backlogs, takeover
+    queries.py     the Zenoh queryable answering for the robots served here
     worker.py      the queue and the supervised worker thread behind Zenoh's callbacks
     api.py         the routers, their typed dependencies, and the lifespan owning the worker
     metrics.py     the Prometheus collector
@@ -38,8 +46,9 @@ from typing import Any
 from pcsa_link import kernels
 from protocols.keys import ground_key, truth_key
 from services.estimator.api import create_app
-from services.estimator.core import EstimatorCore, RobotTrack
+from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
+from services.estimator.tracks import RobotTrack
 from services.estimator.worker import EstimatorService
 
 __all__ = [
@@ -61,9 +70,19 @@ def main(settings: EstimatorSettings) -> int:
     started = time.monotonic()
     kernels.compile_all()  # seconds on a first start, then loaded from numba's disk cache
     log.info("estimator: filter kernels ready in %.1f s", time.monotonic() - started)
+    from services.estimator.queries import serve_queries
+    from services.estimator.shard import FleetMembership, ShardRouter
+
     with settings.open_session() as session:
         publishers = Publishers(session)
-        service = EstimatorService(EstimatorCore(settings, publish=publishers.put))
+        router = None
+        if settings.shard is not None:
+            router = ShardRouter(settings.shard, settings.backlog_seconds)
+        service = EstimatorService(EstimatorCore(settings, publish=publishers.put), router)
+        membership = (
+            None if router is None else FleetMembership(session, router, settings.shard_warmup)
+        )
+        queryable = serve_queries(session, lambda: service.core.snapshots)
         # one subscriber for both kinds keeps the order in which they arrive (a recorder
         # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
         subscribers: list[Any] = [
@@ -94,6 +113,9 @@ def main(settings: EstimatorSettings) -> int:
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
+            queryable.undeclare()
+            if membership is not None:
+                membership.close()
             service.stop()  # a no-op when the lifespan has stopped it
             log.info("estimator: stopped")
     return 0

@@ -81,6 +81,8 @@ class ServiceStats(BaseModel):
     worker_errors: int
     unauthenticated: dict[str, int] = {}  # telemetry refused by cause (signed runs)
     link_url: str | None = None  # the link's API, where the live map's controls go
+    shard: str | None = None  # this estimator's shard name (None: not sharded)
+    shards: list[str] = []  # the shards alive that split the fleet, this one included
 
 
 class Identity(BaseModel):
@@ -312,6 +314,8 @@ def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
         worker_errors=service.worker_errors,
         unauthenticated=dict(core.unauthenticated),
         link_url=core.settings.link_url,
+        shard=core.settings.shard,
+        shards=[] if service.router is None else sorted(service.router.live()),
     )
 
 

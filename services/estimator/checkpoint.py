@@ -1,49 +1,83 @@
-"""Checkpoints: every robot's filter written to ``state_dir`` atomically, read back at start.
+"""Checkpoints: each robot's filter in its own file of ``state_dir``, written atomically.
 
-A checkpoint records the settings that decide the estimates (``EstimatorSettings.identity``);
-one made with other settings, or damaged, is ignored with a warning and the service starts
-afresh. The file is our own state directory's: it is trusted (pickle).
+``state_dir/robots/{id}.pkl`` holds one robot's ``RobotEstimator``, the settings that decide
+the estimates (``EstimatorSettings.identity``) and the shard that wrote it. One file per robot
+lets estimator shards share one directory: a shard taking over a robot reads that robot's
+file alone, whichever shard wrote it. A checkpoint made with other settings, or damaged, is
+ignored with a warning and the robot starts afresh. The files are our own state directory's:
+they are trusted (pickle).
 """
 
 from __future__ import annotations
 
 import logging
 import pickle
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pcsa_link.live import RobotEstimator
 
-__all__ = ["CHECKPOINT", "read_checkpoint", "write_checkpoint"]
+__all__ = [
+    "Checkpoint",
+    "checkpoint_path",
+    "checkpointed_robots",
+    "read_checkpoint",
+    "write_checkpoint",
+]
 
 log = logging.getLogger("pcsa_link.estimator")
-CHECKPOINT = "estimator-state.pkl"
+ROBOTS = "robots"
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    estimator: RobotEstimator
+    shard: str | None  # the shard that wrote it (None: an estimator not sharded)
+
+
+def checkpoint_path(directory: Path, robot_id: str) -> Path:
+    return directory / ROBOTS / f"{robot_id}.pkl"
 
 
 def write_checkpoint(
-    directory: Path, identity: dict[str, Any], robots: dict[str, RobotEstimator]
+    directory: Path,
+    identity: dict[str, Any],
+    robot_id: str,
+    estimator: RobotEstimator,
+    shard: str | None = None,
 ) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    partial = directory / (CHECKPOINT + ".partial")
+    path = checkpoint_path(directory, robot_id)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(f".partial-{shard or 'local'}")  # shards never share one
     with partial.open("wb") as handle:
-        pickle.dump({"identity": identity, "robots": robots}, handle, pickle.HIGHEST_PROTOCOL)
-    partial.replace(directory / CHECKPOINT)
+        state = {"identity": identity, "estimator": estimator, "shard": shard}
+        pickle.dump(state, handle, pickle.HIGHEST_PROTOCOL)
+    partial.replace(path)
 
 
-def read_checkpoint(directory: Path, identity: dict[str, Any]) -> dict[str, RobotEstimator]:
-    """The robots' estimators of the checkpoint in ``directory``; none if there is none, it
-    is damaged or it was made with other settings."""
-    path = directory / CHECKPOINT
+def read_checkpoint(directory: Path, identity: dict[str, Any], robot_id: str) -> Checkpoint | None:
+    """The robot's checkpoint; None if there is none, it is damaged or it was made with other
+    settings."""
+    path = checkpoint_path(directory, robot_id)
     if not path.exists():
-        return {}
+        return None
     try:
         with path.open("rb") as handle:
             state = pickle.load(handle)  # our own state directory: trusted
-        made_with, robots = state["identity"], state["robots"]
+        made_with, estimator, shard = state["identity"], state["estimator"], state["shard"]
     except Exception as error:  # a damaged checkpoint must not stop the service
         log.warning("ignoring the checkpoint %s: %s: %s", path, type(error).__name__, error)
-        return {}
+        return None
     if made_with != identity:
         log.warning("ignoring the checkpoint %s: it was made with %s", path, made_with)
-        return {}
-    return dict(robots)
+        return None
+    if not isinstance(estimator, RobotEstimator):
+        log.warning("ignoring the checkpoint %s: it holds no robot estimator", path)
+        return None
+    return Checkpoint(estimator, shard)
+
+
+def checkpointed_robots(directory: Path) -> list[str]:
+    """The robots with a checkpoint file in ``directory``."""
+    return sorted(p.stem for p in (directory / ROBOTS).glob("*.pkl"))

@@ -14,15 +14,14 @@ import logging
 import math
 import time
 import zlib
-from collections import deque
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping
 from types import MappingProxyType
 
 import numpy as np
 
-from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMFamily, make_slam
+from pcsa_link.algorithms import make_slam
 from pcsa_link.fastslam import Association
+from pcsa_link.fleet import robot_scenario
 from pcsa_link.io import load_scenario
 from pcsa_link.live import RobotEstimator
 from pcsa_link.scenario import Scenario
@@ -40,46 +39,16 @@ from protocols.messages import (
     PoseEstimate,
     RobotStatus,
 )
-from services.estimator.checkpoint import read_checkpoint, write_checkpoint
+from services.estimator.checkpoint import checkpointed_robots, read_checkpoint, write_checkpoint
 from services.estimator.settings import EstimatorSettings
-from services.estimator.snapshot import (
-    LatencySummary,
-    RobotSnapshot,
-    RobotStats,
-    StreamCountsModel,
-    TrajectoryBuffer,
-    TrajectoryPoint,
-)
+from services.estimator.snapshot import LatencySummary, RobotSnapshot, TrajectoryBuffer
+from services.estimator.tracks import RobotTrack, robot_stats
 from services.security import Rejected, Verifier, robot_identity
 from services.shell import MalformedLog
 
 __all__ = ["EstimatorCore", "RobotTrack"]
 
 log = logging.getLogger("pcsa_link.estimator")
-
-
-@dataclass
-class RobotTrack:
-    """One robot on the worker's side: its filter and bookkeeping (never read by a handler)."""
-
-    robot_id: str
-    estimator: RobotEstimator
-    trajectory: TrajectoryBuffer
-    pose: PoseEstimate | None = None
-    landmarks: LandmarkMap | None = None
-    version: int = 0
-    update_seconds: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
-    latency: LatencySummary = field(default_factory=LatencySummary)
-    filter_seconds: float = 0.0
-    simulated_seconds: float = 0.0
-    last_published: float = -math.inf
-    restored: bool = False  # resumed from a checkpoint
-    observations_refused: int = 0  # over max_observations or max_landmarks
-    smoothed: tuple[TrajectoryPoint, ...] | None = None  # a smoother's, when last refreshed
-    smoothed_at: float = -math.inf
-    status: RobotStatus | None = None  # the robot's latest, verified as its telemetry is
-    truth: TrajectoryBuffer | None = None  # a simulated robot's true path, for the live map
-    particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, w
 
 
 class EstimatorCore:
@@ -106,15 +75,11 @@ class EstimatorCore:
         self.robot_keys = None if settings.keys is None else Verifier.load(settings.keys, "robot-")
         self.unauthenticated: dict[str, int] = {}  # telemetry refused, by cause
         self._last_checkpoint = clock()
-        if settings.state_dir is not None:
-            for robot_id, estimator in read_checkpoint(
-                settings.state_dir, settings.identity()
-            ).items():
-                estimator.reattach(self._make_filter(robot_id, first=estimator.restarts + 1))
-                self._add(RobotTrack(robot_id, estimator, self._buffer(), restored=True))
-                log.info(
-                    "robot %s resumed at telemetry time %.2f s", robot_id, estimator.stamp or 0.0
-                )
+        # not sharded: every robot of the state directory resumes now; a shard resumes a
+        # robot when it starts serving it (``track``)
+        if settings.state_dir is not None and settings.shard is None:
+            for robot_id in checkpointed_robots(settings.state_dir)[: settings.max_robots]:
+                self.track(robot_id, new=False)
 
     # -- robots -----------------------------------------------------------------------------
     def _buffer(self) -> TrajectoryBuffer:
@@ -125,10 +90,12 @@ class EstimatorCore:
         starts = iter(range(first, 1 << 62))
         s = self.settings
 
+        scenario = robot_scenario(self.scenario, robot_id)  # where a fleet's robot starts
+
         def make() -> SLAMFilter:
             rng = rng_for(s.seed, robot_hash, next(starts))
             return make_slam(
-                s.algorithm, self.scenario, s.particles, rng, s.association, s.max_landmarks
+                s.algorithm, scenario, s.particles, rng, s.association, s.max_landmarks
             )
 
         return make
@@ -137,30 +104,77 @@ class EstimatorCore:
         self.robots[track.robot_id] = track
         self._publish_snapshot(track)
 
-    def track(self, robot_id: str) -> RobotTrack | None:
+    def track(self, robot_id: str, new: bool = True) -> RobotTrack | None:
+        """The robot's track: resumed from its checkpoint if it has one, else (``new``) a
+        fresh filter; None past ``max_robots``, or with neither."""
         track = self.robots.get(robot_id)
-        if track is None:
-            if len(self.robots) >= self.settings.max_robots:
-                self.rejected_robots += 1
-                return None
+        if track is not None:
+            return track
+        if len(self.robots) >= self.settings.max_robots:
+            self.rejected_robots += 1
+            return None
+        s = self.settings
+        saved = (
+            None if s.state_dir is None else read_checkpoint(s.state_dir, s.identity(), robot_id)
+        )
+        if saved is not None:
+            estimator = saved.estimator
+            estimator.reattach(self._make_filter(robot_id, first=estimator.restarts + 1))
+            track = RobotTrack(robot_id, estimator, self._buffer(), restored=True)
+            if saved.shard is not None and saved.shard != s.shard:
+                track.took_over_from = saved.shard
+            log.info(
+                "robot %s resumed at telemetry time %.2f s from the checkpoint of %s",
+                robot_id,
+                estimator.stamp or 0.0,
+                saved.shard or "this estimator",
+            )
+        elif new:
             track = RobotTrack(
                 robot_id, RobotEstimator(self._make_filter(robot_id)), self._buffer()
             )
-            self._add(track)
-            log.info(
-                "new robot %s: %s, %d particles",
-                robot_id,
-                self.settings.algorithm,
-                self.settings.particles,
-            )
+            log.info("new robot %s: %s, %d particles", robot_id, s.algorithm, s.particles)
+        else:
+            return None
+        self._add(track)
         return track
+
+    def release(self, robot_id: str) -> None:
+        """Stop serving ``robot_id`` (another shard now owns it): its checkpoint written for
+        the new owner, its track and snapshot dropped."""
+        track = self.robots.pop(robot_id, None)
+        if track is None:
+            return
+        if self.settings.state_dir is not None:
+            self._write(robot_id, track)
+        self.snapshots = MappingProxyType(
+            {rid: snap for rid, snap in self.snapshots.items() if rid != robot_id}
+        )
+        log.info("robot %s handed over: another shard serves it now", robot_id)
+
+    def replay(self, robot_id: str, backlog: Iterable[tuple[str, bytes]]) -> int:
+        """Apply the telemetry kept while another shard served ``robot_id`` that its filter
+        has not seen yet (after its checkpoint); the number applied."""
+        track = self.track(robot_id)
+        if track is None:
+            return 0
+        before = track.backlog_replayed
+        for key, payload in backlog:
+            self.process(key, payload, backlog=True)
+        applied = track.backlog_replayed - before
+        if applied:
+            log.info("robot %s: %d messages of its backlog applied", robot_id, applied)
+        self._publish_snapshot(track)
+        return applied
 
     def robot_ids(self) -> list[str]:
         return sorted(self.snapshots)
 
     # -- the loop ---------------------------------------------------------------------------
-    def process(self, key: str, payload: bytes) -> None:
-        """One message from ``pcsa/{id}/ground/{odom,scan}``; malformed ones are counted."""
+    def process(self, key: str, payload: bytes, backlog: bool = False) -> None:
+        """One message from ``pcsa/{id}/ground/{odom,scan}``; malformed ones are counted.
+        ``backlog``: a message kept by a shard for a robot it did not serve; skipped if the
+        filter has applied it or a later one (its checkpoint came after)."""
         parsed = parse_side_key(key)
         truth_of = robot_id_of(key) if parsed is None else None
         if truth_of is not None and key == truth_key(truth_of):
@@ -200,8 +214,13 @@ class EstimatorCore:
                 self._publish_snapshot(known)
             return
         track = self.track(robot_id)
-        if track is not None:
-            self._apply(track, message)
+        if track is None:
+            return
+        if backlog:
+            if _already_applied(track.estimator, message):
+                return
+            track.backlog_replayed += 1
+        self._apply(track, message)
 
     def _truth(self, robot_id: str, payload: bytes) -> None:
         """A simulated robot's true pose (unsigned: the simulator's, not the robot's word),
@@ -373,43 +392,13 @@ class EstimatorCore:
             pose=track.pose,
             landmarks=track.landmarks,
             trajectory=track.trajectory.view(),
-            stats=self.robot_stats(track),
+            stats=robot_stats(track, self.settings),
             update_p99_seconds=None if track.latency.p99 is None else track.latency.p99 / 1e3,
             smoothed=track.smoothed,
             truth=None if track.truth is None else track.truth.view(),
             particles=track.particles,
         )
         self.snapshots = MappingProxyType({**self.snapshots, track.robot_id: snapshot})
-
-    def robot_stats(self, track: RobotTrack) -> RobotStats:
-        estimator, pose = track.estimator, track.pose
-        return RobotStats(
-            robot_id=track.robot_id,
-            algorithm=str(self.settings.algorithm),
-            particles=estimator.slam.n_particles,  # 1 for the Gaussian estimators
-            association=str(self.settings.association),
-            effective_sample_size=pose.effective_sample_size if pose else None,
-            stamp=pose.stamp if pose else None,
-            update_latency_ms=track.latency,
-            real_time_factor=(
-                track.simulated_seconds / track.filter_seconds if track.filter_seconds else None
-            ),
-            messages={
-                "odom": StreamCountsModel(**estimator.odometry.counts.to_dict()),
-                "scan": StreamCountsModel(**estimator.scans.counts.to_dict()),
-            },
-            bridged_steps=estimator.bridged_steps,
-            pending_scans=estimator.pending_scans,
-            restarts=estimator.restarts,
-            joined_mid_run=estimator.joined_mid_run,
-            restored=track.restored,
-            landmarks=len(track.landmarks.landmarks) if track.landmarks else 0,
-            observations_refused=track.observations_refused,
-            smoothed=SLAM_ALGORITHMS[self.settings.algorithm].family is SLAMFamily.SMOOTHER,
-            robot_state=None if track.status is None else track.status.state,
-            link_quality=None if track.status is None else track.status.link_quality,
-            has_truth=track.truth is not None,
-        )
 
     # -- checkpoints ------------------------------------------------------------------------
     def checkpoint(self, force: bool = False) -> bool:
@@ -422,6 +411,22 @@ class EstimatorCore:
         ):
             return False
         self._last_checkpoint = now
-        estimators = {rid: t.estimator for rid, t in self.robots.items()}
-        write_checkpoint(directory, self.settings.identity(), estimators)
+        for robot_id, track in list(self.robots.items()):
+            self._write(robot_id, track)
         return True
+
+    def _write(self, robot_id: str, track: RobotTrack) -> None:
+        assert self.settings.state_dir is not None
+        write_checkpoint(
+            self.settings.state_dir,
+            self.settings.identity(),
+            robot_id,
+            track.estimator,
+            self.settings.shard,
+        )
+
+
+def _already_applied(estimator: RobotEstimator, message: Odometry | LandmarkScan) -> bool:
+    stream = estimator.odometry if isinstance(message, Odometry) else estimator.scans
+    same_session = estimator.session == message.session
+    return same_session and stream.last is not None and message.seq <= stream.last

@@ -61,6 +61,21 @@ class EstimatorSettings(SignedSettings, TokenSettings):
     link_url: str | None = Field(
         None, description="the link API, for the live map's controls (its page calls it)"
     )
+    shard: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_-]{1,64}$",
+        description="serve a share of the fleet as this shard: the shards alive split the "
+        "robots among them (Zenoh liveliness), and take over a dead one's from state_dir",
+    )
+    shard_warmup: float = Field(
+        3.0,
+        ge=0.0,
+        description="s a new shard keeps every robot's telemetry before it announces itself "
+        "(a robot it takes over then resumes from its checkpoint with no gap)",
+    )
+    backlog_seconds: float = Field(
+        20.0, gt=0.0, description="s of telemetry a shard keeps of the robots it does not serve"
+    )
     log_level: str = "info"
     access_log: bool = Field(False, description="log every HTTP request")
 
@@ -80,6 +95,15 @@ class EstimatorSettings(SignedSettings, TokenSettings):
                 "association: isam2 takes known landmark ids only (its gated association, "
                 "on marginals without their cross-covariance, diverged on bailey-webmap: "
                 "docs/results-slam-unknown.md); use ekf-slam or a particle filter"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _shards_share_state(self) -> EstimatorSettings:
+        if self.shard is not None and self.state_dir is None:
+            raise ValueError(
+                "state_dir: a shard needs the state directory the shards share, to take over "
+                "a dead shard's robots from their checkpoints"
             )
         return self
 

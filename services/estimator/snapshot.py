@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from protocols.messages import LandmarkMap, PoseEstimate
 
@@ -123,6 +123,15 @@ class RobotStats(BaseModel):
     robot_state: str | None = None  # from the robot's status: driving, holding, comms_lost …
     link_quality: float | None = None  # the share of commands the robot received lately
     has_truth: bool = False  # a true path to compare with: GET trajectory?kind=truth
+    shard: str | None = None  # the estimator shard serving the robot (None: not sharded)
+    took_over_from: str | None = Field(
+        None,
+        description="the shard whose checkpoint this one resumed the robot from when it took "
+        "the robot over (that shard died or left); None: never taken over",
+    )
+    backlog_replayed: int = Field(
+        0, description="telemetry kept while another shard served the robot, applied on takeover"
+    )
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,9 @@ import queue
 import threading
 import time
 
+from protocols.keys import parse_side_key
 from services.estimator.core import EstimatorCore
+from services.estimator.shard import ShardRouter
 
 __all__ = ["EstimatorService", "WorkerState"]
 
@@ -28,9 +30,18 @@ class WorkerState(enum.StrEnum):
     DIED = "died"
 
 
+REBALANCE = ("", b"")  # on the queue: the shards alive changed, hand over what is not ours
+
+
 class EstimatorService:
-    def __init__(self, core: EstimatorCore) -> None:
+    """``router``: a shard's (``services.estimator.shard``): only the robots it serves reach
+    the worker; one taken over resumes from its checkpoint and its backlog first."""
+
+    def __init__(self, core: EstimatorCore, router: ShardRouter | None = None) -> None:
         self.core = core
+        self.router = router
+        if router is not None:
+            router._on_change = lambda: self.queue.put(REBALANCE)
         self.queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(core.settings.queue_limit)
         self.overflow = 0  # messages dropped: the queue was full (in messages or in bytes)
         self.queued_bytes = 0
@@ -58,6 +69,8 @@ class EstimatorService:
     def submit(self, key: str, payload: bytes) -> None:
         """Queue one message for the worker; dropped (counted) past either bound of the queue,
         so a flood of large messages cannot take more than ``queue_bytes`` of memory."""
+        if self.router is not None and not self.router.route(key, payload):
+            return  # another shard's robot: kept in its backlog
         with self._bytes_lock:
             if self.queued_bytes + len(payload) > self.core.settings.queue_bytes:
                 self.overflow += 1
@@ -85,6 +98,10 @@ class EstimatorService:
 
     def _step(self, key: str, payload: bytes) -> None:
         try:
+            if (key, payload) == REBALANCE:
+                self._hand_over()
+                return
+            self._take_over(key)
             self.core.process(key, payload)
             self.core.checkpoint()
         except Exception as error:  # one message must not stop the estimator
@@ -93,6 +110,21 @@ class EstimatorService:
             log.exception(
                 "processing a message on %s failed (%d so far); skipped", key, self.worker_errors
             )
+
+    def _take_over(self, key: str) -> None:
+        """A robot this shard serves but has no track of yet: resumed from its checkpoint,
+        then the backlog kept while another shard served it."""
+        parsed = parse_side_key(key)
+        if self.router is None or parsed is None or parsed[0] in self.core.robots:
+            return
+        backlog = self.router.take_backlog(parsed[0])
+        self.core.replay(parsed[0], backlog)
+
+    def _hand_over(self) -> None:
+        assert self.router is not None
+        for robot_id in list(self.core.robots):
+            if not self.router.owns(robot_id):
+                self.core.release(robot_id)
 
     def wait_idle(self, timeout: float) -> bool:
         """True once every queued message has been processed (for tests and replay)."""

@@ -1,0 +1,81 @@
+"""One robot on the worker's side (``RobotTrack``) and its stats as the API serves them."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMFamily
+from pcsa_link.live import RobotEstimator
+from protocols.messages import LandmarkMap, PoseEstimate, RobotStatus
+from services.estimator.settings import EstimatorSettings
+from services.estimator.snapshot import (
+    LatencySummary,
+    RobotStats,
+    StreamCountsModel,
+    TrajectoryBuffer,
+    TrajectoryPoint,
+)
+
+__all__ = ["RobotTrack", "robot_stats"]
+
+
+@dataclass
+class RobotTrack:
+    """One robot on the worker's side: its filter and bookkeeping (never read by a handler)."""
+
+    robot_id: str
+    estimator: RobotEstimator
+    trajectory: TrajectoryBuffer
+    pose: PoseEstimate | None = None
+    landmarks: LandmarkMap | None = None
+    version: int = 0
+    update_seconds: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
+    latency: LatencySummary = field(default_factory=LatencySummary)
+    filter_seconds: float = 0.0
+    simulated_seconds: float = 0.0
+    last_published: float = -math.inf
+    restored: bool = False  # resumed from a checkpoint
+    took_over_from: str | None = None  # the shard whose checkpoint it resumed from
+    backlog_replayed: int = 0  # messages kept while another shard served it, applied since
+    observations_refused: int = 0  # over max_observations or max_landmarks
+    smoothed: tuple[TrajectoryPoint, ...] | None = None  # a smoother's, when last refreshed
+    smoothed_at: float = -math.inf
+    status: RobotStatus | None = None  # the robot's latest, verified as its telemetry is
+    truth: TrajectoryBuffer | None = None  # a simulated robot's true path, for the live map
+    particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, w
+
+
+def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
+    estimator, pose = track.estimator, track.pose
+    return RobotStats(
+        robot_id=track.robot_id,
+        algorithm=str(settings.algorithm),
+        particles=estimator.slam.n_particles,  # 1 for the Gaussian estimators
+        association=str(settings.association),
+        effective_sample_size=pose.effective_sample_size if pose else None,
+        stamp=pose.stamp if pose else None,
+        update_latency_ms=track.latency,
+        real_time_factor=(
+            track.simulated_seconds / track.filter_seconds if track.filter_seconds else None
+        ),
+        messages={
+            "odom": StreamCountsModel(**estimator.odometry.counts.to_dict()),
+            "scan": StreamCountsModel(**estimator.scans.counts.to_dict()),
+        },
+        bridged_steps=estimator.bridged_steps,
+        pending_scans=estimator.pending_scans,
+        restarts=estimator.restarts,
+        joined_mid_run=estimator.joined_mid_run,
+        restored=track.restored,
+        landmarks=len(track.landmarks.landmarks) if track.landmarks else 0,
+        observations_refused=track.observations_refused,
+        smoothed=SLAM_ALGORITHMS[settings.algorithm].family is SLAMFamily.SMOOTHER,
+        robot_state=None if track.status is None else track.status.state,
+        link_quality=None if track.status is None else track.status.link_quality,
+        has_truth=track.truth is not None,
+        shard=settings.shard,
+        took_over_from=track.took_over_from,
+        backlog_replayed=track.backlog_replayed,
+    )

@@ -1,0 +1,253 @@
+"""A fleet over Zenoh, real processes: one simulator hosting N robots, one teleop, one link, two
+estimator shards sharing a state directory, and the pose API front; on one hub, or across two
+meshed routers (robots and link on one, the ground side on the other)."""
+
+import json
+import math
+import os
+import signal
+import tempfile
+import time
+from pathlib import Path
+
+import httpx2
+import pytest
+import zenoh
+
+from pcsa_link.fleet import fleet_ids, owner
+from protocols.keys import ground_key, teleop_key, truth_key
+from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
+from services.security import init_keys
+from services.shell import free_port
+from tests.integration.conftest import Observer, Service, wait_for
+
+FLEET = 8
+KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-fleet-keys-"))
+init_keys(KEYS, fleet_ids(FLEET))
+SHARDS = ["estimator-1", "estimator-2"]
+COURSE_WALL_SECONDS = 49.0 / 2.0  # yard-loop at 2×
+
+
+def _router(listen, connect=()):
+    config = {
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "connect": {"endpoints": list(connect)},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+
+
+def _client(endpoint):
+    config = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+
+
+class Fleet:
+    """The fleet's processes; ``robot_side`` and ``ground_side`` are the hubs each side joins
+    (the same one, or two meshed routers)."""
+
+    def __init__(self, robot_side, ground_side, session, robots, state_dir, time_scale=2.0):
+        self.robots = fleet_ids(robots)
+        self.sides = {"robot": robot_side, "ground": ground_side}
+        self.state_dir = state_dir
+        self.services = {}
+        self.ports = {name: free_port() for name in ["link", "api", *SHARDS]}
+        common = ["--scenario", "yard-loop", "--keys", str(KEYS)]
+        self.observer = Observer(
+            session,
+            [(truth_key(r), GroundTruth) for r in self.robots]
+            + [(ground_key(r, "status"), RobotStatus) for r in self.robots]
+            + [(teleop_key(r), TeleopStatus) for r in self.robots],
+        )
+        self._start("link", "robot", ["link", "--port", str(self.ports["link"])], "/healthz")
+        for shard in SHARDS:
+            self.start_shard(shard, common)
+        self._start("api", "ground", ["api", "--port", str(self.ports["api"])], "/healthz")
+        fleet = ["--robots", str(robots), "--time-scale", str(time_scale), *common]
+        self._start("robot", "robot", ["robot", *fleet], None)
+        teleop = ["teleop", *fleet, "--loops", "1", "--auto-rearm"]
+        self._start("teleop", "ground", teleop, None)
+        wait_for(lambda: len(self.get("/robots").json()) == robots, 30.0, "every robot served")
+
+    def _start(self, name, side, args, health):
+        url = f"http://127.0.0.1:{self.ports[name]}{health}" if health else None
+        self.services[name] = Service([*args, "--zenoh-connect", self.sides[side]], url)
+
+    def start_shard(self, shard, common):
+        args = ["estimator", "--port", str(self.ports[shard]), "--particles", "50", *common]
+        args += ["--shard", shard, "--state-dir", str(self.state_dir), "--checkpoint-every", "1"]
+        self._start(shard, "ground", args, "/healthz")
+
+    def get(self, path, service="api"):
+        return httpx2.get(f"http://127.0.0.1:{self.ports[service]}{path}", timeout=5.0)
+
+    def served_by(self, shard):
+        return set(self.get("/stats", shard).json()["robots"])
+
+    def position_error(self, robot_id):
+        """The front's pose of the robot against the simulator's truth at the same stamp."""
+        pose = self.get(f"/robots/{robot_id}/pose").json()
+        for _, truth in reversed(self.observer.get(truth_key(robot_id))):
+            if abs(truth.stamp - pose["stamp"]) < 1e-6:
+                return math.hypot(truth.x - pose["x"], truth.y - pose["y"])
+        return None  # that truth not received (yet)
+
+    def alive(self):
+        return {name: s.process.poll() is None for name, s in self.services.items()}
+
+    def stop(self):
+        for name in ("teleop", "robot", "api", *SHARDS, "link"):
+            if name in self.services:
+                self.services[name].stop()
+        for subscriber in self.observer.subscribers:
+            subscriber.undeclare()
+
+
+@pytest.fixture(params=["one hub", "two routers"])
+def topology(request):
+    """(robot side, ground side, an observer's session on the ground side)."""
+    robot_side = f"tcp/127.0.0.1:{free_port()}"
+    with _router(robot_side) as first:
+        if request.param == "one hub":
+            with _client(robot_side) as session:
+                yield robot_side, robot_side, session
+            return
+        ground_side = f"tcp/127.0.0.1:{free_port()}"
+        with _router(ground_side, connect=[robot_side]) as second, _client(ground_side) as session:
+            assert first is not None and second is not None
+            yield robot_side, ground_side, session
+
+
+@pytest.fixture
+def fleet(tmp_path):
+    fleets = []
+
+    def make(*sides, **options):
+        fleets.append(
+            Fleet(*sides, robots=options.pop("robots", FLEET), state_dir=tmp_path, **options)
+        )
+        return fleets[-1]
+
+    yield make
+    for f in fleets:
+        f.stop()
+
+
+def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_error(
+    topology, fleet
+):
+    robot_side, ground_side, session = topology
+    f = fleet(robot_side, ground_side, session)
+    errors = {r: [] for r in f.robots}
+
+    def done():
+        assert all(f.alive().values()), f.alive()
+        for robot_id in f.robots:
+            error = f.position_error(robot_id)
+            if error is not None:
+                errors[robot_id].append(error)
+        statuses = [f.observer.last(teleop_key(r)) for r in f.robots]
+        return all(s is not None and s.done for s in statuses)
+
+    wait_for(done, COURSE_WALL_SECONDS + 60, "every robot's course done", interval=0.2)
+    # every robot drove its own course from its own start, and was estimated all along
+    starts = {
+        (round(m[1].x), round(m[1].y)) for r in f.robots for m in f.observer.get(truth_key(r))[:1]
+    }
+    assert len(starts) == FLEET
+    for robot_id in f.robots:
+        assert len(errors[robot_id]) > 20, robot_id
+        assert max(errors[robot_id]) <= 1.5, (robot_id, max(errors[robot_id]))
+        landmarks = f.get(f"/robots/{robot_id}/map").json()["landmarks"]
+        assert len(landmarks) == 16, robot_id  # every landmark of the yard mapped
+    # the shards split the fleet, every robot served by exactly one
+    served = [f.served_by(shard) for shard in SHARDS]
+    assert served[0] | served[1] == set(f.robots) and not served[0] & served[1]
+    assert served == [{r for r in f.robots if owner(r, SHARDS) == s} for s in SHARDS]
+    assert sorted(f.get("/shards").json()) == SHARDS
+    stats = f.get("/robots/r3/stats").json()
+    assert stats["shard"] == owner("r3", SHARDS) and stats["messages"]["odom"]["lost"] == 0
+
+
+def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet, tmp_path):
+    robot_side = f"tcp/127.0.0.1:{free_port()}"
+    with _router(robot_side), _client(robot_side) as session:
+        f = fleet(robot_side, robot_side, session, robots=4)
+        victims = {r for r in f.robots if owner(r, SHARDS) == "estimator-2"}
+        assert victims and victims != set(f.robots)  # both shards serve some robots
+        wait_for(lambda: f.served_by("estimator-2") == victims, 15.0, "the split settled")
+        wait_for(
+            lambda: (tmp_path / "robots" / f"{min(victims)}.pkl").exists(), 10.0, "a checkpoint"
+        )
+        before = {r: f.get(f"/robots/{r}/pose").json()["stamp"] for r in victims}
+        os.kill(f.services["estimator-2"].process.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        listed = []
+
+        def taken_over():
+            listed.append({r["robot_id"] for r in f.get("/robots").json()})
+            for robot_id in victims:
+                stats = f.get(f"/robots/{robot_id}/stats")
+                if stats.status_code != 200 or stats.json()["shard"] != "estimator-1":
+                    return False
+            return all(
+                f.get(f"/robots/{r}/pose").json()["stamp"] > before[r] + 0.5 for r in victims
+            )
+
+        wait_for(taken_over, 10.0, "the dead shard's robots estimated again", interval=0.05)
+        failover = time.monotonic() - killed
+        assert failover < 5.0, failover
+        assert all(robots == set(f.robots) for robots in listed)  # no robot ever left /robots
+        for robot_id in victims:
+            stats = f.get(f"/robots/{robot_id}/stats").json()
+            assert stats["restored"] and stats["took_over_from"] == "estimator-2"
+            # resumed from the checkpoint, then the telemetry kept meanwhile: nothing lost
+            assert stats["backlog_replayed"] > 0 and stats["messages"]["odom"]["lost"] == 0
+        assert f.get("/shards").json() == ["estimator-1"]
+        # and the estimates stay good after the takeover
+        wait_for(
+            lambda: all((e := f.position_error(r)) is not None and e <= 1.5 for r in victims),
+            10.0,
+            "the taken-over robots' poses within their error",
+        )
+
+
+def test_a_robots_own_link_profile_affects_that_robot_only(fleet):
+    robot_side = f"tcp/127.0.0.1:{free_port()}"
+    with _router(robot_side), _client(robot_side) as session:
+        f = fleet(robot_side, robot_side, session, robots=3)
+        link = f"http://127.0.0.1:{f.ports['link']}"
+        cut = {"loss": {"kind": "random", "probability": 1.0}}
+        assert httpx2.put(f"{link}/robots/r2/links/uplink", json=cut).status_code == 200
+        cut_at = time.monotonic()
+        # r2 hears no command and brakes to a stop; r1 and r3 drive on
+        wait_for(
+            lambda: (t := f.observer.last(truth_key("r2"))) is not None and t.speed == 0.0,
+            10.0,
+            "r2 to stop",
+        )
+        wait_for(
+            lambda: all(f.observer.get(truth_key(r))[-1][0] > cut_at + 3.0 for r in f.robots),
+            10.0,
+            "3 s of the fleet driving with r2 cut off",
+        )
+        for robot_id in f.robots:
+            after = [m.speed for t, m in f.observer.get(truth_key(robot_id)) if t > cut_at + 1.5]
+            if robot_id == "r2":
+                assert max(after) == 0.0
+            else:
+                assert min(after) > 1.0, robot_id
+        assert httpx2.get(f"{link}/robots/r2/links/uplink/stats").json()["dropped"]["loss"] > 0
+        assert httpx2.get(f"{link}/robots/r1/links/uplink/stats").status_code == 404  # shared
+        # back on the shared link, the autopilot re-arms it and it drives again
+        assert httpx2.delete(f"{link}/robots/r2/links/uplink").status_code == 200
+        wait_for(
+            lambda: (t := f.observer.last(truth_key("r2"))) is not None and t.speed > 1.0,
+            15.0,
+            "r2 to drive again",
+        )
