@@ -59,6 +59,7 @@ class EstimatorCore:
         settings: EstimatorSettings,
         *,
         clock: Callable[[], float] = time.perf_counter,
+        cpu_clock: Callable[[], float] = time.thread_time,
         wall: Callable[[], float] = time.time,
         publish: Callable[[str, bytes], None] | None = None,
     ) -> None:
@@ -69,6 +70,7 @@ class EstimatorCore:
         self.rejected_robots = 0
         self.snapshots: Mapping[str, RobotSnapshot] = MappingProxyType({})
         self._clock = clock
+        self._cpu_clock = cpu_clock  # the worker thread's CPU time: what the filter costs
         self._wall = wall
         self._publish = publish
         # signed telemetry: each robot's own key (None: --insecure, or replay of a recording)
@@ -242,7 +244,7 @@ class EstimatorCore:
     def _apply(self, track: RobotTrack, message: Odometry | LandmarkScan) -> None:
         estimator = track.estimator
         restarts, updates = estimator.restarts, estimator.updates
-        start = self._clock()
+        start, cpu_start = self._clock(), self._cpu_clock()
         if isinstance(message, Odometry):
             estimator.on_odometry(
                 message.session,
@@ -259,6 +261,7 @@ class EstimatorCore:
             estimator.on_scan(message.session, message.seq, message.stamp, ids, z)
         elapsed = self._clock() - start
         track.filter_seconds += elapsed
+        track.filter_cpu_seconds += self._cpu_clock() - cpu_start
         if estimator.restarts != restarts:
             log.warning("robot %s restarted (new session): its filter starts again", track.robot_id)
             track.trajectory.clear()

@@ -110,7 +110,13 @@ class RobotStats(BaseModel):
     effective_sample_size: float | None
     stamp: float | None
     update_latency_ms: LatencySummary
-    real_time_factor: float | None
+    real_time_factor: float | None = Field(
+        description="telemetry seconds filtered per wall second spent filtering (time the "
+        "worker was descheduled or waited for the GIL counts)"
+    )
+    cpu_real_time_factor: float | None = Field(
+        None, description="telemetry seconds filtered per CPU second the filter took"
+    )
     messages: dict[str, StreamCountsModel]
     bridged_steps: int
     pending_scans: int

@@ -33,7 +33,8 @@ class RobotTrack:
     version: int = 0
     update_seconds: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
     latency: LatencySummary = field(default_factory=LatencySummary)
-    filter_seconds: float = 0.0
+    filter_seconds: float = 0.0  # wall time in the filter (descheduled time included)
+    filter_cpu_seconds: float = 0.0  # CPU time the worker thread spent in the filter
     simulated_seconds: float = 0.0
     last_published: float = -math.inf
     restored: bool = False  # resumed from a checkpoint
@@ -59,6 +60,9 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
         update_latency_ms=track.latency,
         real_time_factor=(
             track.simulated_seconds / track.filter_seconds if track.filter_seconds else None
+        ),
+        cpu_real_time_factor=(
+            track.simulated_seconds / track.filter_cpu_seconds if track.filter_cpu_seconds else None
         ),
         messages={
             "odom": StreamCountsModel(**estimator.odometry.counts.to_dict()),
