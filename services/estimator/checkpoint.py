@@ -1,7 +1,10 @@
 """Checkpoints: each robot's filter in its own file of ``state_dir``, written atomically.
 
-``state_dir/robots/{id}.pkl`` holds one robot's ``RobotEstimator``, the settings that decide
-the estimates (``EstimatorSettings.identity``) and the shard that wrote it. One file per robot
+``state_dir/robots/{id}.pkl`` holds a small header (the settings that decide the estimates,
+``EstimatorSettings.identity``; the shard that wrote it; how far the filter had got: its
+robot session and telemetry stamp) and then the robot's ``RobotEstimator``. A write never
+replaces a checkpoint that is further along (the old owner of a robot handed over, releasing
+it late, cannot overwrite the new owner's newer one). One file per robot
 lets estimator shards share one directory: a shard taking over a robot reads that robot's
 file alone, whichever shard wrote it. A checkpoint made with other settings, or damaged, is
 ignored with a warning and the robot starts afresh. The files are our own state directory's:
@@ -11,6 +14,7 @@ they are trusted (pickle).
 from __future__ import annotations
 
 import logging
+import math
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,20 +44,45 @@ def checkpoint_path(directory: Path, robot_id: str) -> Path:
     return directory / ROBOTS / f"{robot_id}.pkl"
 
 
+def _progress(estimator: RobotEstimator) -> tuple[int, float]:
+    stamp = estimator.stamp
+    return (estimator.session or 0, -math.inf if stamp is None else stamp)
+
+
+def _header(path: Path) -> dict[str, Any] | None:
+    try:
+        with path.open("rb") as handle:
+            header = pickle.load(handle)  # our own state directory: trusted
+    except Exception:  # none, or damaged: it is replaced
+        return None
+    return header if isinstance(header, dict) else None
+
+
 def write_checkpoint(
     directory: Path,
     identity: dict[str, Any],
     robot_id: str,
     estimator: RobotEstimator,
     shard: str | None = None,
-) -> None:
+) -> bool:
+    """Write the robot's checkpoint unless the one there is further along; True if written."""
     path = checkpoint_path(directory, robot_id)
     path.parent.mkdir(parents=True, exist_ok=True)
+    progress = _progress(estimator)
+    there = _header(path)
+    if (
+        there is not None
+        and there.get("identity") == identity
+        and tuple(there.get("progress", (0, -math.inf))) > progress
+    ):
+        return False
     partial = path.with_suffix(f".partial-{shard or 'local'}")  # shards never share one
     with partial.open("wb") as handle:
-        state = {"identity": identity, "estimator": estimator, "shard": shard}
-        pickle.dump(state, handle, pickle.HIGHEST_PROTOCOL)
+        header = {"identity": identity, "shard": shard, "progress": progress}
+        pickle.dump(header, handle, pickle.HIGHEST_PROTOCOL)
+        pickle.dump(estimator, handle, pickle.HIGHEST_PROTOCOL)
     partial.replace(path)
+    return True
 
 
 def read_checkpoint(directory: Path, identity: dict[str, Any], robot_id: str) -> Checkpoint | None:
@@ -64,8 +93,9 @@ def read_checkpoint(directory: Path, identity: dict[str, Any], robot_id: str) ->
         return None
     try:
         with path.open("rb") as handle:
-            state = pickle.load(handle)  # our own state directory: trusted
-        made_with, estimator, shard = state["identity"], state["estimator"], state["shard"]
+            header = pickle.load(handle)  # our own state directory: trusted
+            estimator = pickle.load(handle)
+        made_with, shard = header["identity"], header["shard"]
     except Exception as error:  # a damaged checkpoint must not stop the service
         log.warning("ignoring the checkpoint %s: %s: %s", path, type(error).__name__, error)
         return None

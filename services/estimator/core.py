@@ -124,7 +124,7 @@ class EstimatorCore:
             estimator.reattach(self._make_filter(robot_id, first=estimator.restarts + 1))
             track = RobotTrack(robot_id, estimator, self._buffer(), restored=True)
             if saved.shard is not None and saved.shard != s.shard:
-                track.took_over_from = saved.shard
+                track.took_over_from = saved.shard  # unless the service knows better
             log.info(
                 "robot %s resumed at telemetry time %.2f s from the checkpoint of %s",
                 robot_id,
@@ -154,12 +154,19 @@ class EstimatorCore:
         )
         log.info("robot %s handed over: another shard serves it now", robot_id)
 
-    def replay(self, robot_id: str, backlog: Iterable[tuple[str, bytes]]) -> int:
-        """Apply the telemetry kept while another shard served ``robot_id`` that its filter
-        has not seen yet (after its checkpoint); the number applied."""
+    def replay(
+        self,
+        robot_id: str,
+        backlog: Iterable[tuple[str, bytes]],
+        taken_from: str | None = None,
+    ) -> int:
+        """Apply the telemetry kept while another shard (``taken_from``) served ``robot_id``
+        that its filter has not seen yet (after its checkpoint); the number applied."""
         track = self.track(robot_id)
         if track is None:
             return 0
+        if taken_from is not None:
+            track.took_over_from = taken_from
         before = track.backlog_replayed
         for key, payload in backlog:
             self.process(key, payload, backlog=True)

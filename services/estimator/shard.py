@@ -52,6 +52,7 @@ class ShardRouter:
         self.backlog_seconds = backlog_seconds
         self.others: set[str] = set()
         self.announced = False
+        self.previous: set[str] = set()  # the shards alive before the last change
         self._clock = clock
         self._on_change = on_change
         self._owned: dict[str, bool] = {}  # robot → served here, for the current membership
@@ -102,13 +103,20 @@ class ShardRouter:
             after = self.live()
             if after == before:
                 return
+            self.previous = before
             self._owned.clear()
         log.info("shards alive: %s", ", ".join(sorted(after)) or "none")
         if self._on_change is not None:
             self._on_change()
 
+    def previous_owner(self, robot_id: str) -> str | None:
+        """The shard that served ``robot_id`` before the last change of the shards alive."""
+        with self._lock:
+            return owner(robot_id, self.previous)
+
     def announce(self) -> None:
         with self._lock:
+            self.previous = self.live()
             self.announced = True
             self._owned.clear()
         if self._on_change is not None:
@@ -130,7 +138,8 @@ class FleetMembership:
         self._subscriber = session.liveliness().declare_subscriber(
             shard_key("*"), self._on_token, history=True
         )
-        self._timer = threading.Timer(warmup, self._announce)
+        # alone, there is no robot to take over from anyone: no backlog to wait for
+        self._timer = threading.Timer(warmup if router.others else 0.0, self._announce)
         self._timer.daemon = True
         self._timer.start()
 

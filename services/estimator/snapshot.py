@@ -132,8 +132,8 @@ class RobotStats(BaseModel):
     shard: str | None = None  # the estimator shard serving the robot (None: not sharded)
     took_over_from: str | None = Field(
         None,
-        description="the shard whose checkpoint this one resumed the robot from when it took "
-        "the robot over (that shard died or left); None: never taken over",
+        description="the shard that served the robot before this one took it over (that "
+        "shard died or left, or this one joined); None: never taken over",
     )
     backlog_replayed: int = Field(
         0, description="telemetry kept while another shard served the robot, applied on takeover"

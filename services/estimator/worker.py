@@ -117,8 +117,10 @@ class EstimatorService:
         parsed = parse_side_key(key)
         if self.router is None or parsed is None or parsed[0] in self.core.robots:
             return
-        backlog = self.router.take_backlog(parsed[0])
-        self.core.replay(parsed[0], backlog)
+        robot_id = parsed[0]
+        previous = self.router.previous_owner(robot_id)
+        taken_from = previous if previous not in (None, self.router.name) else None
+        self.core.replay(robot_id, self.router.take_backlog(robot_id), taken_from)
 
     def _hand_over(self) -> None:
         assert self.router is not None

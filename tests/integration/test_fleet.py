@@ -180,7 +180,11 @@ def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet,
         f = fleet(robot_side, robot_side, session, robots=4)
         victims = {r for r in f.robots if owner(r, SHARDS) == "estimator-2"}
         assert victims and victims != set(f.robots)  # both shards serve some robots
-        wait_for(lambda: f.served_by("estimator-2") == victims, 15.0, "the split settled")
+        settled = lambda: (  # noqa: E731
+            f.served_by("estimator-2") == victims
+            and f.served_by("estimator-1") == set(f.robots) - victims
+        )
+        wait_for(settled, 15.0, "the split settled")
         wait_for(
             lambda: (tmp_path / "robots" / f"{min(victims)}.pkl").exists(), 10.0, "a checkpoint"
         )
@@ -207,7 +211,8 @@ def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet,
             stats = f.get(f"/robots/{robot_id}/stats").json()
             assert stats["restored"] and stats["took_over_from"] == "estimator-2"
             # resumed from the checkpoint, then the telemetry kept meanwhile: nothing lost
-            assert stats["backlog_replayed"] > 0 and stats["messages"]["odom"]["lost"] == 0
+            assert stats["backlog_replayed"] > 0, stats
+            assert stats["messages"]["odom"]["lost"] == 0, stats
         assert f.get("/shards").json() == ["estimator-1"]
         # and the estimates stay good after the takeover
         wait_for(

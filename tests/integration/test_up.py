@@ -75,7 +75,7 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     log.close()
     assert f"curl http://127.0.0.1:{ports['--api-port']}/robots/r1/pose" in text
     for name in ("hub", "link", "estimator", "recorder", "robot", "teleop"):
-        assert f"\n{name:<9} | " in text, name
+        assert f"\n{name:<11} | " in text, name
     assert "course done" in text and "the course is done: stopping the stack" in text
     files = list(tmp_path.glob("*.mcap"))
     assert len(files) == 1
@@ -122,7 +122,7 @@ def test_ctrl_c_stops_every_service_cleanly():
     log.close()
     for name in ("teleop", "robot", "estimator", "link", "hub"):
         assert any(
-            line.startswith(f"{name:<9} | ") and "stopped" in line for line in text.splitlines()
+            line.startswith(f"{name:<11} | ") and "stopped" in line for line in text.splitlines()
         ), (name, text[-2000:])
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline:
@@ -153,7 +153,7 @@ def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(opti
     text = result.stdout + result.stderr
     assert f"port {taken} on 127.0.0.1" in text and option in text
     assert "Traceback" not in text
-    assert "hub       |" not in text  # no service was started
+    assert "hub         |" not in text  # no service was started
 
 
 def children_of(pid):
@@ -264,3 +264,43 @@ def test_a_dead_link_stops_the_stack_with_a_failure():
         if process.poll() is None:
             process.kill()
         log.close()
+
+
+def test_up_runs_a_sharded_fleet_securely_behind_the_pose_api_front():
+    """Mutual TLS and access control for the fleet too: the shards' liveliness tokens, the
+    front's queries and their answers all pass the hub's rules."""
+    process, log, ports = up("--robots", "4", "--shards", "2", "--time-scale", "2")
+    api = f"http://127.0.0.1:{ports['--api-port']}"
+    try:
+        wait_for(answers(process, log, f"{api}/readyz"), 60.0, "the front to be ready")
+        robots = lambda: {r["robot_id"] for r in httpx2.get(f"{api}/robots").json()}  # noqa: E731
+        wait_for(lambda: robots() == {"r1", "r2", "r3", "r4"}, 30.0, "every robot served")
+        wait_for(
+            lambda: sorted(httpx2.get(f"{api}/shards").json()) == ["estimator-1", "estimator-2"],
+            15.0,
+            "both shards announced (the second after its warm-up)",
+        )
+
+        def served_by_both():  # a robot handed over answers again on its next message
+            shards = set()
+            for robot_id in ("r1", "r2", "r3", "r4"):
+                stats = httpx2.get(f"{api}/robots/{robot_id}/stats", timeout=5.0)
+                landmarks = httpx2.get(f"{api}/robots/{robot_id}/map", timeout=5.0)
+                if stats.status_code != 200 or landmarks.status_code != 200:
+                    return False
+                assert landmarks.json()["robot_id"] == robot_id
+                shards.add(stats.json()["shard"])
+            return shards == {"estimator-1", "estimator-2"}  # both serve a share
+
+        wait_for(served_by_both, 15.0, "every robot answered for by its shard")
+        assert "(mutual TLS" in output(log)
+    finally:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=60)
+        finally:
+            if process.poll() is None:
+                process.kill()
+    text = output(log)
+    log.close()
+    assert "Traceback" not in text, text[-3000:]

@@ -1,0 +1,214 @@
+"""The fleet's service pieces without Zenoh: shard routing and takeover, the shards' answers,
+the front's pose cache, and what ``up`` starts for a fleet."""
+
+import json
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from pcsa_link.fleet import owner
+from protocols.codec import encode
+from services.estimator import EstimatorCore, EstimatorService
+from services.estimator.queries import answer
+from services.estimator.shard import ShardRouter
+from services.front import Front, FrontSettings, PoseCache, create_front_app
+from services.up import UpSettings, service_commands
+from tests.services.test_estimator_api import settings, telemetry
+
+SHARDS = ["estimator-1", "estimator-2"]
+
+
+def _robot_of(shard, candidates=("r1", "r2", "r3", "r4", "r5", "r6")):
+    return next(r for r in candidates if owner(r, SHARDS) == shard)
+
+
+def test_a_lone_shard_serves_everything_and_a_new_one_only_once_announced():
+    router = ShardRouter("estimator-1", backlog_seconds=10.0)
+    assert router.owns("r1") and router.owns("r2")  # nobody else is alive
+    router.change(joined="estimator-2")
+    assert router.live() == {"estimator-2"}  # not announced yet: the other serves all
+    assert not router.owns("r1")
+    router.announce()
+    assert router.live() == set(SHARDS)
+    assert all(router.owns(r) == (owner(r, SHARDS) == "estimator-1") for r in ("r1", "r2", "r3"))
+    router.change(left="estimator-2")
+    assert router.owns("r1") and router.owns("r2")
+
+
+def test_a_shard_keeps_the_others_telemetry_for_a_while_only():
+    now = [0.0]
+    router = ShardRouter("estimator-1", backlog_seconds=5.0, clock=lambda: now[0])
+    router.announce()
+    router.change(joined="estimator-2")
+    theirs, ours = _robot_of("estimator-2"), _robot_of("estimator-1")
+    assert router.route(f"pcsa/{ours}/ground/odom", b"a")  # ours: to the filter
+    for t in range(10):
+        now[0] = float(t)
+        assert not router.route(f"pcsa/{theirs}/ground/odom", b"%d" % t)
+    assert not router.route(f"pcsa/{theirs}/truth/pose", b"t")  # truth never kept
+    kept = router.take_backlog(theirs)
+    assert [p for _, p in kept] == [b"4", b"5", b"6", b"7", b"8", b"9"]  # the last 5 s
+    assert router.take_backlog(theirs) == []
+
+
+def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_backlog(tmp_path):
+    """Shard 2 served a robot and checkpointed it; shard 1 kept the telemetry meanwhile; when
+    shard 2 goes, shard 1 ends exactly where one filter over the whole stream would be."""
+    _, messages = telemetry(400)
+    robot = "r1"
+    whole = EstimatorCore(settings())
+    for key, payload in messages:
+        whole.process(key, payload)
+    second = EstimatorCore(settings(state_dir=tmp_path, shard="estimator-2"))
+    for key, payload in messages[:250]:
+        second.process(key, payload)
+    second.checkpoint(force=True)
+    router = ShardRouter("estimator-1", backlog_seconds=1e9)
+    router.change(joined="estimator-2")
+    router.announce()
+    first = EstimatorService(
+        EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1")), router
+    )
+    owned_by_second = owner(robot, SHARDS) == "estimator-2"
+    if not owned_by_second:  # make the premise hold whatever the hash: only 2 alive, then 1
+        router.others, router.announced = {"estimator-2"}, False
+        router._owned.clear()
+    for key, payload in messages[:300]:  # 50 more than the checkpoint: the backlog's part
+        first.submit(key, payload)
+    assert first.queue.qsize() == 0  # all kept, none filtered
+    router.change(left="estimator-2")
+    first.start()
+    for key, payload in messages[300:]:
+        first.submit(key, payload)
+    assert first.wait_idle(30.0)
+    first.stop()
+    track = first.core.robots[robot]
+    assert track.restored and track.took_over_from == "estimator-2"
+    assert track.backlog_replayed == sum(1 for k, _ in messages[250:300] if "/ground/" in k)
+    stats = first.core.snapshots[robot].stats
+    assert stats.messages["odom"].lost == 0 and stats.messages["odom"].duplicate == 0
+    assert stats.stamp == whole.snapshots[robot].stats.stamp
+    assert first.core.snapshots[robot].pose.x == whole.snapshots[robot].pose.x
+
+
+def test_a_shard_hands_over_a_robot_with_its_checkpoint_when_it_is_no_longer_its(tmp_path):
+    core = EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1"))
+    router = ShardRouter("estimator-1", backlog_seconds=10.0)
+    service = EstimatorService(core, router)
+    service.start()
+    for key, payload in telemetry(100)[1]:
+        service.submit(key, payload)
+    assert service.wait_idle(10.0) and "r1" in core.robots
+    if owner("r1", SHARDS) == "estimator-2":
+        router.announce()
+        router.change(joined="estimator-2")  # r1 is the other's now
+        assert service.wait_idle(10.0)
+        assert "r1" not in core.robots and "r1" not in core.snapshots
+        assert (tmp_path / "robots" / "r1.pkl").exists()
+    service.stop()
+
+
+def test_a_shard_answers_as_its_http_api_does():
+    core = EstimatorCore(settings())
+    for key, payload in telemetry(200)[1]:
+        core.process(key, payload)
+    status, body = answer(core.snapshots, "r1", "pose", {})
+    assert status == 200 and json.loads(body)["robot_id"] == "r1"
+    status, body = answer(core.snapshots, "r1", "trajectory", {"max_points": "5"})
+    assert status == 200 and len(json.loads(body)["poses"]) == 5
+    status, body = answer(core.snapshots, "r1", "trajectory", {"kind": "smoothed"})
+    assert status == 404 and "is a filter" in json.loads(body)["detail"]
+    status, body = answer(core.snapshots, "r1", "trajectory", {"max_points": "0"})
+    assert status == 422
+    assert answer(core.snapshots, "r1", "map", {"x": "1"})[0] == 422
+    assert answer(core.snapshots, "r1", "nothing", {})[0] == 404
+    assert answer(core.snapshots, "r9", "pose", {}) is None  # not served here: no reply
+
+
+def _pose(robot_id="r1", stamp=1.0, wall=100.0):
+    from protocols.messages import PoseEstimate
+
+    return PoseEstimate(
+        robot_id=robot_id,
+        stamp=stamp,
+        wall_time=wall,
+        x=1.0,
+        y=2.0,
+        heading=0.5,
+        covariance=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
+        algorithm="pcsa-fastslam2",
+        n_particles=100,
+        effective_sample_size=50.0,
+    )
+
+
+def test_the_front_serves_the_newest_pose_with_its_age_and_counts_garbage():
+    cache = PoseCache()
+    cache.offer("pcsa/r1/estimate/pose", encode(_pose(stamp=2.0)))
+    cache.offer("pcsa/r1/estimate/pose", encode(_pose(stamp=1.0)))  # older: a handover's
+    cache.offer("pcsa/r2/estimate/pose", encode(_pose(robot_id="r1")))  # wrong robot
+    cache.offer("pcsa/r1/estimate/pose", b"{not json")
+    assert cache.malformed == 2 and set(cache.poses) == {"r1"}
+    served = json.loads(cache.served("r1", now=100.25))
+    assert served["stamp"] == 2.0 and served["age"] == pytest.approx(0.25)
+    assert cache.served("r2", now=100.0) is None
+
+
+def test_the_front_api_answers_from_its_cache_and_says_when_no_shard_serves():
+    class NoShards:
+        def get(self, selector, timeout):
+            return []
+
+        def declare_subscriber(self, key, handler):
+            return None
+
+    front = Front(NoShards(), FrontSettings())
+    front.cache.offer("pcsa/r1/estimate/pose", encode(_pose()))
+    client = TestClient(create_front_app(front))
+    assert client.get("/robots").json() == [{"robot_id": "r1", "stamp": 1.0}]
+    assert client.get("/robots/r1/pose").json()["x"] == 1.0
+    missing = client.get("/robots/r7/pose")
+    assert missing.status_code == 404 and "r1" in missing.json()["detail"]
+    no_shard = client.get("/robots/r1/map")
+    assert no_shard.status_code == 404 and "no estimator shard" in no_shard.json()["detail"]
+    assert client.get("/robots/r1/trajectory?kind=sideways").status_code == 422
+    assert client.get("/readyz").status_code == 503  # the estimate is from long ago
+
+
+def test_up_starts_a_sharded_fleet_behind_the_front():
+    fleet = UpSettings(robots=8, shards=2, fronts=2, api_port=9000)
+    commands = dict(service_commands(fleet, state_dir=Path("state")))
+    assert [n for n in commands if n.startswith(("estimator", "api"))] == [
+        "estimator-1",
+        "estimator-2",
+        "api",
+        "api-2",
+    ]
+    for i, name in enumerate(["estimator-1", "estimator-2"]):
+        command = commands[name]
+        assert command[command.index("--shard") + 1] == name
+        assert command[command.index("--port") + 1] == str(9010 + i)
+        assert "--state-dir" in command and command[command.index("--max-robots") + 1] == "16"
+    assert "--reuse-port" in commands["api"] and "9000" in commands["api"]
+    for name in ("robot", "teleop"):
+        assert commands[name][commands[name].index("--robots") + 1] == "8"
+    single = dict(service_commands(UpSettings()))
+    assert "api" not in single and "--shard" not in single["estimator"]
+
+
+def test_a_checkpoint_further_along_is_never_replaced_by_an_older_one(tmp_path):
+    from services.estimator.checkpoint import read_checkpoint
+
+    messages = telemetry(300)[1]
+    ahead = EstimatorCore(settings(state_dir=tmp_path, shard="estimator-2"))
+    behind = EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1"))
+    for key, payload in messages[:100]:
+        behind.process(key, payload)
+    for key, payload in messages:
+        ahead.process(key, payload)
+    assert ahead.checkpoint(force=True)
+    behind.release("r1")  # the old owner, late: its checkpoint is older
+    saved = read_checkpoint(tmp_path, ahead.settings.identity(), "r1")
+    assert saved.shard == "estimator-2"
+    assert saved.estimator.stamp == ahead.robots["r1"].estimator.stamp
