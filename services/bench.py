@@ -72,7 +72,9 @@ def add_bench_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPar
         "confidence intervals, paired tests on common random numbers.",
     )
     kinds = bench.add_subparsers(
-        dest="bench_kind", required=True, metavar="{pf,slam,scale,nees,link,live,record,chaos}"
+        dest="bench_kind",
+        required=True,
+        metavar="{pf,slam,scale,nees,link,live,record,chaos,view,fleet}",
     )
     pf = kinds.add_parser(
         "pf",
@@ -96,6 +98,7 @@ def add_bench_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPar
     _add_scale_parser(kinds)
     _add_nees_parser(kinds)
     from services.bench_chaos import add_chaos_bench_parser
+    from services.bench_fleet import add_fleet_bench_parser
     from services.bench_link import add_link_bench_parser
     from services.bench_live import add_live_bench_parser
     from services.bench_record import add_record_bench_parser
@@ -106,6 +109,7 @@ def add_bench_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPar
     add_record_bench_parser(kinds)
     add_chaos_bench_parser(kinds)
     add_view_bench_parser(kinds)
+    add_fleet_bench_parser(kinds)
 
 
 def run_bench_pf(args: argparse.Namespace) -> int:

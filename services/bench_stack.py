@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pcsa_link.fleet import fleet_ids
 from services.security import init_keys
 from services.settings import zenoh_client_config
 from services.shell import free_port, wait_until_answers
@@ -54,11 +55,12 @@ class RunningStack:
 
 
 @contextmanager
-def running_up(args: list[str], secure: bool = True) -> Iterator[RunningStack]:
+def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterator[RunningStack]:
+    """``robots``: the fleet's size (``--robots`` in ``args``), for its keys."""
     keys = None
     if secure:
         keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-keys-"))  # ours: we may join the hub
-        init_keys(keys, ["r1"])
+        init_keys(keys, fleet_ids(robots) if robots > 1 else ["r1"])
     stack = RunningStack(free_port(), free_port(), free_port(), keys)
     command = [
         sys.executable,

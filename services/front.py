@@ -188,7 +188,7 @@ def list_robots(front: FrontDep) -> list[RobotSummary]:
 
 
 @robots.get("/robots/{robot_id}/pose", response_model=PoseEstimate)
-def pose(robot_id: RobotIdPath, front: FrontDep) -> Response:
+async def pose(robot_id: RobotIdPath, front: FrontDep) -> Response:
     body = front.cache.served(robot_id, time.time())
     if body is None:
         seen = ", ".join(sorted(front.cache.poses)) or "none"
@@ -228,6 +228,39 @@ def shards(front: FrontDep) -> list[str]:
     return front.shards()
 
 
+class PoseFastPath:
+    """ASGI middleware answering ``GET /robots/{id}/pose`` for a robot in the cache straight
+    from it: the same bytes the route would send, without the framework's routing,
+    dependencies and thread hop (the hot path under load; measured in ``bench fleet``).
+    Everything else, a wrong token and an unknown robot included, goes to the app."""
+
+    def __init__(self, app: Any, front: Front) -> None:
+        self.app, self.front = app, front
+        token = front.settings.token
+        self.expected = None if token is None else f"Bearer {token.get_secret_value()}".encode()
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        path = scope.get("path", "") if scope["type"] == "http" else ""
+        if scope.get("method") == "GET" and path.startswith("/robots/") and path.endswith("/pose"):
+            body = self._served(path[len("/robots/") : -len("/pose")], scope)
+            if body is not None:
+                headers = [(b"content-type", b"application/json")]
+                headers.append((b"content-length", str(len(body)).encode()))
+                await send({"type": "http.response.start", "status": 200, "headers": headers})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
+
+    def _served(self, robot_id: str, scope: Any) -> bytes | None:
+        if self.expected is not None:
+            import hmac
+
+            given = dict(scope["headers"]).get(b"authorization", b"")
+            if not hmac.compare_digest(given, self.expected):
+                return None  # the route answers 401
+        return self.front.cache.served(robot_id, time.time())
+
+
 def create_front_app(front: Front) -> FastAPI:
     app = api_app(
         title="pcsa-link pose API",
@@ -236,6 +269,7 @@ def create_front_app(front: Front) -> FastAPI:
     app.state.front, app.state.token = front, front.settings.token
     for router in (health, robots):
         app.include_router(router)
+    app.add_middleware(PoseFastPath, front=front)
     return app
 
 

@@ -212,3 +212,30 @@ def test_a_checkpoint_further_along_is_never_replaced_by_an_older_one(tmp_path):
     saved = read_checkpoint(tmp_path, ahead.settings.identity(), "r1")
     assert saved.shard == "estimator-2"
     assert saved.estimator.stamp == ahead.robots["r1"].estimator.stamp
+
+
+def test_the_fronts_fast_pose_path_answers_as_the_route_and_keeps_the_token():
+    from pydantic import SecretStr
+
+    class NoShards:
+        def get(self, selector, timeout):
+            return []
+
+        def declare_subscriber(self, key, handler):
+            return None
+
+    front = Front(NoShards(), FrontSettings(token=SecretStr("s3cret")))
+    front.cache.offer("pcsa/r1/estimate/pose", encode(_pose(wall=1e12)))  # made "now"
+    client = TestClient(create_front_app(front))
+    assert client.get("/robots/r1/pose").status_code == 401  # no token: the route's 401
+    wrong = client.get("/robots/r1/pose", headers={"Authorization": "Bearer nope"})
+    assert wrong.status_code == 401 and "Bearer" in wrong.headers["www-authenticate"]
+    good = client.get("/robots/r1/pose", headers={"Authorization": "Bearer s3cret"})
+    assert good.status_code == 200 and good.headers["content-type"] == "application/json"
+    body = good.json()
+    assert body["robot_id"] == "r1" and body["age"] == 0.0  # made in the future: age 0
+    from protocols.messages import PoseEstimate
+
+    PoseEstimate.model_validate(body)  # what the route documents
+    unknown = client.get("/robots/r2/pose", headers={"Authorization": "Bearer s3cret"})
+    assert unknown.status_code == 404  # not cached: the route answers
