@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: browser check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-view results-record results-chaos test lint typecheck unit clean
+.PHONY: browser check compose-smoke install run unit-fp-generic results-pf results-slam results-speed results-nees results-link results-live results-view results-record results-chaos results-fleet test lint typecheck unit clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "pcsa-link needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -62,6 +62,12 @@ results-live: install
 # (needs Debian's chromium: make browser installs it; run on an idle machine).
 results-view: install
 	$(BIN)/pcsa-link bench view --json docs/results/view.json --report docs/results-view.md
+
+# A fleet on this machine: fleets of 8 … 48 robots at 1× (PCSA-FastSLAM 2.0, N = 100, two
+# shards), the pose API under wrk (Debian's wrk: apt-get install wrk), three failovers; about
+# ten minutes, on an idle machine.
+results-fleet: install
+	$(BIN)/pcsa-link bench fleet --robots 8 16 24 32 40 48 --json docs/results/fleet.json --plot docs/figures --report docs/results-fleet.md
 
 # Recorder throughput and replay speed (run on an idle machine).
 results-record: install

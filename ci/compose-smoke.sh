@@ -16,6 +16,9 @@
 #   link      a lossy downlink set through the link API shows up in its stats
 #   down      `docker compose down`: every container gone, in seconds (init: true)
 #   recording the recorder's file in its volume is complete and holds the run
+#   two-sites docker-compose.two-sites.yml: a fleet of 4, the ground side on a second router
+#             meshed with the robots' one (mutual TLS); the front serves every robot, two
+#             shards split them, no ground service is configured to reach the robots' router
 # Environment: PCSA_SMOKE_CACHE (default ~/.cache/pcsa-link) keeps the base image tarball;
 # PCSA_SMOKE_KEEP=1 leaves the stack (and a daemon started here) up for a look.
 set -euo pipefail
@@ -29,6 +32,8 @@ IMAGE=localhost/pcsa-link:smoke
 # the compose plugin lives in a docker config of our own: the user's ~/.docker is not touched
 export DOCKER_CONFIG=$CACHE/docker-config
 COMPOSE=(docker compose -p "$PROJECT" --profile record -f docker-compose.yml -f ci/compose.local-hub.yml)
+TWO_SITES=(docker compose -p "$PROJECT-sites" -f docker-compose.yml -f docker-compose.two-sites.yml
+           -f ci/compose.local-hub.yml -f ci/compose.local-hub-two-sites.yml)
 export PCSA_IMAGE=$IMAGE BASE_IMAGE=$BASE PCSA_SCENARIO=yard-loop PCSA_TIME_SCALE=2
 
 PY=python3
@@ -52,6 +57,9 @@ fail() {
     up|health|tls|pose|restart|link|down)
       "${COMPOSE[@]}" ps -a >&2 || true
       "${COMPOSE[@]}" logs --no-color 2>&1 | tail -n 80 >&2 || true ;;
+    two-sites)
+      "${TWO_SITES[@]}" ps -a >&2 || true
+      "${TWO_SITES[@]}" logs --no-color 2>&1 | tail -n 80 >&2 || true ;;
     engine) tail -n 30 "$CACHE/dockerd.log" >&2 || true ;;
   esac
   exit 1
@@ -60,6 +68,7 @@ cleanup() {
   local code=$?
   if [ "${PCSA_SMOKE_KEEP:-0}" != 1 ]; then
     compose_ready && "${COMPOSE[@]}" down -v -t 5 > /dev/null 2>&1 || true
+    compose_ready && "${TWO_SITES[@]}" down -v -t 5 > /dev/null 2>&1 || true
     if [ -n "$STARTED_DOCKERD" ]; then  # the daemon this test started, and only that one
       as_root kill "$STARTED_DOCKERD" 2> /dev/null || true
       for _ in $(seq 1 100); do as_root kill -0 "$STARTED_DOCKERD" 2> /dev/null || break; sleep 0.2; done
@@ -191,7 +200,7 @@ step restart
 # the estimator keeps its filters on a volume: restarted, it resumes them
 checkpointed=0
 for _ in $(seq 1 30); do
-  if "${COMPOSE[@]}" exec -T estimator test -s /state/estimator-state.pkl > /dev/null 2>&1; then
+  if "${COMPOSE[@]}" exec -T estimator test -s /state/robots/r1.pkl > /dev/null 2>&1; then
     checkpointed=1; break
   fi
   sleep 0.5
@@ -244,4 +253,38 @@ odom = summary["topics"].get("pcsa/r1/ground/odom", 0)
 print(f"recording {files[0].name}: {summary['messages']} messages, {odom} odometry")
 sys.exit(0 if odom > 0 else 1)
 PY
+step two-sites
+export PCSA_ROBOTS=4
+"${TWO_SITES[@]}" up -d --wait --wait-timeout 300 > "$CACHE/compose-two-sites.log" 2>&1 \
+  || { tail -n 60 "$CACHE/compose-two-sites.log" >&2; fail "docker compose up (two sites)"; }
+for service in estimator estimator-2 api teleop; do  # the ground side knows only its router
+  "${TWO_SITES[@]}" exec -T "$service" env | grep -q '_ZENOH_CONNECT=\["tls/zenoh-ground:7447"\]' \
+    || fail "$service is not on the ground site's router"
+done
+"${TWO_SITES[@]}" exec -T robot env | grep -q 'PCSA_ROBOT_ZENOH_CONNECT=\["tls/zenoh:7447"\]' \
+  || fail "the robots are not on their own site's router"
+$PY - "$API" <<'PY' || fail "the front did not serve the fleet across the two routers"
+import json, sys, time, urllib.request
+api = sys.argv[1]
+def get(path):
+    with urllib.request.urlopen(api + path, timeout=5) as response:
+        return json.loads(response.read())
+deadline, robots = time.monotonic() + 90, set()
+while True:
+    try:
+        robots = {r["robot_id"] for r in get("/robots")}
+        shards = sorted(get("/shards"))
+        served = {r: get(f"/robots/{r}/stats")["shard"] for r in sorted(robots)}
+        if robots == {"r1", "r2", "r3", "r4"} and shards == ["estimator-1", "estimator-2"] \
+                and set(served.values()) == set(shards):
+            break
+    except OSError:
+        pass
+    if time.monotonic() > deadline:
+        sys.exit(f"after 90 s the front serves {sorted(robots)}")
+    time.sleep(1)
+landmarks = get("/robots/r3/map")["landmarks"]
+print(f"two sites: {len(robots)} robots served by {served}; r3 has {len(landmarks)} landmarks")
+PY
+"${TWO_SITES[@]}" down -v -t 10 > /dev/null 2>&1 || fail "docker compose down (two sites)"
 echo "compose smoke: passed"

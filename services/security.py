@@ -119,9 +119,12 @@ def init_keys(
     robots: list[str],
     overwrite: bool = False,
     hub_listen: str = "tls/0.0.0.0:7447",
+    ground_hub_connect: str | None = None,
 ) -> list[Path]:
     """An operator key pair and one per robot in ``directory`` (made 0700), the certificates,
-    and the hub's Zenoh config listening on ``hub_listen``; the files made."""
+    and the hub's Zenoh config listening on ``hub_listen``; with ``ground_hub_connect``, also
+    ``zenohd-ground.json5``: a second site's hub, listening likewise and meshed with the hub
+    at that endpoint. The files made."""
     directory.mkdir(parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
     made = []
@@ -150,7 +153,12 @@ def init_keys(
     from services.transport import make_tls, write_router_config
 
     made += make_tls(directory, robots)
-    return made + write_router_config(directory, hub_listen)
+    made += write_router_config(directory, hub_listen)
+    if ground_hub_connect is not None:
+        made += write_router_config(
+            directory, hub_listen, ground_hub_connect, name="zenohd-ground.json5"
+        )
+    return made
 
 
 def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -164,6 +172,15 @@ def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPars
     init = actions.add_parser("init", help="make the key pairs in DIR (existing ones are kept)")
     init.add_argument("directory", type=Path, metavar="DIR")
     init.add_argument("--robots", default="r1", help="robot ids, comma-separated (default: r1)")
+    init.add_argument(
+        "--fleet", type=int, metavar="N", help="the robots r1…rN (instead of --robots)"
+    )
+    init.add_argument(
+        "--ground-hub-connect",
+        metavar="ENDPOINT",
+        help="also write zenohd-ground.json5: a second site's hub meshed with the hub at "
+        "ENDPOINT (e.g. tls/zenoh:7447)",
+    )
     init.add_argument("--overwrite", action="store_true", help="replace existing key pairs")
     init.add_argument(
         "--hub-listen",
@@ -173,8 +190,14 @@ def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPars
     )
 
     def run(args: argparse.Namespace) -> int:
+        from pcsa_link.fleet import fleet_ids
+
         robots = [r.strip() for r in args.robots.split(",") if r.strip()]
-        made = init_keys(args.directory, robots, args.overwrite, args.hub_listen)
+        if args.fleet is not None:
+            robots = fleet_ids(args.fleet)
+        made = init_keys(
+            args.directory, robots, args.overwrite, args.hub_listen, args.ground_hub_connect
+        )
         print(
             f"{len(made)} files written in {args.directory} (keys, certificates, zenohd.json5)"
             if made

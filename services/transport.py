@@ -223,9 +223,11 @@ def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]
     return out
 
 
-def router_config(listen: list[str], tls: Path) -> dict[str, Any]:
+def router_config(listen: list[str], tls: Path, connect: list[str] | None = None) -> dict[str, Any]:
     """The hub's Zenoh config: mutual TLS with the hub's certificate, access control by
-    certificate name, default deny. Robot identities are those with a certificate in ``tls``."""
+    certificate name, default deny. Robot identities are those with a certificate in ``tls``.
+    ``connect``: other hubs to mesh with (a second site's router), presenting the hub's
+    certificate to them."""
     robots = sorted(p.stem[len("robot-") :] for p in tls.glob("robot-*.pem"))
     rules, subjects, policies = [], [], []
     for pattern, access in ACCESS.items():
@@ -236,20 +238,21 @@ def router_config(listen: list[str], tls: Path) -> dict[str, Any]:
             rules += identity_rules
             subjects.append({"id": identity, "cert_common_names": [identity]})
             policies.append({"rules": [r["id"] for r in identity_rules], "subjects": [identity]})
+    certificates = {
+        "root_ca_certificate": str(tls / "ca.pem"),
+        "enable_mtls": True,
+        "listen_certificate": str(tls / "hub.pem"),
+        "listen_private_key": str(tls / "hub.key"),
+    }
+    if connect:
+        certificates["connect_certificate"] = str(tls / "hub.pem")
+        certificates["connect_private_key"] = str(tls / "hub.key")
     return {
         "mode": "router",
         "listen": {"endpoints": listen},
+        **({"connect": {"endpoints": connect}} if connect else {}),
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "link": {
-                "tls": {
-                    "root_ca_certificate": str(tls / "ca.pem"),
-                    "enable_mtls": True,
-                    "listen_certificate": str(tls / "hub.pem"),
-                    "listen_private_key": str(tls / "hub.key"),
-                }
-            }
-        },
+        "transport": {"link": {"tls": certificates}},
         "access_control": {
             "enabled": True,
             "default_permission": "deny",
@@ -260,14 +263,19 @@ def router_config(listen: list[str], tls: Path) -> dict[str, Any]:
     }
 
 
-def write_router_config(directory: Path, listen: str) -> list[Path]:
-    """``directory/zenohd.json5``: the hub's config for these certificates, their paths as
-    given (a container mounting ``directory`` at the same path reads it as it is: compose's
-    ``/keys``). Rewritten whenever the certificates or the endpoint change; [] if unchanged."""
-    if not endpoint_is_tls(listen):
-        raise ValueError(f"hub_listen: {listen!r} is not a tls/ endpoint (mutual TLS only)")
-    path = directory / "zenohd.json5"
-    text = json.dumps(router_config([listen], directory.absolute() / "tls"), indent=2) + "\n"
+def write_router_config(
+    directory: Path, listen: str, connect: str | None = None, name: str = "zenohd.json5"
+) -> list[Path]:
+    """``directory/{name}``: the hub's config for these certificates, their paths as given (a
+    container mounting ``directory`` at the same path reads it as it is: compose's ``/keys``);
+    ``connect``: the hub it meshes with. Rewritten whenever the certificates or the endpoints
+    change; [] if unchanged."""
+    for field, endpoint in (("hub_listen", listen), ("connect", connect or "tls/")):
+        if not endpoint_is_tls(endpoint):
+            raise ValueError(f"{field}: {endpoint!r} is not a tls/ endpoint (mutual TLS only)")
+    path = directory / name
+    config = router_config([listen], directory.absolute() / "tls", [connect] if connect else None)
+    text = json.dumps(config, indent=2) + "\n"
     if path.is_file() and path.read_text() == text:
         return []
     write_file(path, text.encode(), 0o644)

@@ -114,6 +114,8 @@ def _estimator_port(settings: UpSettings) -> int:
 def _estimators(settings: UpSettings, extra: list[str]) -> list[tuple[str, list[str]]]:
     """One estimator on ``api_port``, or K shards on ports of their own."""
     fleet = ["--max-robots", str(max(16, settings.robots))]
+    if settings.robots > 1:  # a pose every 2nd odometry between scans: 20 Hz at 1×
+        fleet += ["--estimate-period", "0.05"]
     if settings.shards == 1:
         return [("estimator", _estimator_command(settings, settings.api_port, [*fleet, *extra]))]
     return [

@@ -291,7 +291,11 @@ class EstimatorCore:
             latencies = np.array(track.update_seconds) * 1e3
             p50, p99 = np.percentile(latencies, [50, 99])
             track.latency = LatencySummary(p50=float(p50), p99=float(p99), count=latencies.size)
-        self._estimate(track, map_changed=updated or track.landmarks is None)
+        since = None if track.pose is None else estimator.stamp - track.pose.stamp
+        # between scans, within estimate_period of the last estimate: the snapshot (and its
+        # counts) waits for the next estimate
+        if updated or since is None or not 0.0 <= since < self.settings.estimate_period - 1e-9:
+            self._estimate(track, map_changed=updated or track.landmarks is None)
 
     def _within_caps(self, track: RobotTrack, scan: LandmarkScan) -> list[Observation]:
         """The scan's observations, or none of them if it has more than ``max_observations``;
@@ -343,7 +347,7 @@ class EstimatorCore:
             covariance=estimate.covariance.tolist(),
             algorithm=str(self.settings.algorithm),
             n_particles=slam.n_particles,
-            effective_sample_size=slam.effective_sample_size(),
+            effective_sample_size=self._ess(track),
         )
         if track.trajectory.last_stamp() != stamp:
             track.trajectory.append((stamp, x, y, heading))
@@ -377,6 +381,15 @@ class EstimatorCore:
                 self._publish(estimate_key(track.robot_id, "pose"), encode(track.pose))
                 if track.landmarks is not None and map_changed:
                     self._publish(estimate_key(track.robot_id, "map"), encode(track.landmarks))
+
+    def _ess(self, track: RobotTrack) -> float:
+        """The filter's effective sample size, recomputed only when its weights can have
+        changed (a scan applied, a restart): predictions leave the weights as they are."""
+        estimator = track.estimator
+        key = (estimator.restarts, estimator.updates)
+        if track.ess is None or track.ess[0] != key:
+            track.ess = (key, estimator.slam.effective_sample_size())
+        return track.ess[1]
 
     def _refresh_smoothed(self, track: RobotTrack) -> None:
         """A smoother's whole trajectory, at most every ``smoothed_every`` wall seconds (it

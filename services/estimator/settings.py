@@ -44,6 +44,13 @@ class EstimatorSettings(SignedSettings, TokenSettings):
     queue_bytes: int = Field(
         256 * 2**20, ge=2**20, description="bytes of messages waiting for the filter"
     )
+    estimate_period: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="telemetry s between the pose estimates made from odometry alone (0: one "
+        "per message; a scan always makes one); a fleet's estimators save CPU with 0.05",
+    )
     publish_estimates: bool = True
     publish_rate: float = Field(20.0, gt=0.0, description="estimate poses per wall s per robot")
     state_dir: WritableDirectory | None = Field(

@@ -46,11 +46,14 @@ class RobotTrack:
     status: RobotStatus | None = None  # the robot's latest, verified as its telemetry is
     truth: TrajectoryBuffer | None = None  # a simulated robot's true path, for the live map
     particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, w
+    ess: tuple[tuple[int, int], float] | None = None  # ((restarts, updates), N_eff) cached
 
 
 def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
+    """Built without validation (``model_construct``): every field is ours and typed, and
+    the worker makes one per message."""
     estimator, pose = track.estimator, track.pose
-    return RobotStats(
+    return RobotStats.model_construct(
         robot_id=track.robot_id,
         algorithm=str(settings.algorithm),
         particles=estimator.slam.n_particles,  # 1 for the Gaussian estimators
@@ -65,8 +68,8 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
             track.simulated_seconds / track.filter_cpu_seconds if track.filter_cpu_seconds else None
         ),
         messages={
-            "odom": StreamCountsModel(**estimator.odometry.counts.to_dict()),
-            "scan": StreamCountsModel(**estimator.scans.counts.to_dict()),
+            "odom": StreamCountsModel.model_construct(**estimator.odometry.counts.to_dict()),
+            "scan": StreamCountsModel.model_construct(**estimator.scans.counts.to_dict()),
         },
         bridged_steps=estimator.bridged_steps,
         pending_scans=estimator.pending_scans,

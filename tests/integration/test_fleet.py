@@ -1,6 +1,8 @@
 """A fleet over Zenoh, real processes: one simulator hosting N robots, one teleop, one link, two
 estimator shards sharing a state directory, and the pose API front; on one hub, or across two
-meshed routers (robots and link on one, the ground side on the other)."""
+meshed hubs (robots and link on one site's, the ground side on the other's: every message
+crosses the router-to-router hop), those two with mutual TLS and access control as deployed
+(the configs ``keys init`` writes)."""
 
 import json
 import math
@@ -18,7 +20,9 @@ from pcsa_link.fleet import fleet_ids, owner
 from protocols.keys import ground_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
 from services.security import init_keys
+from services.settings import zenoh_client_config
 from services.shell import free_port
+from services.transport import write_router_config
 from tests.integration.conftest import Observer, Service, wait_for
 
 FLEET = 8
@@ -38,22 +42,20 @@ def _router(listen, connect=()):
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
 
 
-def _client(endpoint):
-    config = {
-        "mode": "client",
-        "connect": {"endpoints": [endpoint]},
-        "scouting": {"multicast": {"enabled": False}},
-    }
-    return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+def _client(endpoint, tls=None):
+    return zenoh.open(zenoh.Config.from_json5(zenoh_client_config("client", [endpoint], tls=tls)))
 
 
 class Fleet:
     """The fleet's processes; ``robot_side`` and ``ground_side`` are the hubs each side joins
     (the same one, or two meshed routers)."""
 
-    def __init__(self, robot_side, ground_side, session, robots, state_dir, time_scale=2.0):
+    def __init__(
+        self, robot_side, ground_side, session, robots, state_dir, time_scale=2.0, tls=None
+    ):
         self.robots = fleet_ids(robots)
         self.sides = {"robot": robot_side, "ground": ground_side}
+        self.tls = ["--zenoh-tls", str(tls)] if tls else []
         self.state_dir = state_dir
         self.services = {}
         self.ports = {name: free_port() for name in ["link", "api", *SHARDS]}
@@ -76,7 +78,8 @@ class Fleet:
 
     def _start(self, name, side, args, health):
         url = f"http://127.0.0.1:{self.ports[name]}{health}" if health else None
-        self.services[name] = Service([*args, "--zenoh-connect", self.sides[side]], url)
+        connect = ["--zenoh-connect", self.sides[side], *self.tls]
+        self.services[name] = Service([*args, *connect], url)
 
     def start_shard(self, shard, common):
         args = ["estimator", "--port", str(self.ports[shard]), "--particles", "50", *common]
@@ -108,19 +111,34 @@ class Fleet:
             subscriber.undeclare()
 
 
-@pytest.fixture(params=["one hub", "two routers"])
+@pytest.fixture(params=["one hub", "two hubs meshed, mutual TLS"])
 def topology(request):
-    """(robot side, ground side, an observer's session on the ground side)."""
-    robot_side = f"tcp/127.0.0.1:{free_port()}"
-    with _router(robot_side) as first:
-        if request.param == "one hub":
-            with _client(robot_side) as session:
-                yield robot_side, robot_side, session
-            return
-        ground_side = f"tcp/127.0.0.1:{free_port()}"
-        with _router(ground_side, connect=[robot_side]) as second, _client(ground_side) as session:
-            assert first is not None and second is not None
-            yield robot_side, ground_side, session
+    """(robot side, ground side, an observer's session on the ground side, TLS directory)."""
+    if request.param == "one hub":
+        robot_side = f"tcp/127.0.0.1:{free_port()}"
+        with _router(robot_side), _client(robot_side) as session:
+            yield robot_side, robot_side, session, None
+        return
+    robot_side, ground_side = (f"tls/127.0.0.1:{free_port()}" for _ in range(2))
+    port = robot_side.rsplit(":", 1)[1]
+    configs = [KEYS / f"robot-site-{port}.json5", KEYS / f"ground-site-{port}.json5"]
+    write_router_config(KEYS, robot_side, name=configs[0].name)
+    write_router_config(KEYS, ground_side, connect=robot_side, name=configs[1].name)
+    hubs = [Service(["hub", "--zenoh-config", str(config)], None) for config in configs]
+    try:
+        session = None
+        deadline = time.monotonic() + 20
+        while session is None:
+            try:
+                session = _client(ground_side, KEYS / "tls")
+            except zenoh.ZError:
+                assert time.monotonic() < deadline, [h.output() for h in hubs]
+                time.sleep(0.2)
+        with session:
+            yield robot_side, ground_side, session, KEYS / "tls"
+    finally:
+        for hub in hubs:
+            hub.stop()
 
 
 @pytest.fixture
@@ -141,8 +159,8 @@ def fleet(tmp_path):
 def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_error(
     topology, fleet
 ):
-    robot_side, ground_side, session = topology
-    f = fleet(robot_side, ground_side, session)
+    robot_side, ground_side, session, tls = topology
+    f = fleet(robot_side, ground_side, session, tls=tls)
     errors = {r: [] for r in f.robots}
 
     def done():

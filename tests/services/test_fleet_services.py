@@ -239,3 +239,18 @@ def test_the_fronts_fast_pose_path_answers_as_the_route_and_keeps_the_token():
     PoseEstimate.model_validate(body)  # what the route documents
     unknown = client.get("/robots/r2/pose", headers={"Authorization": "Bearer s3cret"})
     assert unknown.status_code == 404  # not cached: the route answers
+
+
+def test_an_estimate_period_thins_the_odometry_estimates_but_never_a_scans():
+    _, messages = telemetry(200)
+    every, thinned = EstimatorCore(settings()), EstimatorCore(settings(estimate_period=0.05))
+    for key, payload in messages:
+        every.process(key, payload)
+        thinned.process(key, payload)
+    full = list(every.snapshots["r1"].trajectory)
+    some = list(thinned.snapshots["r1"].trajectory)
+    assert len(full) == 200 and 100 <= len(some) <= 130  # every 2nd odometry, and each scan
+    scans = {round(json.loads(p)["stamp"], 9) for k, p in messages if k.endswith("/scan")}
+    assert scans <= {round(pose[0], 9) for pose in some}
+    # the filter itself is the same: each estimate served is the full run's at that time
+    assert set(some) <= set(full)
