@@ -252,5 +252,6 @@ def test_an_estimate_period_thins_the_odometry_estimates_but_never_a_scans():
     assert len(full) == 200 and 100 <= len(some) <= 130  # every 2nd odometry, and each scan
     scans = {round(json.loads(p)["stamp"], 9) for k, p in messages if k.endswith("/scan")}
     assert scans <= {round(pose[0], 9) for pose in some}
-    # the filter itself is the same: each estimate served is the full run's at that time
-    assert set(some) <= set(full)
+    # the filter itself is the same: each estimate from odometry alone is the full run's (at
+    # a scan's time the full run kept the one before the scan, the thinned one the one after)
+    assert {p for p in some if round(p[0], 9) not in scans} <= set(full)
