@@ -142,7 +142,7 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
     truths = _Truths()
     ids = [f"r{k}" for k in range(1, robots + 1)]
     with zenoh.open(zenoh.Config.from_json5(stack.zenoh_config())) as session:
-        subscriber = session.declare_subscriber("pcsa/*/truth/pose", truths.on)
+        subscriber: Any = session.declare_subscriber("pcsa/*/truth/pose", truths.on)
         time.sleep(args.warmup)
         processes = _processes(stack.process.pid)  # type: ignore[union-attr]
         cpu0 = {pid: _cpu_seconds(pid) for pid in processes}
@@ -213,6 +213,59 @@ def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> lis
     return times
 
 
+def _filter_alone(args: argparse.Namespace) -> dict[str, float]:
+    """The filter on robot r1's first ``warmup + seconds`` of telemetry offline, alone and as
+    two copies at once on the two cores (what contention alone does to its CPU time)."""
+    import multiprocessing
+
+    alone = _offline_core(args)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pair = pool.map(_offline_core, [args, args])
+    return {
+        **alone,
+        "filter_cpu_rtf_two_at_once": statistics.median(p["filter_cpu_rtf"] for p in pair),
+        "filter_cpu_rtf_paced": _offline_core(args, pace=True)["filter_cpu_rtf"],
+    }
+
+
+def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, float]:
+    """The estimator core in this process over a simulated run's telemetry: the filter's CPU
+    real-time factor, and the whole core's (decoding, bookkeeping, estimates, snapshots).
+    ``pace``: at the real-time pace, a control period's sleep after each odometry message
+    (the first 10 s only), as a live estimator of one robot at 1× idles between messages."""
+    from services.bench_record import message_stream
+    from services.estimator.core import EstimatorCore
+    from services.estimator.settings import EstimatorSettings
+
+    seconds = min(args.warmup + args.seconds, 10.0) if pace else args.warmup + args.seconds
+    stream, simulated = message_stream(args.scenario, seconds, args.algorithm, args.particles)
+    from pcsa_link.io import load_scenario
+
+    period = load_scenario(args.scenario).control_period
+    ground = [(k, p) for k, p in stream if "/ground/" in k and not k.endswith("/cmd")]
+    core = EstimatorCore(
+        EstimatorSettings(
+            scenario=args.scenario,
+            algorithm=args.algorithm,
+            particles=args.particles,
+            estimate_period=0.05,  # as up runs a fleet's estimators
+            insecure=True,
+        )
+    )
+    started = time.thread_time()
+    for key, payload in ground:
+        core.process(key, payload)
+        if pace and key.endswith("/odom"):
+            time.sleep(period)
+    whole = time.thread_time() - started
+    stats = core.snapshots["r1"].stats
+    return {
+        "simulated_s": simulated,
+        "filter_cpu_rtf": float(stats.cpu_real_time_factor or 0.0),
+        "core_cpu_rtf": simulated / whole,
+    }
+
+
 def run_bench_fleet(args: argparse.Namespace) -> int:
     if args.shards < 2 and args.failovers:
         raise ValueError("--failovers needs --shards ≥ 2")
@@ -238,6 +291,7 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
         ) as stack:
             failover = _failover(stack, args.failover_robots, args)
     data = {
+        "filter_alone": _filter_alone(args),
         "config": {
             k: v for k, v in vars(args).items() if k not in ("handler", "json", "report", "plot")
         },

@@ -121,8 +121,35 @@ def fleet_markdown(
             f"Each robot added between {first['robots']} and {last['robots']} costs "
             f"{cpu * 100:.1f}% of a core and {mb:.1f} MB (the slope of the totals).",
         ]
+    alone = data.get("filter_alone")
+    if alone and fleets:
+        live = statistics.median(f["cpu_rtf"] for f in fleets if f["keeps_up"]) if keeping else None
+        lines += [
+            "",
+            f"The filter's cost in the fleet against alone: offline in one process, on robot "
+            f"r1's first {alone['simulated_s']:.0f} s of the course, the filter runs at "
+            f"{alone['filter_cpu_rtf']:.0f}× real time by CPU time and the whole estimator core "
+            f"(decoding, bookkeeping, estimates, snapshots; no signatures) at "
+            f"{alone['core_cpu_rtf']:.0f}×; two copies of it at once, one per core, run their "
+            f"filters at {alone['filter_cpu_rtf_two_at_once']:.0f}× each (the cores slow each "
+            f"other down); fed at the real-time pace (a control period's sleep after each "
+            f"odometry message, as a live estimator of one robot idles between messages), the "
+            f"same filter in the same process runs at {alone['filter_cpu_rtf_paced']:.0f}× by "
+            f"CPU time: each message then starts on cold caches. In the fleets that keep up, "
+            f"the median robot's filter ran at {live:.0f}× by CPU time."
+            if live is not None
+            else "",
+        ]
     if "fleet" in figures:
         lines += ["", f"![CPU and lag by fleet size]({figures['fleet']})"]
+    lines += _load_section(data) + _failover_section(data)
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _load_section(data: dict[str, Any]) -> list[str]:
+    cfg, fleets = data["config"], data["fleets"]
+    lines: list[str] = []
     lines += ["", "## The pose API under load", ""]
     loaded = [f for f in fleets if f.get("wrk")]
     if loaded:
@@ -142,6 +169,12 @@ def fleet_markdown(
             )
     else:
         lines.append("Not measured: `wrk` was not installed (`apt-get install wrk`).")
+    return lines
+
+
+def _failover_section(data: dict[str, Any]) -> list[str]:
+    cfg = data["config"]
+    lines: list[str] = []
     times = data.get("failover_s") or []
     lines += ["", "## Failover", ""]
     if times:
@@ -153,5 +186,4 @@ def fleet_markdown(
         )
     else:
         lines.append("Not measured (`--failovers 0`).")
-    lines.append("")
-    return "\n".join(lines)
+    return lines

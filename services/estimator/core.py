@@ -42,7 +42,7 @@ from protocols.messages import (
 from services.estimator.checkpoint import checkpointed_robots, read_checkpoint, write_checkpoint
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import LatencySummary, RobotSnapshot, TrajectoryBuffer
-from services.estimator.tracks import RobotTrack, robot_stats
+from services.estimator.tracks import RobotTrack, effective_sample_size, robot_stats
 from services.security import Rejected, Verifier, robot_identity
 from services.shell import MalformedLog
 
@@ -347,7 +347,7 @@ class EstimatorCore:
             covariance=estimate.covariance.tolist(),
             algorithm=str(self.settings.algorithm),
             n_particles=slam.n_particles,
-            effective_sample_size=self._ess(track),
+            effective_sample_size=effective_sample_size(track),
         )
         if track.trajectory.last_stamp() != stamp:
             track.trajectory.append((stamp, x, y, heading))
@@ -381,15 +381,6 @@ class EstimatorCore:
                 self._publish(estimate_key(track.robot_id, "pose"), encode(track.pose))
                 if track.landmarks is not None and map_changed:
                     self._publish(estimate_key(track.robot_id, "map"), encode(track.landmarks))
-
-    def _ess(self, track: RobotTrack) -> float:
-        """The filter's effective sample size, recomputed only when its weights can have
-        changed (a scan applied, a restart): predictions leave the weights as they are."""
-        estimator = track.estimator
-        key = (estimator.restarts, estimator.updates)
-        if track.ess is None or track.ess[0] != key:
-            track.ess = (key, estimator.slam.effective_sample_size())
-        return track.ess[1]
 
     def _refresh_smoothed(self, track: RobotTrack) -> None:
         """A smoother's whole trajectory, at most every ``smoothed_every`` wall seconds (it

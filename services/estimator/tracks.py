@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMFamily
 from pcsa_link.live import RobotEstimator
@@ -18,7 +19,7 @@ from services.estimator.snapshot import (
     TrajectoryPoint,
 )
 
-__all__ = ["RobotTrack", "robot_stats"]
+__all__ = ["RobotTrack", "effective_sample_size", "robot_stats"]
 
 
 @dataclass
@@ -68,8 +69,8 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
             track.simulated_seconds / track.filter_cpu_seconds if track.filter_cpu_seconds else None
         ),
         messages={
-            "odom": StreamCountsModel.model_construct(**estimator.odometry.counts.to_dict()),
-            "scan": StreamCountsModel.model_construct(**estimator.scans.counts.to_dict()),
+            "odom": _counts(estimator.odometry.counts.to_dict()),
+            "scan": _counts(estimator.scans.counts.to_dict()),
         },
         bridged_steps=estimator.bridged_steps,
         pending_scans=estimator.pending_scans,
@@ -86,3 +87,17 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
         took_over_from=track.took_over_from,
         backlog_replayed=track.backlog_replayed,
     )
+
+
+def _counts(counts: dict[str, Any]) -> StreamCountsModel:
+    return StreamCountsModel.model_construct(None, **counts)
+
+
+def effective_sample_size(track: RobotTrack) -> float:
+    """The filter's effective sample size, recomputed only when its weights can have changed
+    (a scan applied, a restart): predictions leave the weights as they are."""
+    estimator = track.estimator
+    key = (estimator.restarts, estimator.updates)
+    if track.ess is None or track.ess[0] != key:
+        track.ess = (key, estimator.slam.effective_sample_size())
+    return track.ess[1]
