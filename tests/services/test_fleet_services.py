@@ -255,3 +255,69 @@ def test_an_estimate_period_thins_the_odometry_estimates_but_never_a_scans():
     # the filter itself is the same: each estimate from odometry alone is the full run's (at
     # a scan's time the full run kept the one before the scan, the thinned one the one after)
     assert {p for p in some if round(p[0], 9) not in scans} <= set(full)
+
+
+def test_the_fleet_page_reports_what_was_measured(tmp_path):
+    from pcsa_link.present.fleet_page import fleet_markdown, plot_fleet
+
+    def fleet(robots, keeps_up, estimators):
+        return {
+            "robots": robots,
+            "keeps_up": keeps_up,
+            "lag_p50_s": 0.05,
+            "lag_p99_s": 0.2 if keeps_up else 2.0,
+            "lag_max_s": 0.3,
+            "update_p50_ms": 1.0,
+            "update_p99_ms": 5.0,
+            "cpu_rtf": 150.0,
+            "cpu_cores": {
+                "hub": 0.1,
+                "link": 0.1,
+                "robot": 0.2,
+                "teleop": 0.1,
+                "estimator-1": estimators / 2,
+                "estimator-2": estimators / 2,
+                "api": 0.0,
+            },
+            "rss_mb": {"hub": 80.0, "estimator-1": 200.0 + robots, "estimator-2": 200.0 + robots},
+            "wrk": {
+                "requests_per_s": 5000.0,
+                "p50_ms": 0.5,
+                "p90_ms": 2.0,
+                "p99_ms": 9.0,
+                "non_2xx": 0.0,
+            },
+        }
+
+    data = {
+        "config": {
+            "shards": 2,
+            "scenario": "bailey-webmap",
+            "algorithm": "pcsa-fastslam2",
+            "particles": 100,
+            "warmup": 15,
+            "seconds": 30,
+            "max_lag": 0.5,
+            "wrk_seconds": 10,
+            "failovers": 2,
+            "failover_robots": 16,
+        },
+        "fleets": [fleet(8, True, 0.4), fleet(16, True, 0.8), fleet(32, False, 1.2)],
+        "failover_s": [1.0, 1.5, 2.0],
+        "filter_alone": {
+            "simulated_s": 45.0,
+            "filter_cpu_rtf": 100.0,
+            "core_cpu_rtf": 60.0,
+            "filter_cpu_rtf_two_at_once": 90.0,
+            "filter_cpu_rtf_paced": 50.0,
+        },
+    }
+    figures = plot_fleet(data, tmp_path)
+    assert figures["fleet"].stat().st_size > 10_000
+    page = fleet_markdown(data, figures, "pcsa-link bench fleet", "a machine")
+    assert "Largest fleet estimated in real time: 16 robots" in page
+    assert "| 32 | no |" in page and "| 16 | yes |" in page
+    assert "median 1.50 s, max 2.00 s" in page
+    # the slope between the first and last fleet: (+0.8 cores, +48 MB) over 24 robots
+    assert "costs 3.3% of a core and 2.0 MB" in page
+    assert "at 50× by CPU time" in page and "| 8 | 5000 |" in page
