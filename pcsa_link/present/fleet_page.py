@@ -31,7 +31,7 @@ def plot_fleet(data: dict[str, Any], directory: Path) -> dict[str, Path]:
 
     fleets = data["fleets"]
     sizes = [f["robots"] for f in fleets]
-    fig, (cpu_ax, lag_ax) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (cpu_ax, lag_ax) = plt.subplots(1, 2, figsize=(12, 4))
     bottom = [0.0] * len(fleets)
     for group in GROUPS:
         values = [_grouped(f["cpu_cores"])[group] for f in fleets]
@@ -39,7 +39,7 @@ def plot_fleet(data: dict[str, Any], directory: Path) -> dict[str, Path]:
         bottom = [b + v for b, v in zip(bottom, values, strict=True)]
     cpu_ax.axhline(2.0, color="black", linestyle="--", linewidth=1, label="the machine: 2 cores")
     cpu_ax.set(xlabel="robots", ylabel="CPU (cores)", title="CPU of the stack at 1×")
-    cpu_ax.legend(fontsize=8)
+    cpu_ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     lag_ax.plot(sizes, [f["lag_p99_s"] for f in fleets], "o-", label="p99 (worst robot)")
     lag_ax.plot(sizes, [f["lag_p50_s"] for f in fleets], "s-", label="median")
     lag_ax.axhline(data["config"]["max_lag"], color="red", linestyle="--", label="keeping up")
