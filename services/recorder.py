@@ -51,6 +51,7 @@ from services.shell import MalformedLog, stop_event
 
 __all__ = ["STATS_KEY", "RecorderSettings", "RecordingSink", "main"]
 
+DRAIN_SECONDS = 5.0  # after a stop signal, then the file is closed
 log = logging.getLogger("pcsa_link.recorder")
 
 _SCHEMAS: dict[type[Message], dict[str, Any]] = {}
@@ -313,11 +314,20 @@ def main(settings: RecorderSettings) -> int:
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
-            while True:  # what arrived before the stop is recorded too
+            # what arrived before the stop is recorded too, for at most DRAIN_SECONDS: a file
+            # closed in time is complete, one killed mid-write (up waits 10 s) is not
+            deadline = time.monotonic() + DRAIN_SECONDS
+            while time.monotonic() < deadline:
                 try:
                     sink.write(*inbox.get_nowait())
                 except queue.Empty:
                     break
+            if not inbox.empty():
+                log.warning(
+                    "recorder: %d messages still queued at the stop were not recorded (the "
+                    "recorder was behind); the file is closed complete without them",
+                    inbox.qsize(),
+                )
             sink.close()
     log.info(
         "recorder stopped: %d messages in %s; %d malformed dropped",

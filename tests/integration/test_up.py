@@ -67,7 +67,10 @@ def answers(process, log, url):
 def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     process, log, ports = up("--time-scale", "4", "--exit-when-done", "--record", str(tmp_path))
     try:
-        assert process.wait(timeout=120) == 0, output(log)
+        try:
+            assert process.wait(timeout=120) == 0, output(log)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"up still running after 120 s:\n{output(log)[-4000:]}") from None
     finally:
         if process.poll() is None:
             process.kill()
@@ -79,7 +82,10 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     assert "course done" in text and "the course is done: stopping the stack" in text
     files = list(tmp_path.glob("*.mcap"))
     assert len(files) == 1
-    topics = {m.topic for m in read_recording(files[0])}
+    try:
+        topics = {m.topic for m in read_recording(files[0])}
+    except Exception as error:
+        raise AssertionError(f"{error}\n{text[-4000:]}") from None
     assert {"pcsa/r1/ground/odom", "pcsa/r1/truth/pose", "pcsa/r1/estimate/pose"} <= topics
     replay = subprocess.run(
         [
