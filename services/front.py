@@ -20,6 +20,7 @@ robot route needs ``Authorization: Bearer <token>``.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -131,8 +132,6 @@ class Front:
         for reply in self.session.get(selector, timeout=self.settings.query_timeout):
             if reply.ok is not None:
                 return Response(reply.ok.payload.to_bytes(), media_type="application/json")
-            import json
-
             error = json.loads(reply.err.payload.to_bytes())
             raise HTTPException(int(error["status"]), error["detail"])
         raise HTTPException(

@@ -54,7 +54,7 @@ class ShardRouter:
         self.announced = False
         self.previous: set[str] = set()  # the shards alive before the last change
         self._clock = clock
-        self._on_change = on_change
+        self.on_change = on_change  # told when the split may have changed (the worker's)
         self._owned: dict[str, bool] = {}  # robot → served here, for the current membership
         self._backlog: dict[str, deque[tuple[float, str, bytes]]] = {}
         self._lock = threading.Lock()
@@ -106,8 +106,8 @@ class ShardRouter:
             self.previous = before
             self._owned.clear()
         log.info("shards alive: %s", ", ".join(sorted(after)) or "none")
-        if self._on_change is not None:
-            self._on_change()
+        if self.on_change is not None:
+            self.on_change()
 
     def previous_owner(self, robot_id: str) -> str | None:
         """The shard that served ``robot_id`` before the last change of the shards alive."""
@@ -119,8 +119,8 @@ class ShardRouter:
             self.previous = self.live()
             self.announced = True
             self._owned.clear()
-        if self._on_change is not None:
-            self._on_change()
+        if self.on_change is not None:
+            self.on_change()
 
 
 class FleetMembership:

@@ -41,7 +41,7 @@ class EstimatorService:
         self.core = core
         self.router = router
         if router is not None:
-            router._on_change = lambda: self.queue.put(REBALANCE)
+            router.on_change = lambda: self.queue.put(REBALANCE)
         self.queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(core.settings.queue_limit)
         self.overflow = 0  # messages dropped: the queue was full (in messages or in bytes)
         self.queued_bytes = 0
@@ -114,8 +114,10 @@ class EstimatorService:
     def _take_over(self, key: str) -> None:
         """A robot this shard serves but has no track of yet: resumed from its checkpoint,
         then the backlog kept while another shard served it."""
+        if self.router is None:
+            return
         parsed = parse_side_key(key)
-        if self.router is None or parsed is None or parsed[0] in self.core.robots:
+        if parsed is None or parsed[0] in self.core.robots:
             return
         robot_id = parsed[0]
         previous = self.router.previous_owner(robot_id)
