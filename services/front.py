@@ -98,6 +98,19 @@ class PoseCache:
         return payload[: -len(_NO_AGE)] + b'"age":%.6f}' % age
 
 
+def _shard_error(payload: bytes) -> tuple[int, Any]:
+    """(status, detail) of a shard's error reply; a reply not of that shape is a 502 saying
+    so (a broken or foreign queryable must not make the front fail with a 500)."""
+    try:
+        error = json.loads(payload)
+        status, detail = int(error["status"]), error["detail"]
+        if not 400 <= status <= 599:
+            raise ValueError(f"status {status}")
+    except (ValueError, KeyError, TypeError, RecursionError):
+        return 502, "the shard serving this robot answered with a malformed error"
+    return status, detail
+
+
 class RobotSummary(BaseModel):
     robot_id: str
     stamp: float | None
@@ -132,8 +145,8 @@ class Front:
         for reply in self.session.get(selector, timeout=self.settings.query_timeout):
             if reply.ok is not None:
                 return Response(reply.ok.payload.to_bytes(), media_type="application/json")
-            error = json.loads(reply.err.payload.to_bytes())
-            raise HTTPException(int(error["status"]), error["detail"])
+            status, detail = _shard_error(reply.err.payload.to_bytes())
+            raise HTTPException(status, detail)
         raise HTTPException(
             404, f"no estimator shard serves robot {robot_id!r} (GET /robots lists those served)"
         )

@@ -172,7 +172,11 @@ def healthz(state: State, response: Response) -> LinkHealth:
 reading = APIRouter(tags=["links"])
 changing = APIRouter(tags=["links"], dependencies=[Depends(require_token)])
 robot_reading = APIRouter(tags=["links of one robot"])
-robot_changing = APIRouter(tags=["links of one robot"], dependencies=[Depends(require_token)])
+robot_changing = APIRouter(
+    tags=["links of one robot"],
+    dependencies=[Depends(require_token)],
+    responses={409: {"description": "too many robots with a profile of their own"}},
+)
 
 
 # a robot's links live under /robots/{robot}/links/…: no path of them can be read as one of
@@ -180,9 +184,18 @@ robot_changing = APIRouter(tags=["links of one robot"], dependencies=[Depends(re
 RobotId = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
+MAX_ROBOT_PROFILES = 1024  # robots × directions with a profile of their own
+
+
 def _emulator(state: LinkState, direction: Direction, robot: str | None) -> LinkEmulator:
     """The emulator a state change acts on: the shared one, or the robot's own (made from the
-    shared profile on its first change)."""
+    shared profile on its first change; a 409 past ``MAX_ROBOT_PROFILES`` of them)."""
+    new = robot is not None and (robot, direction) not in state.robot_emulators
+    if new and len(state.robot_emulators) >= MAX_ROBOT_PROFILES:
+        raise HTTPException(
+            409,
+            f"{MAX_ROBOT_PROFILES} robot profiles already: DELETE one, or POST /reset",
+        )
     emulator = state.emulator(direction, robot, create=True)
     assert emulator is not None
     return emulator

@@ -77,7 +77,12 @@ def main(settings: EstimatorSettings) -> int:
         publishers = Publishers(session)
         router = None
         if settings.shard is not None:
-            router = ShardRouter(settings.shard, settings.backlog_seconds)
+            router = ShardRouter(
+                settings.shard,
+                settings.backlog_seconds,
+                max_robots=settings.max_robots,
+                max_bytes=settings.queue_bytes,
+            )
         service = EstimatorService(EstimatorCore(settings, publish=publishers.put), router)
         membership = (
             None if router is None else FleetMembership(session, router, settings.shard_warmup)

@@ -83,6 +83,7 @@ class ServiceStats(BaseModel):
     link_url: str | None = None  # the link's API, where the live map's controls go
     shard: str | None = None  # this estimator's shard name (None: not sharded)
     shards: list[str] = []  # the shards alive that split the fleet, this one included
+    backlog_dropped: int = 0  # other shards' robots' telemetry past the backlog's bounds
 
 
 class Identity(BaseModel):
@@ -316,6 +317,7 @@ def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
         link_url=core.settings.link_url,
         shard=core.settings.shard,
         shards=[] if service.router is None else sorted(service.router.live()),
+        backlog_dropped=0 if service.router is None else service.router.backlog_dropped,
     )
 
 

@@ -47,9 +47,16 @@ class ShardRouter:
         backlog_seconds: float,
         clock: Callable[[], float] = time.monotonic,
         on_change: Callable[[], None] | None = None,
+        max_robots: int = 1024,
+        max_bytes: int = 256 * 2**20,
     ) -> None:
         self.name = name
         self.backlog_seconds = backlog_seconds
+        # a flood of invented robot ids cannot grow the backlogs, or the ownership cache,
+        # without bound: past these, messages are dropped and counted
+        self.max_robots, self.max_bytes = max_robots, max_bytes
+        self.backlog_bytes = 0
+        self.backlog_dropped = 0
         self.others: set[str] = set()
         self.announced = False
         self.previous: set[str] = set()  # the shards alive before the last change
@@ -69,7 +76,9 @@ class ShardRouter:
         with self._lock:
             owned = self._owned.get(robot_id)
             if owned is None:
-                owned = self._owned[robot_id] = owner(robot_id, self.live()) == self.name
+                owned = owner(robot_id, self.live()) == self.name
+                if len(self._owned) < self.max_robots:
+                    self._owned[robot_id] = owned
             return owned
 
     def route(self, key: str, payload: bytes) -> bool:
@@ -81,15 +90,23 @@ class ShardRouter:
             return False  # a simulated robot's truth: for the live map of its owner only
         now = self._clock()
         with self._lock:
-            backlog = self._backlog.setdefault(robot_id, deque())
+            backlog = self._backlog.get(robot_id)
+            full = self.backlog_bytes + len(payload) > self.max_bytes
+            if full or (backlog is None and len(self._backlog) >= self.max_robots):
+                self.backlog_dropped += 1
+                return False
+            if backlog is None:
+                backlog = self._backlog[robot_id] = deque()
             backlog.append((now, key, payload))
+            self.backlog_bytes += len(payload)
             while backlog and now - backlog[0][0] > self.backlog_seconds:
-                backlog.popleft()
+                self.backlog_bytes -= len(backlog.popleft()[2])
         return False
 
     def take_backlog(self, robot_id: str) -> list[tuple[str, bytes]]:
         with self._lock:
             backlog = self._backlog.pop(robot_id, deque())
+            self.backlog_bytes -= sum(len(payload) for _, _, payload in backlog)
         return [(key, payload) for _, key, payload in backlog]
 
     def change(self, joined: str | None = None, left: str | None = None) -> None:

@@ -321,3 +321,41 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     # the slope between the first and last fleet: (+0.8 cores, +48 MB) over 24 robots
     assert "costs 3.3% of a core and 2.0 MB" in page
     assert "at 50× by CPU time" in page and "| 8 | 5000 |" in page
+
+
+def test_a_flood_of_invented_robots_cannot_grow_a_shards_backlogs_without_bound():
+    router = ShardRouter("estimator-1", backlog_seconds=1e9, max_robots=4, max_bytes=1000)
+    router.announce()
+    router.change(joined="estimator-2")
+    theirs = [r for r in (f"x{i}" for i in range(200)) if owner(r, SHARDS) == "estimator-2"]
+    for robot_id in theirs:
+        router.route(f"pcsa/{robot_id}/ground/odom", b"p" * 100)
+    assert len(router._backlog) == 4 and router.backlog_bytes == 400
+    assert router.backlog_dropped == len(theirs) - 4
+    for _ in range(20):  # one robot's backlog stops at the byte bound
+        router.route(f"pcsa/{theirs[0]}/ground/odom", b"p" * 100)
+    assert router.backlog_bytes <= 1000 and len(router._owned) <= 4
+    router.take_backlog(theirs[0])
+    assert router.backlog_bytes == 300
+
+
+def test_the_front_answers_a_malformed_shard_error_with_a_502():
+    class Reply:
+        ok = None
+
+        class err:
+            class payload:
+                @staticmethod
+                def to_bytes():
+                    return b"not json"
+
+    class Garbage:
+        def get(self, selector, timeout):
+            return [Reply()]
+
+        def declare_subscriber(self, key, handler):
+            return None
+
+    client = TestClient(create_front_app(Front(Garbage(), FrontSettings())))
+    response = client.get("/robots/r1/stats")
+    assert response.status_code == 502 and "malformed" in response.json()["detail"]

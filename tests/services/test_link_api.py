@@ -326,3 +326,20 @@ def test_link_control_client_speaks_the_robot_paths(clock):
         assert control.get("downlink", robot="r3").outages
     control.share("uplink", "r3")
     assert _fate(state, "r3")
+
+
+def test_robot_profiles_are_bounded_and_say_so(clock, monkeypatch):
+    import services.link_api as link_api
+
+    monkeypatch.setattr(link_api, "MAX_ROBOT_PROFILES", 3)
+    _, client = make(clock)
+    for robot in ("a", "b", "c"):
+        assert (
+            client.patch(f"/robots/{robot}/links/uplink", json={"duplicate": 0.1}).status_code
+            == 200
+        )
+    refused = client.post("/robots/d/links/uplink/outage", json={"seconds": 1.0})
+    assert refused.status_code == 409 and "DELETE one" in refused.json()["detail"]
+    assert client.put("/robots/a/links/uplink", json={}).status_code == 200  # its own: fine
+    assert client.delete("/robots/a/links/uplink").status_code == 200
+    assert client.put("/robots/d/links/uplink", json={}).status_code == 200  # room again
