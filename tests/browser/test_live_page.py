@@ -7,6 +7,7 @@ telemetry at 4× real time (its core, no Zenoh: the page and the API are what is
 
 import json
 import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -124,7 +125,7 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
     driving, then what an uplink outage does to it, as the robot reports it."""
     import httpx2
 
-    from tests.integration.test_up import answers, output, up
+    from tests.integration.test_up import answers, stop_up, up
 
     process, log, ports = up("--time-scale", "2", "--foxglove-port", "0")
     try:
@@ -183,10 +184,7 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
             f"the robot's holding {robot_said:.2f} s after"
         )
     finally:
-        process.terminate()
-        process.wait(timeout=60)
-        text = output(log)
-        log.close()
+        text = stop_up(process, log, signal.SIGTERM)
     assert "Traceback" not in text, text[-3000:]
 
 

@@ -2,6 +2,7 @@
 recording has, from the `foxglove` service that `pcsa-link up` starts."""
 
 import json
+import signal
 import struct
 import time
 
@@ -10,7 +11,7 @@ import pytest
 from websockets.sync.client import connect
 
 from tests.integration.conftest import wait_for
-from tests.integration.test_up import answers, output, up
+from tests.integration.test_up import answers, stop_up, up
 
 pytestmark = pytest.mark.integration
 
@@ -88,8 +89,5 @@ def test_a_foxglove_client_receives_every_channel_of_a_recording_live():
         assert "entities" in received["pcsa/r1/foxglove/landmarks"]
         assert received["pcsa/_link/downlink/stats"]["delivered"] > 0
     finally:
-        process.terminate()
-        process.wait(timeout=60)
-        text = output(log)
-        log.close()
+        text = stop_up(process, log, signal.SIGTERM)
     assert "Traceback" not in text, text[-3000:]

@@ -51,6 +51,22 @@ def output(log):
     return log.read()
 
 
+def stop_up(process, log, sig=signal.SIGINT):
+    """Stop an ``up`` started by ``up()`` (``sig``, then SIGKILL after 60 s, reaped either
+    way); its whole log, the log file closed."""
+    if process.poll() is None:
+        process.send_signal(sig)
+    try:
+        process.wait(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(timeout=10)
+        text = output(log)
+        log.close()
+    return text
+
+
 def answers(process, log, url):
     """A condition for ``wait_for``: ``url`` answers 200, while ``up`` still runs."""
 
@@ -247,13 +263,7 @@ def test_a_killed_estimator_is_restarted_from_its_checkpoint_and_the_robot_drive
         assert _child_pid(process.pid, "estimator") not in (None, estimator)
         assert process.poll() is None  # the stack, the robot with it, lives on
     finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=60)
-        finally:
-            if process.poll() is None:
-                process.kill()
-            log.close()
+        stop_up(process, log)
 
 
 def test_a_dead_link_stops_the_stack_with_a_failure():
@@ -301,12 +311,5 @@ def test_up_runs_a_sharded_fleet_securely_behind_the_pose_api_front():
         wait_for(served_by_both, 15.0, "every robot answered for by its shard")
         assert "(mutual TLS" in output(log)
     finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=60)
-        finally:
-            if process.poll() is None:
-                process.kill()
-    text = output(log)
-    log.close()
+        text = stop_up(process, log)
     assert "Traceback" not in text, text[-3000:]
