@@ -21,16 +21,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pcsa_link.dead_reckoning import DeadReckoning
-from pcsa_link.ekf_slam import EKFSLAM
-from pcsa_link.fastslam import Association, FastSLAM, FastSLAMConfig, Proposal
-from pcsa_link.filter import ParticleFilter
-from pcsa_link.models import GrowthModel
-from pcsa_link.moves import GFAMove, MetropolisMove, MoveStep, PCSAMove
-from pcsa_link.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
-from pcsa_link.scenario import Scenario
-from pcsa_link.slam_api import JointSLAMConfig, SLAMFilter
+from pcsa_link.pf.filter import ParticleFilter
+from pcsa_link.pf.models import GrowthModel
+from pcsa_link.pf.moves import GFAMove, MetropolisMove, MoveStep, PCSAMove
+from pcsa_link.pf.resampling import ResamplingPolicy, ResamplingRule, ResamplingScheme
+from pcsa_link.slam.dead_reckoning import DeadReckoning
+from pcsa_link.slam.ekf_slam import EKFSLAM
+from pcsa_link.slam.fastslam import Association, FastSLAM, FastSLAMConfig, Proposal
+from pcsa_link.slam.interface import JointSLAMConfig, SLAMFilter
 from pcsa_link.validation import parse_enum
+from pcsa_link.world.scenario import Scenario
 
 __all__ = [
     "PF_ALGORITHMS",
@@ -191,7 +191,7 @@ def _make_joint(
         max_landmarks=max_landmarks,
     )
     if family is SLAMFamily.SMOOTHER:
-        from pcsa_link.smoother import ISAM2Config, ISAM2Smoother  # GTSAM: imported when used
+        from pcsa_link.slam.smoother import ISAM2Config, ISAM2Smoother  # GTSAM: imported when used
 
         return ISAM2Smoother(ISAM2Config(**vars(config)), scenario.start)
     if family is SLAMFamily.EKF:

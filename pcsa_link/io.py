@@ -22,7 +22,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from pcsa_link.scenario import Scenario
+from pcsa_link.world.scenario import Scenario
 
 __all__ = [
     "SCENARIO_DIR",

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.slam_api import SLAMFilter, UpdateReport
+from pcsa_link.slam.interface import SLAMFilter, UpdateReport
 
 __all__ = ["RobotEstimator", "StreamCounts"]
 

@@ -20,8 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.metrics import pose_nees
-from pcsa_link.simulation import Scan, SimulatedRun
-from pcsa_link.slam_api import SLAMFilter, UpdateReport
+from pcsa_link.slam.interface import SLAMFilter, UpdateReport
+from pcsa_link.world.simulation import Scan, SimulatedRun
 
 __all__ = ["Collector", "Costs", "Estimates", "ScanNEES", "Step", "drive", "step_through"]
 

@@ -14,8 +14,8 @@ from pcsa_link.algorithms import (
     make_slam,
 )
 from pcsa_link.io import load_scenario
-from pcsa_link.models import GrowthModel
-from pcsa_link.resampling import ResamplingPolicy
+from pcsa_link.pf.models import GrowthModel
+from pcsa_link.pf.resampling import ResamplingPolicy
 
 
 def test_every_algorithm_has_one_row_and_a_colour_of_its_own():

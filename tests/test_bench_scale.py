@@ -7,8 +7,8 @@ import pytest
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.bench.scale import ScaleConfig, generated_map, profile_run, run_scale_benchmark
 from pcsa_link.io import load_scenario, to_jsonable
-from pcsa_link.simulation import simulate_run
-from services.cli import main
+from pcsa_link.world.simulation import simulate_run
+from services.common.cli import main
 
 SCENARIO = load_scenario("paper-table4").model_copy(update={"max_duration": 6.0})
 

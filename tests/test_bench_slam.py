@@ -6,7 +6,7 @@ import pytest
 from pcsa_link.algorithms import SLAMAlgorithm
 from pcsa_link.bench.slam import SLAMBenchConfig, run_slam_seed, summarise
 from pcsa_link.io import load_scenario, to_jsonable
-from services.cli import main
+from services.common.cli import main
 
 SHORT = load_scenario("paper-table4").model_copy(update={"max_duration": 25.0, "name": "short"})
 CONFIG = SLAMBenchConfig(

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from services.cli import build_parser, main
+from services.common.cli import build_parser, main
 
 
 def test_top_level_help_lists_the_subcommands(capsys):
@@ -85,7 +85,7 @@ def test_bad_arguments_exit_2_with_a_reason(argv, message, capsys):
 
 def test_console_script_entry_point_runs():
     result = subprocess.run(
-        [sys.executable, "-m", "services.cli", "bench", "--help"],
+        [sys.executable, "-m", "services.common.cli", "bench", "--help"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -114,7 +114,7 @@ def test_help_imports_no_heavy_module(command):
     Zenoh and the HTTP server are imported where they are used, so help comes at once."""
     probe = (
         "import sys\n"
-        "from services.cli import main\n"
+        "from services.common.cli import main\n"
         "try:\n"
         f"    main({[*command, '--help']!r})\n"
         "except SystemExit:\n"
@@ -150,8 +150,8 @@ def test_bench_options_are_generated_from_their_config_dataclass(kind, config):
     import dataclasses
     import importlib
 
-    from services.cli import build_parser
-    from services.options import config_from_args
+    from services.common.cli import build_parser
+    from services.common.options import config_from_args
 
     module, name = config.split(":")
     cls = getattr(importlib.import_module(module), name)

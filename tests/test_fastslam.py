@@ -7,11 +7,11 @@ import pytest
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.bench.consistency import pose_anees
 from pcsa_link.bench.slam import filter_run
-from pcsa_link.fastslam import FastSLAM, FastSLAMConfig
 from pcsa_link.io import load_scenario
-from pcsa_link.moves import PCSAMove
-from pcsa_link.simulation import simulate_run
-from pcsa_link.vehicle import motion_jacobians, observation_jacobians, vehicle_step
+from pcsa_link.motion.vehicle import motion_jacobians, observation_jacobians, vehicle_step
+from pcsa_link.pf.moves import PCSAMove
+from pcsa_link.slam.fastslam import FastSLAM, FastSLAMConfig
+from pcsa_link.world.simulation import simulate_run
 
 Q = np.diag([0.3**2, math.radians(3) ** 2])
 R = np.diag([0.1**2, math.radians(1) ** 2])

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import PFAlgorithm, make_filter
-from pcsa_link.filter import ParticleFilter, run_filter
-from pcsa_link.models import GrowthModel, LinearGaussianModel, kalman_filter, simulate
-from pcsa_link.moves import MetropolisMove, MoveResult, MoveStage, PCSAMove
-from pcsa_link.resampling import ResamplingRule
-from pcsa_link.weights import log_sum_exp
+from pcsa_link.pf.filter import ParticleFilter, run_filter
+from pcsa_link.pf.models import GrowthModel, LinearGaussianModel, kalman_filter, simulate
+from pcsa_link.pf.moves import MetropolisMove, MoveResult, MoveStage, PCSAMove
+from pcsa_link.pf.resampling import ResamplingRule
+from pcsa_link.pf.weights import log_sum_exp
 
 LINEAR = LinearGaussianModel.scalar(a=0.9, q=1.0, c=1.0, r=1.0, p0=1.0)
 
@@ -108,7 +108,7 @@ def test_a_weighted_move_sees_current_weights_on_its_targets_scale():
     from pcsa_link.algorithms import SLAMAlgorithm, make_slam
     from pcsa_link.io import load_scenario
     from pcsa_link.runs import step_through
-    from pcsa_link.simulation import simulate_run
+    from pcsa_link.world.simulation import simulate_run
 
     spy = _ScaleSpy()
     model = GrowthModel()

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from pcsa_link.fleet import fleet_ids, owner, robot_index, robot_scenario
 from pcsa_link.io import load_scenario
 from pcsa_link.seeding import rng_for
-from pcsa_link.simulation import simulate_run
+from pcsa_link.world.fleet import fleet_ids, owner, robot_index, robot_scenario
+from pcsa_link.world.simulation import simulate_run
 
 
 def _distance_to_loop(point, waypoints):

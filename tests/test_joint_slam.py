@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMAlgorithm, make_slam
-from pcsa_link.ekf_slam import EKFSLAM, nearest_neighbour
 from pcsa_link.io import load_scenario
 from pcsa_link.metrics import position_errors
+from pcsa_link.motion.vehicle import observe
 from pcsa_link.runs import Estimates, ScanNEES, drive
 from pcsa_link.seeding import rng_for
-from pcsa_link.simulation import simulate_run
-from pcsa_link.slam_api import JointSLAMConfig
-from pcsa_link.vehicle import observe
+from pcsa_link.slam.ekf_slam import EKFSLAM, nearest_neighbour
+from pcsa_link.slam.interface import JointSLAMConfig
+from pcsa_link.world.simulation import simulate_run
 
 JOINT = ["ekf-slam", "isam2", "dead-reckoning"]
 Q = np.diag([0.3**2, np.radians(3.0) ** 2])

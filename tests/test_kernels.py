@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from pcsa_link import kernels, sensor_model, vehicle_model
 from pcsa_link.geometry import wrap_angle
-from pcsa_link.vehicle import (
+from pcsa_link.motion import kernels, sensor_model, vehicle_model
+from pcsa_link.motion.vehicle import (
     inverse_observation,
     motion_jacobians,
     observation_jacobians,
@@ -199,10 +199,10 @@ def test_weighted_pose_mean_is_the_weighted_mean_with_a_circular_heading():
 COVERAGE_CHECK = """
 import sys
 import numpy as np
-from pcsa_link import jit, kernels
+from pcsa_link.motion import jit, kernels
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.io import load_scenario
-from pcsa_link.simulation import simulate_run
+from pcsa_link.world.simulation import simulate_run
 
 kernels.compile_all()
 compiled = {name: list(d.signatures) for name, d in jit.public_kernels().items()}

@@ -1,4 +1,4 @@
-"""Unknown data association: Montemerlo's landmark existence log-odds (pcsa_link/fastslam.py).
+"""Unknown data association: Montemerlo's landmark existence log-odds (pcsa_link/slam/fastslam.py).
 
 A standing robot (zero control noise) sees a landmark straight ahead; a phantom observation
 appears once. The real landmark is confirmed by re-observation, the phantom is removed after
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from pcsa_link.fastslam import FastSLAM, FastSLAMConfig
+from pcsa_link.slam.fastslam import FastSLAM, FastSLAMConfig
 
 TINY = np.diag([1e-10, 1e-10])
 R = np.diag([0.05**2, math.radians(0.5) ** 2])

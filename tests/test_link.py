@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from pcsa_link.link import DropCause, LinkEmulator
-from pcsa_link.link_profile import (
+from pcsa_link.radio.emulator import DropCause, LinkEmulator
+from pcsa_link.radio.profile import (
     PRESETS,
     FourStateLoss,
     GilbertElliottLoss,

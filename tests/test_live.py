@@ -4,7 +4,7 @@ import pytest
 from pcsa_link.algorithms import make_slam
 from pcsa_link.io import load_scenario
 from pcsa_link.live import RobotEstimator
-from pcsa_link.simulation import simulate_run
+from pcsa_link.world.simulation import simulate_run
 
 SCENARIO = load_scenario("bailey-webmap")
 

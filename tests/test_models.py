@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from pcsa_link.models import GrowthForm, GrowthModel, LinearGaussianModel, kalman_filter, simulate
+from pcsa_link.pf.models import (
+    GrowthForm,
+    GrowthModel,
+    LinearGaussianModel,
+    kalman_filter,
+    simulate,
+)
 
 
 def test_standard_and_paper_forms_differ_as_written():

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pcsa_link.moves import EuclideanSpace, GFAMove, MetropolisMove, MoveContext, PCSAMove
-from pcsa_link.weights import normalise
+from pcsa_link.pf.moves import EuclideanSpace, GFAMove, MetropolisMove, MoveContext, PCSAMove
+from pcsa_link.pf.weights import normalise
 
 
 def gaussian_target(centre, scale=1.0):
@@ -173,7 +173,7 @@ def test_the_sorted_nearest_neighbour_search_agrees_with_all_pairs():
     """GFA's nearest neighbour: scalar Euclidean states are sorted, any other space compares
     all pairs; on states without ties both find the same neighbour (batches too)."""
     from pcsa_link.geometry import PoseSpace
-    from pcsa_link.moves import _nearest_neighbours
+    from pcsa_link.pf.moves import _nearest_neighbours
 
     rng = np.random.default_rng(3)
     states = rng.normal(size=(7, 60, 1)) * 10

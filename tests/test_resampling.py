@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pcsa_link.resampling import (
+from pcsa_link.pf.resampling import (
     ResamplingPolicy,
     ResamplingRule,
     ResamplingScheme,

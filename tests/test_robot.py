@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pcsa_link.io import load_scenario
-from pcsa_link.robot import CommandGate, SafetyConfig, SafetyState, SimulatedRobot, Verdict
+from pcsa_link.world.robot import CommandGate, SafetyConfig, SafetyState, SimulatedRobot, Verdict
 
 
 def offer(gate, now, seq, *, stamp=None, session=1, speed=3.0, steer=0.0, **kw):

@@ -15,7 +15,7 @@ from pcsa_link.metrics import (
     rmse,
 )
 from pcsa_link.runs import step_through
-from pcsa_link.simulation import simulate_run
+from pcsa_link.world.simulation import simulate_run
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +91,7 @@ def test_drive_hands_every_step_to_each_collector():
     from pcsa_link.algorithms import make_slam
     from pcsa_link.io import load_scenario
     from pcsa_link.runs import Costs, Estimates, ScanNEES, drive, step_through
-    from pcsa_link.simulation import simulate_run
+    from pcsa_link.world.simulation import simulate_run
 
     scenario = load_scenario("yard-loop")
     run = simulate_run(scenario, np.random.default_rng(0))

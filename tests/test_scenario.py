@@ -6,7 +6,7 @@ import pytest
 from pydantic import ValidationError
 
 from pcsa_link.io import builtin_scenarios, load_scenario
-from pcsa_link.simulation import simulate_run
+from pcsa_link.world.simulation import simulate_run
 
 
 def test_builtin_scenarios_load_with_the_documented_parameters():

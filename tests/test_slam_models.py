@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from pcsa_link.geometry import wrap_angle
-from pcsa_link.moves import MetropolisMove, PCSAMove
-from pcsa_link.proposals import MotionProposal, RefinedGaussianProposal, make_proposal
-from pcsa_link.sensor_model import RangeBearingSensor
-from pcsa_link.slam_config import Proposal
-from pcsa_link.vehicle_model import BicycleModel
+from pcsa_link.motion.sensor_model import RangeBearingSensor
+from pcsa_link.motion.vehicle_model import BicycleModel
+from pcsa_link.pf.moves import MetropolisMove, PCSAMove
+from pcsa_link.slam.config import Proposal
+from pcsa_link.slam.proposals import MotionProposal, RefinedGaussianProposal, make_proposal
 
 Q = np.diag([0.3**2, math.radians(3) ** 2])
 R = np.diag([0.1**2, math.radians(1) ** 2])
@@ -83,7 +83,7 @@ def test_each_proposal_says_whether_its_weight_carries_the_prior_proposal_ratio(
 @pytest.mark.parametrize("move", [None, PCSAMove(), MetropolisMove()])
 def test_move_and_resample_keeps_the_order_and_counts(move):
     """The shared schedule: a weighted move before resampling, one after, never both."""
-    from pcsa_link.moves import MoveContext, move_and_resample
+    from pcsa_link.pf.moves import MoveContext, move_and_resample
 
     rng = np.random.default_rng(4)
     states = rng.normal(size=(40, 1))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pcsa_link.geometry import wrap_angle
-from pcsa_link.vehicle import (
+from pcsa_link.motion.vehicle import (
     WaypointFollower,
     inverse_observation,
     motion_jacobians,

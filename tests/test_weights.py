@@ -5,7 +5,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pcsa_link.weights import effective_sample_size, log_sum_exp, normalise, normalised_weights
+from pcsa_link.pf.weights import effective_sample_size, log_sum_exp, normalise, normalised_weights
 
 log_weight_arrays = arrays(
     np.float64,

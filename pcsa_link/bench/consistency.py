@@ -15,10 +15,10 @@ from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.runs import ScanNEES, drive
-from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
-from pcsa_link.simulation import simulate_run
 from pcsa_link.validation import require_at_least, require_in_range
+from pcsa_link.world.scenario import Scenario
+from pcsa_link.world.simulation import simulate_run
 
 __all__ = ["ConsistencyResult", "pose_anees"]
 

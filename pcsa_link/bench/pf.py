@@ -20,12 +20,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.algorithms import PFAlgorithm, make_filter
-from pcsa_link.filter import FilterRun, run_filter
-from pcsa_link.models import GrowthForm, GrowthModel, simulate
+from pcsa_link.pf.filter import FilterRun, run_filter
+from pcsa_link.pf.models import GrowthForm, GrowthModel, simulate
+from pcsa_link.pf.weights import normalised_weights
 from pcsa_link.seeding import rng_for
 from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
 from pcsa_link.validation import parse_enum, require_at_least
-from pcsa_link.weights import normalised_weights
 
 __all__ = [
     "PAPER_ALGORITHMS",

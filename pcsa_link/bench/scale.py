@@ -18,11 +18,11 @@ from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.runs import Costs, drive
-from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
-from pcsa_link.simulation import SimulatedRun, simulate_run
-from pcsa_link.slam_api import SLAMFilter
+from pcsa_link.slam.interface import SLAMFilter
 from pcsa_link.validation import require_at_least
+from pcsa_link.world.scenario import Scenario
+from pcsa_link.world.simulation import SimulatedRun, simulate_run
 
 __all__ = [
     "CostBreakdown",

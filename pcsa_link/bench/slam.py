@@ -22,12 +22,12 @@ from numpy.typing import NDArray
 
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.bench.slam_run import RunMetrics, TrajectoryTrace, filter_run
-from pcsa_link.fastslam import Association
-from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
-from pcsa_link.simulation import simulate_run
+from pcsa_link.slam.fastslam import Association
 from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
 from pcsa_link.validation import parse_enum, require_at_least
+from pcsa_link.world.scenario import Scenario
+from pcsa_link.world.simulation import simulate_run
 
 __all__ = [
     "BASELINE",

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.fastslam import Association
 from pcsa_link.metrics import (
     aligned_position_errors,
     fraction_in_band,
@@ -22,9 +21,10 @@ from pcsa_link.metrics import (
     rmse,
 )
 from pcsa_link.runs import Estimates, ScanNEES, drive
-from pcsa_link.scenario import Scenario
-from pcsa_link.simulation import SimulatedRun
-from pcsa_link.slam_api import SLAMFilter
+from pcsa_link.slam.fastslam import Association
+from pcsa_link.slam.interface import SLAMFilter
+from pcsa_link.world.scenario import Scenario
+from pcsa_link.world.simulation import SimulatedRun
 
 __all__ = ["RunMetrics", "TrajectoryTrace", "filter_run"]
 

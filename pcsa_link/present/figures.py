@@ -18,7 +18,7 @@ from pcsa_link.bench.consistency import ConsistencyResult
 from pcsa_link.bench.pf import PFBenchResult
 from pcsa_link.bench.scale import ScaleResult
 from pcsa_link.bench.slam import SeedResult, SLAMBenchResult
-from pcsa_link.scenario import Scenario
+from pcsa_link.world.scenario import Scenario
 
 __all__ = ["plot_anees", "plot_pf_benchmark", "plot_scale_benchmark", "plot_slam_benchmark"]
 

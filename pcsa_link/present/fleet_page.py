@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pcsa_link.reproducibility import TIMING_REPRODUCIBILITY
+from pcsa_link.present.reproducibility import TIMING_REPRODUCIBILITY
 
 __all__ = ["fleet_markdown", "plot_fleet"]
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from pcsa_link.algorithms import SLAM_ALGORITHMS
 from pcsa_link.bench.scale import ScaleResult
-from pcsa_link.reproducibility import ACCURACY_REPRODUCIBILITY, TIMING_REPRODUCIBILITY
+from pcsa_link.present.reproducibility import ACCURACY_REPRODUCIBILITY, TIMING_REPRODUCIBILITY
 from pcsa_link.stats import PairedComparison
 
 __all__ = [
@@ -125,13 +125,13 @@ def scale_results_markdown(
     lines += [
         "",
         "Where the cost goes: an update calls one compiled kernel per stage "
-        "(`pcsa_link/vehicle_model.py` and `sensor_model.py`: covariance propagation, "
+        "(`pcsa_link/motion/vehicle_model.py` and `sensor_model.py`: covariance propagation, "
         "sequential proposal refinement over the k landmarks in view, sampling, "
         "prior/proposal densities, scan likelihood, "
         "landmark updates), each a loop over the N particles, so its arithmetic grows with "
         "N·k; at small N the fixed cost of the Python around the calls dominates, which is "
         "why the time grows far slower than N at first. PCSA and GFA add their move steps, "
-        "which run in NumPy (`pcsa_link/moves.py`, shared with the particle-filter "
+        "which run in NumPy (`pcsa_link/pf/moves.py`, shared with the particle-filter "
         "benchmark) and evaluate the weight once per iteration. Memory holds N × C landmark "
         "means and covariances (C the capacity, doubled as landmarks are added), copied on "
         "every resampling.",

@@ -8,7 +8,7 @@ from pathlib import Path
 from pcsa_link.algorithms import PFAlgorithm
 from pcsa_link.bench.pf import PFBenchResult
 from pcsa_link.present.pages import Add, fmt_p, verdict
-from pcsa_link.reproducibility import ACCURACY_REPRODUCIBILITY
+from pcsa_link.present.reproducibility import ACCURACY_REPRODUCIBILITY
 
 __all__ = ["PAPER_ESS", "PAPER_PF_RMSE", "PAPER_PF_TIME_MS", "pf_results_markdown", "pf_sentence"]
 

@@ -10,7 +10,7 @@ import numpy as np
 from pcsa_link.algorithms import SLAMAlgorithm
 from pcsa_link.bench.slam import BASELINE, SLAMBenchResult
 from pcsa_link.present.pages import Add, fmt_p, verdict
-from pcsa_link.reproducibility import ACCURACY_REPRODUCIBILITY
+from pcsa_link.present.reproducibility import ACCURACY_REPRODUCIBILITY
 from pcsa_link.stats import mean_ci, paired_comparison
 
 __all__ = ["PAPER_SLAM", "slam_results_markdown"]

@@ -9,7 +9,7 @@ from pcsa_link.bench.consistency import ConsistencyResult
 from pcsa_link.bench.pf import PFBenchResult
 from pcsa_link.bench.scale import ScaleResult
 from pcsa_link.bench.slam import BASELINE, SLAMBenchResult
-from pcsa_link.fastslam import Association
+from pcsa_link.slam.fastslam import Association
 
 __all__ = [
     "format_nees_line",

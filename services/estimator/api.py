@@ -30,12 +30,12 @@ from prometheus_client import CollectorRegistry, generate_latest
 from pydantic import BaseModel, Field
 
 from protocols.messages import LandmarkMap, PoseEstimate
+from services.common.shell import api_app, require_bearer
 from services.estimator.core import EstimatorCore
-from services.estimator.metrics import EstimatorCollector
+from services.estimator.prometheus import EstimatorCollector
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import RobotSnapshot, RobotStats
 from services.estimator.worker import EstimatorService, WorkerState
-from services.shell import api_app, require_bearer
 
 __all__ = ["create_app"]
 

@@ -20,13 +20,13 @@ from types import MappingProxyType
 import numpy as np
 
 from pcsa_link.algorithms import make_slam
-from pcsa_link.fastslam import Association
-from pcsa_link.fleet import robot_scenario
 from pcsa_link.io import load_scenario
 from pcsa_link.live import RobotEstimator
-from pcsa_link.scenario import Scenario
 from pcsa_link.seeding import rng_for
-from pcsa_link.slam_api import SLAMFilter
+from pcsa_link.slam.fastslam import Association
+from pcsa_link.slam.interface import SLAMFilter
+from pcsa_link.world.fleet import robot_scenario
+from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, parse_side_key, robot_id_of, truth_key
 from protocols.messages import (
@@ -39,12 +39,12 @@ from protocols.messages import (
     PoseEstimate,
     RobotStatus,
 )
+from services.common.shell import MalformedLog
 from services.estimator.checkpoint import checkpointed_robots, read_checkpoint, write_checkpoint
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import LatencySummary, RobotSnapshot, TrajectoryBuffer
 from services.estimator.tracks import RobotTrack, effective_sample_size, robot_stats
-from services.security import Rejected, Verifier, robot_identity
-from services.shell import MalformedLog
+from services.security.signing import Rejected, Verifier, robot_identity
 
 __all__ = ["EstimatorCore", "RobotTrack"]
 

@@ -3,7 +3,7 @@
 The same handlers as the HTTP API (``services.estimator.api``) over the same snapshots, so a
 query's answer is the HTTP response's body: a reply with the JSON for a 200, an error reply
 ``{"status": code, "detail": …}`` for the rest. A shard that does not serve the robot does not
-reply at all, so the front (``services.front``) hears from the owner only.
+reply at all, so the front (``services.front.main``) hears from the owner only.
 """
 
 from __future__ import annotations

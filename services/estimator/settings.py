@@ -9,8 +9,8 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
-from pcsa_link.fastslam import Association
-from services.settings import ScenarioName, SignedSettings, TokenSettings, WritableDirectory
+from pcsa_link.slam.fastslam import Association
+from services.common.settings import ScenarioName, SignedSettings, TokenSettings, WritableDirectory
 
 __all__ = ["EstimatorSettings"]
 

@@ -2,7 +2,7 @@
 
 A shard (``--shard NAME``, with the ``state_dir`` the shards share) announces itself with a
 Zenoh liveliness token on ``pcsa/_estimators/{name}`` and watches the others' tokens. Each
-robot belongs to one live shard, by rendezvous hashing (``pcsa_link.fleet.owner``), which
+robot belongs to one live shard, by rendezvous hashing (``pcsa_link.world.fleet.owner``), which
 every shard computes alike from the same set of live shards; so when a shard dies (its token
 goes with its session, at once for a killed process) only its robots move, each to the shard
 ranking next for it.
@@ -17,7 +17,7 @@ itself, so that the robots it then takes over from them resume with no gap eithe
 handed to another shard is checkpointed at once and dropped.
 
 Each shard also answers ``pcsa/{id}/estimate/api/{what}`` queries for the robots it serves
-(``services.estimator.queries``): the pose API front (``services.front``) asks there.
+(``services.estimator.queries``): the pose API front (``services.front.main``) asks there.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from pcsa_link.fleet import owner
+from pcsa_link.world.fleet import owner
 from protocols.keys import SHARDS, robot_id_of, shard_key
 
 __all__ = ["FleetMembership", "ShardRouter"]

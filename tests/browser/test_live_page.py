@@ -15,8 +15,11 @@ from pathlib import Path
 import pytest
 import uvicorn
 
-from services.estimator import EstimatorCore, EstimatorService, EstimatorSettings, create_app
-from services.shell import free_port
+from services.common.shell import free_port
+from services.estimator.api import create_app
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
+from services.estimator.worker import EstimatorService
 from tests.integration.conftest import wait_for
 from tests.services.test_estimator_api import telemetry
 
@@ -189,7 +192,7 @@ def test_an_outage_from_the_link_api_shows_on_the_page(browser):
 
 
 def test_bench_view_measures_the_stack_watched_and_not(tmp_path):
-    from services.cli import main
+    from services.common.cli import main
 
     code = main(
         ["bench", "view", "--repeats", "1", "--seconds", "2", "--warmup", "1",

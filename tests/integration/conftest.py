@@ -19,7 +19,7 @@ import zenoh
 from protocols.codec import DecodeError, decode
 from protocols.keys import ground_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
-from services.security import init_keys
+from services.security.provisioning import init_keys
 
 KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-keys-"))  # one key set for the whole run
 init_keys(KEYS, ["r1"])
@@ -76,7 +76,7 @@ class Service:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (lives as long as self)
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", *args],
+            [sys.executable, "-m", "services.common.cli", *args],
             stdout=self.log,
             stderr=subprocess.STDOUT,
             text=True,

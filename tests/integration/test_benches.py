@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from services.cli import main
+from services.common.cli import main
 
 pytestmark = pytest.mark.integration
 

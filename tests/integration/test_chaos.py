@@ -7,7 +7,7 @@ import httpx2
 import pytest
 
 from protocols.keys import ground_key, truth_key
-from services.chaos import fuzz_keys, zenoh_cases
+from services.bench.chaos_cases import fuzz_keys, zenoh_cases
 from tests.integration.conftest import wait_for
 
 pytestmark = pytest.mark.integration

@@ -16,13 +16,13 @@ import httpx2
 import pytest
 import zenoh
 
-from pcsa_link.fleet import fleet_ids, owner
+from pcsa_link.world.fleet import fleet_ids, owner
 from protocols.keys import ground_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
-from services.security import init_keys
-from services.settings import zenoh_client_config
-from services.shell import free_port
-from services.transport import write_router_config
+from services.common.settings import zenoh_client_config
+from services.common.shell import free_port
+from services.security.provisioning import init_keys
+from services.security.tls import write_router_config
 from tests.integration.conftest import Observer, Service, wait_for
 
 FLEET = 8

@@ -3,7 +3,7 @@ import time
 
 import pytest
 
-from services.link_client import LinkControl
+from services.link.client import LinkControl
 from tests.integration.conftest import wait_for
 
 pytestmark = pytest.mark.integration
@@ -106,7 +106,7 @@ def _delivered_after(publisher, receiver):
 
 
 def test_bench_link_measures_latency_through_the_link(tmp_path, capsys):
-    from services.cli import main
+    from services.common.cli import main
 
     out = tmp_path / "link.json"
     assert (

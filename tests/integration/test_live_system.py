@@ -18,8 +18,8 @@ import pytest
 import zenoh
 
 from protocols.keys import estimate_key, ground_key, robot_key, teleop_key, truth_key
-from services.chaos import garbage_payloads
-from services.link_client import LinkControl
+from services.bench.chaos_cases import garbage_payloads
+from services.link.client import LinkControl
 from tests.integration.conftest import wait_for
 
 pytestmark = pytest.mark.integration

@@ -15,14 +15,14 @@ def test_the_link_control_fixture_serves_a_users_test_suite(pytester, link_servi
     pytester.makepyfile(test_user=USERS_TEST)
     result = pytester.runpytest_subprocess(
         "-p",
-        "services.pytest_plugin",
+        "services.link.pytest_plugin",
         "--pcsa-link-url",
         link_service.url,
         "-p",
         "no:cacheprovider",
     )
     result.assert_outcomes(passed=1)
-    from services.link_client import LinkControl
+    from services.link.client import LinkControl
 
     with LinkControl(link_service.url) as link:
         assert link.get("uplink").delay.mean_ms == 0.0  # the fixture reset the link afterwards

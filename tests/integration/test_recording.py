@@ -11,9 +11,9 @@ from pcsa_link.io import read_recording, recording_metadata, recover_recording
 from protocols.codec import encode
 from protocols.keys import estimate_key, teleop_key
 from protocols.messages import Odometry
-from services.estimator import EstimatorSettings
-from services.recorder import STATS_KEY
-from services.replay import replay_recording
+from services.estimator.settings import EstimatorSettings
+from services.recording.recorder import STATS_KEY
+from services.recording.replay import replay_recording
 from tests.integration.conftest import Service, wait_for
 
 pytestmark = pytest.mark.integration
@@ -140,7 +140,7 @@ def test_a_live_recording_replays_to_the_live_estimates_exactly(stack, zenoh_hub
 
 def test_replay_realtime_republishes_at_the_recorded_pace(zenoh_client, zenoh_hub, tmp_path):
     from pcsa_link.io import McapRecorder
-    from services.replay import publish_realtime
+    from services.recording.replay import publish_realtime
 
     path = tmp_path / "paced.mcap"
     recorder = McapRecorder(path)

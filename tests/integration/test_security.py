@@ -10,8 +10,9 @@ import pytest
 from protocols.codec import encode
 from protocols.keys import ground_key, robot_key
 from protocols.messages import MotionCommand, Odometry
-from services.link_client import LinkControl
-from services.security import Signer, init_keys
+from services.link.client import LinkControl
+from services.security.provisioning import init_keys
+from services.security.signing import Signer
 from tests.integration.conftest import KEYS, wait_for
 
 pytestmark = pytest.mark.integration

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from services.security import init_keys
-from services.settings import zenoh_client_config
+from services.common.settings import zenoh_client_config
+from services.security.provisioning import init_keys
 from tests.integration.conftest import free_port, wait_for
 
 pytestmark = pytest.mark.integration
@@ -27,7 +27,7 @@ def tls_hub(request):
     if request.param == "--zenoh-config":
         source = ["--zenoh-config", str(keys / "zenohd.json5")]
     hub = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "hub", *source],
+        [sys.executable, "-m", "services.common.cli", "hub", *source],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,
     )

@@ -23,7 +23,7 @@ def up_command(ports, *args):
     return [
         sys.executable,
         "-m",
-        "services.cli",
+        "services.common.cli",
         "up",
         "--scenario",
         "yard-loop",
@@ -107,7 +107,7 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
         [
             sys.executable,
             "-m",
-            "services.cli",
+            "services.common.cli",
             "replay",
             str(files[0]),
             "--no-progress",
@@ -234,7 +234,7 @@ def _child_pid(parent, service):
             cmdline = (status.parent / "cmdline").read_bytes().split(b"\0")
         except (OSError, StopIteration, ValueError):
             continue
-        if ppid == parent and b"services.cli" in cmdline and service.encode() in cmdline:
+        if ppid == parent and b"services.common.cli" in cmdline and service.encode() in cmdline:
             return int(status.parent.name)
     return None
 

@@ -7,9 +7,13 @@ import schemathesis
 from fastapi.testclient import TestClient
 from schemathesis.checks import positive_data_acceptance
 
-from pcsa_link.link_profile import preset
-from services.estimator import EstimatorCore, EstimatorService, create_app
-from services.link import LinkSettings, LinkState, create_link_app
+from pcsa_link.radio.profile import preset
+from services.estimator.api import create_app
+from services.estimator.core import EstimatorCore
+from services.estimator.worker import EstimatorService
+from services.link.api import create_link_app
+from services.link.settings import LinkSettings
+from services.link.state import LinkState
 from tests.services.test_estimator_api import settings, telemetry
 
 FUZZ = hypothesis.settings(

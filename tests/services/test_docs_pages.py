@@ -6,8 +6,13 @@ import re
 import pytest
 from fastapi.testclient import TestClient
 
-from services.estimator import EstimatorCore, EstimatorService, EstimatorSettings, create_app
-from services.link import LinkSettings, LinkState, create_link_app
+from services.estimator.api import create_app
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
+from services.estimator.worker import EstimatorService
+from services.link.api import create_link_app
+from services.link.settings import LinkSettings
+from services.link.state import LinkState
 
 
 def estimator_client():

@@ -6,10 +6,13 @@ import pytest
 from fastapi.testclient import TestClient
 
 from pcsa_link.io import load_scenario
-from pcsa_link.simulation import simulate_run
+from pcsa_link.world.simulation import simulate_run
 from protocols.codec import encode
 from protocols.messages import GroundTruth, LandmarkScan, Observation, Odometry, PoseEstimate
-from services.estimator import EstimatorCore, EstimatorService, EstimatorSettings, create_app
+from services.estimator.api import create_app
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
+from services.estimator.worker import EstimatorService
 
 SCENARIO = "yard-loop"
 

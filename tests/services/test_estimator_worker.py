@@ -8,8 +8,10 @@ from fastapi.testclient import TestClient
 
 from protocols.codec import encode
 from protocols.messages import LandmarkScan, Observation
-from services.estimator import EstimatorCore, EstimatorService, create_app
+from services.estimator.api import create_app
+from services.estimator.core import EstimatorCore
 from services.estimator.snapshot import TrajectoryBuffer
+from services.estimator.worker import EstimatorService
 from tests.services.test_estimator_api import settings, telemetry
 
 

@@ -7,13 +7,16 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from pcsa_link.fleet import owner
+from pcsa_link.world.fleet import owner
 from protocols.codec import encode
-from services.estimator import EstimatorCore, EstimatorService
+from services.bringup.commands import service_commands
+from services.bringup.settings import UpSettings
+from services.estimator.core import EstimatorCore
 from services.estimator.queries import answer
 from services.estimator.shard import ShardRouter
-from services.front import Front, FrontSettings, PoseCache, create_front_app
-from services.up import UpSettings, service_commands
+from services.estimator.worker import EstimatorService
+from services.front.main import Front, PoseCache, create_front_app
+from services.front.settings import FrontSettings
 from tests.services.test_estimator_api import settings, telemetry
 
 SHARDS = ["estimator-1", "estimator-2"]

@@ -5,7 +5,7 @@ import foxglove
 
 from protocols.codec import encode
 from protocols.messages import GroundTruth
-from services.foxglove_live import FoxgloveBridge
+from services.recording.foxglove import FoxgloveBridge
 from tests.services.test_estimator_api import telemetry
 
 

@@ -1,9 +1,11 @@
 import pytest
 from fastapi.testclient import TestClient
 
-from pcsa_link.link_profile import LinkProfile
-from services.link import LinkSettings, LinkState, create_link_app
-from services.link_client import LinkControl, LinkControlError
+from pcsa_link.radio.profile import LinkProfile
+from services.link.api import create_link_app
+from services.link.client import LinkControl, LinkControlError
+from services.link.settings import LinkSettings
+from services.link.state import LinkState
 
 
 class FakeClock:
@@ -231,7 +233,7 @@ def test_the_token_comes_from_the_environment_or_a_file_never_the_command_line(
     import pydantic
     import pytest
 
-    from services.cli import build_parser
+    from services.common.cli import build_parser
 
     with pytest.raises(SystemExit):
         build_parser(["link"]).parse_args(["link", "--token", "s3cret"])
@@ -257,8 +259,9 @@ def test_the_link_stats_message_has_no_nan_before_any_delivery():
     import json
     import time
 
-    from services.link import LinkSettings, _stats_message
-    from services.link_api import LinkState
+    from services.link.bridge import _stats_message
+    from services.link.settings import LinkSettings
+    from services.link.state import LinkState
 
     state = LinkState.from_settings(LinkSettings(), time.monotonic)
     for direction, emulator in state.emulators.items():
@@ -329,7 +332,7 @@ def test_link_control_client_speaks_the_robot_paths(clock):
 
 
 def test_robot_profiles_are_bounded_and_say_so(clock, monkeypatch):
-    import services.link_api as link_api
+    import services.link.api as link_api
 
     monkeypatch.setattr(link_api, "MAX_ROBOT_PROFILES", 3)
     _, client = make(clock)

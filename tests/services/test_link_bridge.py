@@ -3,7 +3,10 @@ error is logged and the loop restarted) and /healthz tells whether it runs."""
 
 from fastapi.testclient import TestClient
 
-from services.link import LinkBridge, LinkSettings, LinkState, create_link_app
+from services.link.api import create_link_app
+from services.link.bridge import LinkBridge
+from services.link.settings import LinkSettings
+from services.link.state import LinkState
 from tests.integration.conftest import wait_for
 
 

@@ -7,9 +7,11 @@ from mcap.reader import make_reader
 
 from pcsa_link.io import read_recording, recording_metadata
 from protocols.codec import encode, model_for_key
-from services.estimator import EstimatorCore, EstimatorSettings
-from services.recorder import RecorderSettings, RecordingSink
-from services.replay import export_recording, replay_recording
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
+from services.recording.recorder import RecordingSink
+from services.recording.replay import export_recording, replay_recording
+from services.recording.settings import RecorderSettings
 from tests.protocols.test_messages import EXAMPLES
 from tests.services.test_estimator_api import telemetry
 
@@ -183,7 +185,7 @@ def test_export_writes_tum_and_csv(tmp_path):
 
 def test_rotation_by_duration_starts_new_files(tmp_path, monkeypatch):
     now = [100.0]
-    monkeypatch.setattr("services.recorder.time.monotonic", lambda: now[0])
+    monkeypatch.setattr("services.recording.recorder.time.monotonic", lambda: now[0])
     sink = sink_in(tmp_path, rotate_seconds=60.0, foxglove=False)
     _, messages = telemetry(50)
     for minute in range(3):
@@ -200,7 +202,7 @@ def test_the_recorder_reads_a_token_protected_estimator_config_with_its_token(tm
     import threading
     from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-    from services.recorder import run_metadata
+    from services.recording.recorder import run_metadata
 
     class Estimator(BaseHTTPRequestHandler):
         def do_GET(self):
@@ -233,7 +235,8 @@ def test_the_recorder_reads_a_token_protected_estimator_config_with_its_token(tm
 
 
 def test_signed_messages_are_recorded_as_json_every_reader_can_parse(tmp_path):
-    from services.security import Signer, init_keys
+    from services.security.provisioning import init_keys
+    from services.security.signing import Signer
 
     keys = tmp_path / "keys"
     init_keys(keys, ["r1"])

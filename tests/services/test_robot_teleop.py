@@ -6,13 +6,15 @@ import numpy as np
 import pytest
 
 from pcsa_link.io import load_scenario
-from pcsa_link.robot import SimulatedRobot
+from pcsa_link.world.robot import SimulatedRobot
 from protocols.codec import decode, encode
 from protocols.messages import GroundTruth, LandmarkScan, MotionCommand, Odometry, RobotStatus
-from services.cli import main
-from services.robot import RobotNode, RobotSettings
-from services.teleop import Autopilot, KeyboardDriver, ScriptedDriver, load_script
-from services.up import UpSettings, service_commands
+from services.bringup.commands import service_commands
+from services.bringup.settings import UpSettings
+from services.common.cli import main
+from services.robot.main import RobotNode
+from services.robot.settings import RobotSettings
+from services.teleop.main import Autopilot, KeyboardDriver, ScriptedDriver, load_script
 
 
 def command(seq, now, **kw):
@@ -178,7 +180,7 @@ def test_settings_come_from_a_toml_file_below_the_environment(tmp_path, monkeypa
 
 def test_up_refuses_a_bad_preset_before_starting_anything():
     result = subprocess.run(
-        [sys.executable, "-m", "services.cli", "up", "--uplink", "nonsense"],
+        [sys.executable, "-m", "services.common.cli", "up", "--uplink", "nonsense"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -190,7 +192,8 @@ def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
     from protocols.codec import decode, encode
     from protocols.messages import GroundTruth, MotionCommand, RobotState, RobotStatus
     from protocols.messages import TeleopStatus as Progress
-    from services.teleop import TeleopNode, TeleopSettings
+    from services.teleop.main import TeleopNode
+    from services.teleop.settings import TeleopSettings
 
     settings = TeleopSettings(scenario="yard-loop", auto_rearm=True, status_rate=5.0, insecure=True)
     scenario = load_scenario("yard-loop")

@@ -5,13 +5,15 @@ import time
 
 import pytest
 
-from pcsa_link.robot import SafetyState, Verdict
+from pcsa_link.world.robot import SafetyState, Verdict
 from protocols.codec import decode, encode
 from protocols.messages import MotionCommand, Odometry
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
-from services.robot import RobotNode, RobotSettings
-from services.security import Rejected, Signer, Verifier, init_keys
+from services.robot.main import RobotNode
+from services.robot.settings import RobotSettings
+from services.security.provisioning import init_keys
+from services.security.signing import Rejected, Signer, Verifier
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +70,7 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
 def test_keys_init_writes_the_hub_config_for_its_certificates(keys):
     import json
 
-    from services.hub import HubSettings
+    from services.hub.settings import HubSettings
 
     config = json.loads((keys / "zenohd.json5").read_text())
     assert config["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]

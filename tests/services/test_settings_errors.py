@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from services.cli import main
+from services.common.cli import main
 
 
 @pytest.mark.parametrize(
@@ -60,7 +60,7 @@ def test_a_service_that_does_not_stop_within_the_grace_exits_regardless(tmp_path
     from tests.integration.conftest import wait_for
 
     code = (
-        "import time, services.shell as shell\n"
+        "import time, services.common.shell as shell\n"
         "shell.STOP_GRACE = 0.5\n"
         "stop = shell.stop_event()\n"
         "print('ready', flush=True)\n"
@@ -87,7 +87,7 @@ def test_a_stop_signal_taken_by_a_native_thread_still_stops_the_service():
 
     code = (
         "import signal, threading, time\n"
-        "from services.shell import stop_event, wait_for_stop\n"
+        "from services.common.shell import stop_event, wait_for_stop\n"
         "stop = stop_event()\n"
         "def other_thread():\n"
         "    time.sleep(0.3)\n"

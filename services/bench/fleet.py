@@ -1,0 +1,340 @@
+"""``pcsa-link bench fleet``: how many robots this machine estimates in real time, what each
+costs, how fast the pose API answers while they drive, and how long a failover takes.
+
+For each fleet size N (``--robots``), the whole stack runs with ``pcsa-link up --robots N
+--shards K`` at 1× (mutual TLS, signed messages, as a user runs it). After ``--warmup`` s it
+measures for ``--seconds`` s:
+
+- keeping up: every ``--sample`` s, each robot's lag (its newest true time, from the
+  simulator's truth, minus the telemetry time of its newest estimate at the front). A fleet
+  keeps up when every robot's 99th-percentile lag is under ``--max-lag`` s;
+- the filters: time per scan update (p50/p99, from each robot's stats) and the CPU real-time
+  factor, medians over robots;
+- CPU and memory: each process's CPU time over the window (/proc) and resident memory;
+- the pose API under load: Debian's ``wrk`` (``-t1 -c8 --latency``) on
+  ``/robots/r1/pose`` of the front for ``--wrk-seconds`` while the fleet drives.
+
+Then, at ``--failover-robots`` robots, ``--failovers`` times: SIGKILL estimator-2 and time
+each of its robots until the front serves an estimate made by the shard that took it over
+(``up`` restarts the dead shard; it reclaims its robots before the next kill).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import re
+import shutil
+import signal
+import statistics
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx2
+
+from services.bench.stack import RunningStack, running_up
+
+__all__ = ["add_fleet_bench_parser", "run_bench_fleet"]
+
+log = logging.getLogger("pcsa_link.bench")
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q / 100 * len(ordered)))] if ordered else float("nan")
+
+
+class _Truths:
+    """The newest simulated time of each robot, from pcsa/*/truth/pose."""
+
+    def __init__(self) -> None:
+        self.latest: dict[str, float] = {}
+
+    def on(self, sample: Any) -> None:
+        robot_id = str(sample.key_expr).split("/")[1]
+        try:
+            stamp = float(json.loads(sample.payload.to_bytes())["stamp"])
+        except (ValueError, KeyError, TypeError):
+            return
+        self.latest[robot_id] = max(stamp, self.latest.get(robot_id, 0.0))
+
+
+def _processes(root: int) -> dict[int, str]:
+    """The descendants of ``root`` that run a pcsa-link service: pid → service name."""
+    out, pending = {}, [root]
+    while pending:
+        pid = pending.pop()
+        try:
+            for task in Path(f"/proc/{pid}/task").iterdir():
+                pending += [int(c) for c in (task / "children").read_text().split()]
+            args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        words = [a.decode() for a in args if a]
+        if "services.common.cli" in words and pid != root:
+            name = words[words.index("services.common.cli") + 1]
+            if "--shard" in words:
+                name = words[words.index("--shard") + 1]
+            out[pid] = name
+    return out
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _wrk(url: str, seconds: float) -> dict[str, float] | None:
+    """Requests per second and latency percentiles (ms) from ``wrk --latency``."""
+    if shutil.which("wrk") is None:
+        log.warning("wrk is not installed (apt-get install wrk): no pose API load figures")
+        return None
+    text = subprocess.run(
+        ["wrk", "-t1", "-c8", f"-d{seconds:g}s", "--latency", url],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=seconds + 30,
+    ).stdout
+    units = {"us": 1e-3, "ms": 1.0, "s": 1e3}
+    result = {"requests_per_s": float(re.search(r"Requests/sec:\s+([\d.]+)", text).group(1))}  # type: ignore[union-attr]
+    for q in ("50", "90", "99"):
+        match = re.search(rf"^\s+{q}%\s+([\d.]+)(us|ms|s)\s*$", text, re.MULTILINE)
+        if match:
+            result[f"p{q}_ms"] = float(match.group(1)) * units[match.group(2)]
+    errors = re.search(r"Non-2xx or 3xx responses: (\d+)", text)
+    result["non_2xx"] = float(errors.group(1)) if errors else 0.0
+    return result
+
+
+def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
+    return [
+        "--robots",
+        str(robots),
+        "--shards",
+        str(args.shards),
+        "--scenario",
+        args.scenario,
+        "--particles",
+        str(args.particles),
+        "--algorithm",
+        args.algorithm,
+        "--time-scale",
+        "1",
+    ]
+
+
+def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[str, Any]:
+    import zenoh
+
+    truths = _Truths()
+    ids = [f"r{k}" for k in range(1, robots + 1)]
+    with zenoh.open(zenoh.Config.from_json5(stack.zenoh_config())) as session:
+        subscriber: Any = session.declare_subscriber("pcsa/*/truth/pose", truths.on)
+        time.sleep(args.warmup)
+        processes = _processes(stack.process.pid)  # type: ignore[union-attr]
+        cpu0 = {pid: _cpu_seconds(pid) for pid in processes}
+        started = time.monotonic()
+        lags: dict[str, list[float]] = {r: [] for r in ids}
+        with httpx2.Client(base_url=stack.base, timeout=5.0) as client:
+            while time.monotonic() - started < args.seconds:
+                for robot_id in ids:
+                    pose = client.get(f"/robots/{robot_id}/pose")
+                    if pose.status_code == 200 and robot_id in truths.latest:
+                        lags[robot_id].append(truths.latest[robot_id] - pose.json()["stamp"])
+                time.sleep(args.sample)
+            window = time.monotonic() - started
+            cpu = {name: 0.0 for name in sorted(set(processes.values()))}
+            for pid, name in processes.items():
+                cpu[name] += (_cpu_seconds(pid) - cpu0[pid]) / window
+            rss = {name: 0.0 for name in cpu}
+            for pid, name in processes.items():
+                rss[name] += _rss_mb(pid)
+            stats = [client.get(f"/robots/{r}/stats").json() for r in ids]
+        load = _wrk(f"{stack.base}/robots/r1/pose", args.wrk_seconds)
+        subscriber.undeclare()
+    p99 = {r: _pct(v, 99) for r, v in lags.items()}
+    served = all(lags.values())
+    return {
+        "robots": robots,
+        "keeps_up": served and max(p99.values()) < args.max_lag,
+        "lag_p50_s": statistics.median([x for v in lags.values() for x in v] or [float("nan")]),
+        "lag_p99_s": max(p99.values()),
+        "lag_max_s": max((max(v) for v in lags.values() if v), default=float("nan")),
+        "update_p50_ms": statistics.median(s["update_latency_ms"]["p50"] or 0 for s in stats),
+        "update_p99_ms": statistics.median(s["update_latency_ms"]["p99"] or 0 for s in stats),
+        "cpu_rtf": statistics.median(s["cpu_real_time_factor"] or 0 for s in stats),
+        "cpu_cores": cpu,
+        "rss_mb": rss,
+        "wrk": load,
+    }
+
+
+def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> list[float]:
+    """Seconds from estimator-2's death to each of its robots' next estimate, per kill."""
+    times: list[float] = []
+    ids = [f"r{k}" for k in range(1, robots + 1)]
+    with httpx2.Client(base_url=stack.base, timeout=5.0) as client:
+        for attempt in range(args.failovers):
+            time.sleep(args.warmup)  # the restarted shard has reclaimed its robots
+            shards = {r: client.get(f"/robots/{r}/stats").json().get("shard") for r in ids}
+            victims = [r for r, s in shards.items() if s == "estimator-2"]
+            pid = next(p for p, n in _processes(stack.process.pid).items() if n == "estimator-2")  # type: ignore[union-attr]
+            before = {r: client.get(f"/robots/{r}/pose").json()["stamp"] for r in victims}
+            os.kill(pid, signal.SIGKILL)
+            killed, pending = time.monotonic(), set(victims)
+            while pending and time.monotonic() - killed < 30.0:
+                for robot_id in list(pending):
+                    stats = client.get(f"/robots/{robot_id}/stats")
+                    if stats.status_code != 200 or stats.json()["shard"] == "estimator-2":
+                        continue
+                    if client.get(f"/robots/{robot_id}/pose").json()["stamp"] > before[robot_id]:
+                        times.append(time.monotonic() - killed)
+                        pending.discard(robot_id)
+                time.sleep(0.02)
+            log.info(
+                "failover %d: %d robots taken over, %d not",
+                attempt + 1,
+                len(victims) - len(pending),
+                len(pending),
+            )
+    return times
+
+
+def _filter_alone(args: argparse.Namespace) -> dict[str, float]:
+    """The filter on robot r1's first ``warmup + seconds`` of telemetry offline, alone and as
+    two copies at once on the two cores (what contention alone does to its CPU time)."""
+    import multiprocessing
+
+    alone = _offline_core(args)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pair = pool.map(_offline_core, [args, args])
+    return {
+        **alone,
+        "filter_cpu_rtf_two_at_once": statistics.median(p["filter_cpu_rtf"] for p in pair),
+        "filter_cpu_rtf_paced": _offline_core(args, pace=True)["filter_cpu_rtf"],
+    }
+
+
+def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, float]:
+    """The estimator core in this process over a simulated run's telemetry: the filter's CPU
+    real-time factor, and the whole core's (decoding, bookkeeping, estimates, snapshots).
+    ``pace``: at the real-time pace, a control period's sleep after each odometry message
+    (the first 10 s only), as a live estimator of one robot at 1× idles between messages."""
+    from services.bench.record import message_stream
+    from services.estimator.core import EstimatorCore
+    from services.estimator.settings import EstimatorSettings
+
+    seconds = min(args.warmup + args.seconds, 10.0) if pace else args.warmup + args.seconds
+    stream, simulated = message_stream(args.scenario, seconds, args.algorithm, args.particles)
+    from pcsa_link.io import load_scenario
+
+    period = load_scenario(args.scenario).control_period
+    ground = [(k, p) for k, p in stream if "/ground/" in k and not k.endswith("/cmd")]
+    core = EstimatorCore(
+        EstimatorSettings(
+            scenario=args.scenario,
+            algorithm=args.algorithm,
+            particles=args.particles,
+            estimate_period=0.05,  # as up runs a fleet's estimators
+            insecure=True,
+        )
+    )
+    started = time.thread_time()
+    for key, payload in ground:
+        core.process(key, payload)
+        if pace and key.endswith("/odom"):
+            time.sleep(period)
+    whole = time.thread_time() - started
+    stats = core.snapshots["r1"].stats
+    return {
+        "simulated_s": simulated,
+        "filter_cpu_rtf": float(stats.cpu_real_time_factor or 0.0),
+        "core_cpu_rtf": simulated / whole,
+    }
+
+
+def run_bench_fleet(args: argparse.Namespace) -> int:
+    if args.shards < 2 and args.failovers:
+        raise ValueError("--failovers needs --shards ≥ 2")
+    sizes = sorted(args.robots)
+    results = []
+    for robots in sizes:
+        log.info("bench fleet: %d robots, %d shards", robots, args.shards)
+        with running_up(_fleet_args(args, robots), robots=robots) as stack:
+            result = _watch(stack, robots, args)
+        log.info(
+            "%d robots: %s (lag p99 %.2f s), %.2f cores, %.0f MB",
+            robots,
+            "keeps up" if result["keeps_up"] else "falls behind",
+            result["lag_p99_s"],
+            sum(result["cpu_cores"].values()),
+            sum(result["rss_mb"].values()),
+        )
+        results.append(result)
+    failover: list[float] = []
+    if args.failovers:
+        with running_up(
+            _fleet_args(args, args.failover_robots), robots=args.failover_robots
+        ) as stack:
+            failover = _failover(stack, args.failover_robots, args)
+    data = {
+        "filter_alone": _filter_alone(args),
+        "config": {
+            k: v for k, v in vars(args).items() if k not in ("handler", "json", "report", "plot")
+        },
+        "fleets": results,
+        "failover_s": failover,
+    }
+    print(json.dumps(data, indent=2))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(data, indent=2) + "\n")
+    figures = {}
+    if args.plot:
+        from pcsa_link.present.fleet_page import plot_fleet
+
+        figures = plot_fleet(data, args.plot)
+    if args.report:
+        from pcsa_link.present.fleet_page import fleet_markdown
+        from services.bench.command import write_page
+
+        write_page(args.report, fleet_markdown, data, figures)
+    return 0
+
+
+def add_fleet_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = kinds.add_parser(
+        "fleet",
+        help="robots estimated in real time, cost per robot, pose API load, failover time",
+        description=(__doc__ or "").split("\n\n", 1)[1],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--robots", type=int, nargs="+", default=[8, 16, 24, 32, 40])
+    parser.add_argument("--shards", type=int, default=2)
+    parser.add_argument("--scenario", default="bailey-webmap")
+    parser.add_argument("--algorithm", default="pcsa-fastslam2")
+    parser.add_argument("--particles", type=int, default=100)
+    parser.add_argument("--warmup", type=float, default=15.0, help="s before measuring")
+    parser.add_argument("--seconds", type=float, default=30.0, help="s measured")
+    parser.add_argument("--sample", type=float, default=0.5, help="s between lag samples")
+    parser.add_argument("--max-lag", type=float, default=0.5, help="s: keeping up")
+    parser.add_argument("--wrk-seconds", type=float, default=10.0)
+    parser.add_argument("--failovers", type=int, default=3)
+    parser.add_argument("--failover-robots", type=int, default=16)
+    parser.add_argument("--json", type=Path, metavar="FILE")
+    parser.add_argument("--plot", type=Path, metavar="DIR")
+    parser.add_argument("--report", type=Path, metavar="FILE")
+    parser.set_defaults(handler=run_bench_fleet)

@@ -1,0 +1,320 @@
+"""``pcsa-link bench live``: the live system's speed, measured inside a running stack.
+
+Each repeat starts the whole stack with ``pcsa-link up`` (free ports, a clean link), joins its
+Zenoh hub from here and, after a warm-up, measures for ``--seconds``:
+
+- command latency: for each command, the robot's ground truth reports the sender's stamp,
+  when the robot accepted it (``cmd_received``: through teleop, Zenoh, the link, Zenoh and
+  decoding) and the first control period it drove with it (``wall_time``: plus the wait for
+  that period's tick, up to one control period);
+- the estimator's real-time factor (simulated seconds filtered per second of filter time) and
+  update latency, from ``GET /robots/{id}/stats``;
+- ``GET /robots/{id}/pose`` latency at ``--rate`` requests per second from one keep-alive
+  client (requests are sent on schedule; a late response delays the next one, which is
+  counted in the achieved rate).
+
+Every figure is the median over the repeats; the page lists each repeat too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import statistics
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx2
+import numpy as np
+
+from pcsa_link.io import write_json
+from protocols.codec import DecodeError, decode
+from protocols.keys import truth_key
+from protocols.messages import GroundTruth
+from services.bench.stack import running_up
+
+__all__ = ["LiveRepeat", "add_live_bench_parser", "run_bench_live"]
+
+log = logging.getLogger("pcsa_link.bench")
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+@dataclass
+class LiveRepeat:
+    commands: int
+    transport_ms_p50: float
+    transport_ms_p99: float
+    applied_ms_p50: float
+    applied_ms_p99: float
+    estimator_rtf: float
+    update_ms_p50: float
+    update_ms_p99: float
+    requests: int
+    failed_requests: int
+    achieved_rate: float
+    pose_ms_p50: float
+    pose_ms_p99: float
+
+
+class _Truths:
+    def __init__(self) -> None:
+        self.first: dict[int, GroundTruth] = {}
+        self.lock = threading.Lock()
+        self.recording = False
+
+    def on(self, sample: Any) -> None:
+        try:
+            truth = decode(sample.payload.to_bytes(), GroundTruth)
+        except DecodeError:
+            return
+        if truth.cmd_seq is None or not self.recording:
+            return
+        with self.lock:
+            self.first.setdefault(truth.cmd_seq, truth)
+
+
+def _http_load(url: str, rate: float, seconds: float) -> tuple[list[float], int, float]:
+    latencies, failed = [], 0
+    with httpx2.Client(timeout=2.0) as client:
+        start = time.perf_counter()
+        i = 0
+        while True:
+            due = start + i / rate
+            now = time.perf_counter()
+            if due - start >= seconds:
+                break
+            if due > now:
+                time.sleep(due - now)  # pacing the load generator to its schedule
+            sent = time.perf_counter()
+            try:
+                ok = client.get(url).status_code == 200
+            except httpx2.HTTPError:
+                ok = False
+            if ok:
+                latencies.append((time.perf_counter() - sent) * 1e3)
+            else:
+                failed += 1
+            i += 1
+        elapsed = time.perf_counter() - start
+    return latencies, failed, i / elapsed
+
+
+def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> LiveRepeat:
+    import zenoh
+
+    options = [
+        "--scenario",
+        args.scenario,
+        "--algorithm",
+        args.algorithm,
+        "--particles",
+        str(args.particles),
+        "--time-scale",
+        str(args.time_scale),
+        "--seed",
+        str(index),
+    ]
+    with running_up(options, secure) as stack:
+        truths = _Truths()
+        with zenoh.open(zenoh.Config.from_json5(stack.zenoh_config())) as session:
+            subscriber: Any = session.declare_subscriber(truth_key("r1"), truths.on)
+            time.sleep(args.warmup)  # the stack settles before measuring
+            truths.recording = True
+            latencies, failed, achieved = _http_load(
+                f"{stack.base}/robots/r1/pose", args.rate, args.seconds
+            )
+            truths.recording = False
+            subscriber.undeclare()
+        stats = httpx2.get(f"{stack.base}/robots/r1/stats", timeout=5.0).json()
+    if stack.returncode not in (0, -signal.SIGTERM):
+        raise RuntimeError(f"pcsa-link up failed:\n{stack.log[-3000:]}")
+    firsts = list(truths.first.values())
+    transport = [
+        (t.cmd_received - t.cmd_stamp) * 1e3
+        for t in firsts
+        if t.cmd_received is not None and t.cmd_stamp is not None
+    ]
+    applied = [(t.wall_time - t.cmd_stamp) * 1e3 for t in firsts if t.cmd_stamp is not None]
+    update = stats["update_latency_ms"]
+    return LiveRepeat(
+        commands=len(firsts),
+        transport_ms_p50=_pct(transport, 50),
+        transport_ms_p99=_pct(transport, 99),
+        applied_ms_p50=_pct(applied, 50),
+        applied_ms_p99=_pct(applied, 99),
+        estimator_rtf=float(stats["real_time_factor"]),
+        update_ms_p50=float(update["p50"]),
+        update_ms_p99=float(update["p99"]),
+        requests=len(latencies) + failed,
+        failed_requests=failed,
+        achieved_rate=achieved,
+        pose_ms_p50=_pct(latencies, 50),
+        pose_ms_p99=_pct(latencies, 99),
+    )
+
+
+def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = kinds.add_parser(
+        "live",
+        help="the running stack: command latency, estimator real-time factor, pose API latency",
+        description=(__doc__ or "").split("\n\n", 1)[1],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="stacks started, one after another")
+    parser.add_argument("--seconds", type=float, default=20.0, help="measured time per repeat")
+    parser.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring")
+    parser.add_argument("--rate", type=float, default=200.0, help="pose requests per second")
+    parser.add_argument("--scenario", default="bailey-webmap")
+    parser.add_argument("--algorithm", default="pcsa-fastslam2")
+    parser.add_argument("--particles", type=int, default=100)
+    parser.add_argument("--time-scale", dest="time_scale", type=float, default=1.0)
+    parser.add_argument(
+        "--security",
+        choices=["on", "off", "both"],
+        default="on",
+        help="signed commands and telemetry (the default), none, or both side by side (each "
+        "repeat runs once with and once without, interleaved)",
+    )
+    parser.add_argument(
+        "--hub-commands",
+        dest="hub_commands",
+        type=int,
+        default=600,
+        help="with --security both: commands per block through the hub alone, plain TCP "
+        "against mutual TLS and access control, 3 blocks each (0: not measured)",
+    )
+    parser.add_argument("--json", type=Path, metavar="FILE")
+    parser.add_argument("--report", type=Path, metavar="FILE")
+    parser.set_defaults(handler=run_bench_live)
+
+
+def signing_cost(repeats: int = 2000) -> dict[str, float]:
+    """Median µs to sign and to verify one typical command, over ``repeats`` of each."""
+    from protocols.codec import encode
+    from protocols.messages import MotionCommand
+    from services.security.provisioning import init_keys
+    from services.security.signing import Signer, Verifier
+
+    with tempfile.TemporaryDirectory() as directory:
+        init_keys(Path(directory), [])
+        signer, verifier = (
+            Signer.load(Path(directory), "operator"),
+            Verifier.load(Path(directory), "operator"),
+        )
+    message = encode(
+        MotionCommand(robot_id="r1", session=1, seq=1, stamp=1.7e9, speed=3.0, steer=0.1)
+    )
+    sealed = signer.seal(message)
+    sign, verify = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        signer.seal(message)
+        middle = time.perf_counter()
+        verifier.open(sealed)
+        sign.append(middle - start)
+        verify.append(time.perf_counter() - middle)
+    return {
+        "sign_us": statistics.median(sign) * 1e6,
+        "verify_us": statistics.median(verify) * 1e6,
+        "bytes_added": len(sealed) - len(message),
+    }
+
+
+def _security_costs(args: argparse.Namespace) -> dict[str, Any]:
+    """The hub alone, TLS against TCP (with --security both), and the signatures' cost."""
+    out: dict[str, Any] = {}
+    if args.security == "both" and args.hub_commands > 0:
+        from services.bench.transport import transport_latency
+
+        log.info("the hub alone: plain TCP against mutual TLS and access control")
+        out["transport"] = transport_latency(args.hub_commands)
+        print(
+            "hub alone, command p50/p99 (ms): "
+            + ", ".join(
+                f"{name} {out['transport'][name]['p50']:.3f}/{out['transport'][name]['p99']:.3f}"
+                for name in ("tls", "tcp")
+            )
+        )
+    if args.security != "off":
+        out["signing"] = signing_cost()
+        print("signing: " + json.dumps({k: round(v, 2) for k, v in out["signing"].items()}))
+    return out
+
+
+def run_bench_live(args: argparse.Namespace) -> int:
+    if args.repeats < 1 or args.seconds <= 0 or args.rate <= 0 or args.hub_commands < 0:
+        raise ValueError(
+            "--repeats ≥ 1, --seconds > 0, --rate > 0 and --hub-commands ≥ 0 are needed"
+        )
+    repeats: list[LiveRepeat] = []
+    insecure_repeats: list[LiveRepeat] = []
+    modes = {"on": [True], "off": [False], "both": [True, False]}[args.security]
+    for index in range(args.repeats):
+        for secure in modes:
+            log.info(
+                "repeat %d of %d, security %s: starting the stack",
+                index + 1,
+                args.repeats,
+                "on" if secure else "off",
+            )
+            r = _one_repeat(args, index, secure)
+            (repeats if secure or args.security == "off" else insecure_repeats).append(r)
+            print(
+                f"repeat {index + 1} (security {'on' if secure else 'off'}): command accepted "
+                f"p50 {r.transport_ms_p50:.2f} ms p99 {r.transport_ms_p99:.2f} ms, driven p50 "
+                f"{r.applied_ms_p50:.2f} ms p99 {r.applied_ms_p99:.2f} ms ({r.commands} "
+                f"commands); estimator RTF {r.estimator_rtf:.1f}×, update p50 "
+                f"{r.update_ms_p50:.2f} ms p99 {r.update_ms_p99:.2f} ms; GET pose p50 "
+                f"{r.pose_ms_p50:.2f} ms p99 {r.pose_ms_p99:.2f} ms at {r.achieved_rate:.0f} "
+                f"req/s ({r.failed_requests} failed)",
+                flush=True,
+            )
+    median = {
+        name: statistics.median(float(getattr(r, name)) for r in repeats)
+        for name in asdict(repeats[0])
+    }
+    print("median over repeats: " + json.dumps({k: round(v, 3) for k, v in median.items()}))
+    config = {
+        k: getattr(args, k)
+        for k in (
+            "repeats",
+            "seconds",
+            "warmup",
+            "rate",
+            "scenario",
+            "algorithm",
+            "particles",
+            "time_scale",
+            "hub_commands",
+        )
+    }
+    config["security"] = args.security
+    data: dict[str, Any] = {
+        "config": config,
+        "repeats": [asdict(r) for r in repeats],
+        "median": median,
+    }
+    if insecure_repeats:
+        data["insecure_repeats"] = [asdict(r) for r in insecure_repeats]
+        data["insecure_median"] = {
+            name: statistics.median(float(getattr(r, name)) for r in insecure_repeats)
+            for name in asdict(insecure_repeats[0])
+        }
+    data.update(_security_costs(args))
+    if args.json:
+        write_json(args.json, data)
+    if args.report:
+        from pcsa_link.present.service_pages import live_markdown
+        from services.bench.command import write_page
+
+        write_page(args.report, live_markdown, data)
+    return 0

@@ -1,0 +1,95 @@
+"""A whole stack started with ``pcsa-link up`` for a benchmark: free ports, its own keys.
+
+``with running_up(["--scenario", "yard-loop"]) as stack:`` starts it, waits until the
+estimator is ready and gives the ports, the URLs, the key directory (``None`` with
+``secure=False``: ``--insecure``) and a Zenoh client config that joins its hub; on leaving it
+stops the stack (SIGTERM, SIGKILL after 30 s) and keeps its log in ``stack.log``.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pcsa_link.world.fleet import fleet_ids
+from services.common.settings import zenoh_client_config
+from services.common.shell import free_port, wait_until_answers
+from services.security.provisioning import init_keys
+
+__all__ = ["RunningStack", "running_up"]
+
+
+@dataclass
+class RunningStack:
+    hub: int
+    api: int
+    link: int
+    keys: Path | None
+    process: subprocess.Popen[bytes] | None = None
+    log: str = ""
+    returncode: int | None = None
+    _output: object = field(default=None, repr=False)
+
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.api}"
+
+    @property
+    def link_url(self) -> str:
+        return f"http://127.0.0.1:{self.link}"
+
+    def zenoh_config(self, identity: str = "observer") -> str:
+        """A client config that joins this stack's hub as ``identity`` (mutual TLS when
+        secure)."""
+        scheme = "tcp" if self.keys is None else "tls"
+        tls = None if self.keys is None else self.keys / "tls"
+        return zenoh_client_config(
+            "client", [f"{scheme}/127.0.0.1:{self.hub}"], tls=tls, identity=identity
+        )
+
+
+@contextmanager
+def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterator[RunningStack]:
+    """``robots``: the fleet's size (``--robots`` in ``args``), for its keys."""
+    keys = None
+    if secure:
+        keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-keys-"))  # ours: we may join the hub
+        init_keys(keys, fleet_ids(robots) if robots > 1 else ["r1"])
+    stack = RunningStack(free_port(), free_port(), free_port(), keys)
+    command = [
+        sys.executable,
+        "-m",
+        "services.common.cli",
+        "up",
+        "--hub-port",
+        str(stack.hub),
+        "--api-port",
+        str(stack.api),
+        "--link-port",
+        str(stack.link),
+        "--foxglove-port",
+        "0",  # no Foxglove server unless the benchmark asks for one
+        *(["--keys", str(keys)] if keys else ["--insecure"]),
+        *args,
+    ]
+    with tempfile.TemporaryFile() as output:
+        stack.process = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
+        try:
+            wait_until_answers(f"{stack.base}/readyz", stack.process, 60.0, "pcsa-link up")
+            yield stack
+        finally:
+            stack.process.send_signal(signal.SIGTERM)
+            try:
+                stack.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                stack.process.kill()
+                stack.process.wait()
+            stack.returncode = stack.process.returncode
+            output.seek(0)
+            stack.log = output.read().decode(errors="replace")

@@ -1,0 +1,126 @@
+"""What the hub's security costs a command, apart from everything else the stack runs.
+
+``transport_latency`` starts our hub (``pcsa-link hub``, its own process) once on plain TCP
+and once with mutual TLS and access control, alternately in ``blocks``, and sends commands
+along the path a real one takes: the operator's session publishes on ``ground/cmd``, the
+link's session re-publishes each on ``robot/cmd``, the robot's session receives it; each
+session presents its own certificate. One command in flight at a time, ``rate`` a second
+(50 by default: faster than the teleop's 20, still one at a time), 300-byte payloads (a
+signed command's size). The figure is the time from the operator's put to the robot's
+callback: two hub traversals and one re-publish, all that ``bench live`` measures as
+"command accepted" but the signing, the emulator's queue and the other services' load.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from services.common.settings import zenoh_client_config
+from services.common.shell import free_port
+from services.security.provisioning import init_keys
+
+__all__ = ["transport_latency"]
+
+_CMD_IN, _CMD_OUT = "pcsa/r1/ground/cmd", "pcsa/r1/robot/cmd"
+
+
+def _hub(keys: Path, secure: bool) -> tuple[subprocess.Popen[bytes], str, Path | None]:
+    port = free_port()
+    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    tls = keys / "tls" if secure else None
+    source = ["--listen", endpoint, *(["--tls", str(tls)] if tls else [])]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "services.common.cli", "hub", *source],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    return process, endpoint, tls
+
+
+def _session(endpoint: str, tls: Path | None, identity: str, deadline: float) -> Any:
+    import zenoh
+
+    config = json.loads(zenoh_client_config("client", [endpoint], tls=tls, identity=identity))
+    config["connect"]["timeout_ms"] = 1000
+    while True:  # the hub process may still be starting
+        try:
+            return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def _block(keys: Path, secure: bool, messages: int, rate: float) -> list[float]:
+    """Latencies (ms) of ``messages`` commands through a hub started for this block."""
+    hub, endpoint, tls = _hub(keys, secure)
+    sessions: list[Any] = []
+    try:
+        deadline = time.monotonic() + 20.0
+        operator, link, robot = (
+            _session(endpoint, tls, identity, deadline)
+            for identity in ("operator", "link", "robot-r1")
+        )
+        sessions += [operator, link, robot]
+        forward = link.declare_publisher(_CMD_OUT)
+        link.declare_subscriber(_CMD_IN, lambda sample: forward.put(sample.payload.to_bytes()))
+        latencies: list[float] = []
+        arrived = threading.Event()
+
+        def on_command(sample: Any) -> None:
+            sent = float(sample.payload.to_bytes()[:24])
+            latencies.append((time.perf_counter() - sent) * 1e3)
+            arrived.set()
+
+        robot.declare_subscriber(_CMD_OUT, on_command)
+        publisher = operator.declare_publisher(_CMD_IN)
+        while not (publisher.matching_status.matching and forward.matching_status.matching):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the transport bench's sessions never matched on the hub")
+            time.sleep(0.01)
+        for _ in range(messages):
+            arrived.clear()
+            publisher.put(f"{time.perf_counter():24.9f}".encode() + b"x" * 276)
+            if not arrived.wait(2.0):
+                raise RuntimeError("a command did not cross the hub within 2 s")
+            time.sleep(1.0 / rate)
+        return latencies
+    finally:
+        for session in sessions:
+            session.close()
+        hub.terminate()
+        hub.wait(timeout=10)
+
+
+def transport_latency(messages: int = 600, rate: float = 50.0, blocks: int = 3) -> dict[str, Any]:
+    """p50/p99 (ms) per block and pooled, plain TCP against mutual TLS with access control."""
+    keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-transport-"))
+    init_keys(keys, ["r1"])
+    pooled: dict[str, list[float]] = {"tls": [], "tcp": []}
+    per_block: list[dict[str, float]] = []
+    for index in range(blocks):
+        for name in ("tls", "tcp") if index % 2 == 0 else ("tcp", "tls"):
+            latencies = _block(keys, name == "tls", messages, rate)
+            pooled[name] += latencies
+            per_block.append({"security": float(name == "tls"), **_quantiles(latencies)})
+    return {
+        "messages_per_block": messages,
+        "rate": rate,
+        "blocks": blocks,
+        "per_block": per_block,
+        "tls": _quantiles(pooled["tls"]),
+        "tcp": _quantiles(pooled["tcp"]),
+    }
+
+
+def _quantiles(values: list[float]) -> dict[str, float]:
+    cuts = statistics.quantiles(values, n=100)
+    return {"p50": cuts[49], "p99": cuts[98], "n": float(len(values))}

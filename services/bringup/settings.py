@@ -1,0 +1,58 @@
+"""`pcsa-link up`'s own settings (``PCSA_UP_*``, ``[up]`` in a config file)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import ClassVar
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from pcsa_link.algorithms import SLAMAlgorithm
+from services.common.settings import LinkPresetName, ScenarioName, ServiceSettings
+
+
+class UpSettings(ServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_UP_", extra="forbid")
+    section: ClassVar[str] = "up"
+
+    robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robots: int = Field(
+        1, ge=1, le=256, description="a fleet r1…rN, each from its own start on the course"
+    )
+    shards: int = Field(
+        1,
+        ge=1,
+        le=16,
+        description="estimator shards splitting the fleet (>1: the pose API "
+        "front on api_port, the shards on api_port+10+i)",
+    )
+    fronts: int = Field(1, ge=1, le=16, description="pose API front processes (with --shards)")
+    scenario: ScenarioName = "bailey-webmap"
+    algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
+    particles: int = Field(100, ge=1, le=100_000)
+    seed: int = Field(0, ge=0)
+    uplink: LinkPresetName = "perfect"  # commands
+    downlink: LinkPresetName = "perfect"  # telemetry
+    time_scale: float = Field(1.0, gt=0.0, le=100.0)
+    loops: int | None = Field(None, ge=1, description="override the scenario's loop count")
+    host: str = Field("127.0.0.1", description="address the HTTP APIs bind to")
+    api_port: int = Field(8000, ge=1, le=65535, description="estimator API")
+    link_port: int = Field(8001, ge=1, le=65535, description="link control API")
+    hub_port: int = Field(7447, ge=1, le=65535, description="Zenoh hub on 127.0.0.1")
+    foxglove_port: int = Field(
+        8765, ge=0, le=65535, description="Foxglove WebSocket server of the live run (0: none)"
+    )
+    auto_rearm: bool = Field(True, description="the autopilot re-arms after comms lost")
+    exit_when_done: bool = Field(False, description="stop the stack when the course is done")
+    record: Path | None = Field(None, description="record every message into MCAP files here")
+    state_dir: Path | None = Field(
+        None, description="estimator checkpoints (default: a temporary directory of this run)"
+    )
+    keys: Path | None = Field(
+        None, description="signing keys (pcsa-link keys init); default: fresh ones for this run"
+    )
+    insecure: bool = Field(False, description="no signatures: anyone on the hub can drive")
+    max_restarts: int = Field(
+        5, ge=0, le=100, description="restarts of the estimator or recorder within a minute"
+    )

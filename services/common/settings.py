@@ -1,0 +1,232 @@
+"""What every service's settings share: the Zenoh connection and the configuration sources.
+
+Each service has one ``Settings`` class (pydantic-settings), built once in the CLI and passed to
+its ``main``. Sources, highest first: command-line options, ``PCSA_<SERVICE>_*`` environment
+variables, the service's table (``[robot]``, ``[estimator]``, …) of the TOML file named by
+``PCSA_CONFIG``, the defaults. A bad value stops the service at start-up with the field named.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import AfterValidator, BaseModel, Field, SecretStr, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+__all__ = [
+    "LinkPresetName",
+    "ScenarioName",
+    "ServiceSettings",
+    "WritableDirectory",
+    "ZenohSettings",
+    "read_secret",
+    "zenoh_client_config",
+]
+
+_log = logging.getLogger("pcsa_link.settings")
+
+
+def zenoh_client_config(
+    mode: str,
+    connect: list[str],
+    listen: list[str] | None = None,
+    tls: Path | None = None,
+    identity: str = "observer",
+) -> str:
+    """A Zenoh client's config; with ``tls`` (a ``keys init`` directory's ``tls/``) it presents
+    ``identity``'s certificate (mutual TLS: ``services.security.tls``)."""
+    config: dict[str, Any] = {
+        "mode": mode,
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    if listen:
+        config["listen"] = {"endpoints": listen}
+    if tls is not None:
+        from services.security.tls import client_tls
+
+        config["transport"] = {"link": {"tls": client_tls(tls, identity)}}
+    return json.dumps(config)
+
+
+def _scenario(name: str) -> str:
+    from pcsa_link.io import load_scenario
+
+    load_scenario(name)  # an unknown name or a bad file: a ValueError naming what is wrong
+    return name
+
+
+def _link_preset(name: str) -> str:
+    from pcsa_link.radio.profile import preset
+
+    preset(name)
+    return name
+
+
+def _writable_directory(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as error:
+        raise ValueError(f"cannot write in {str(path)!r}: {error.strerror}") from None
+    return path
+
+
+def _scenario_help() -> str:
+    from pcsa_link.io import builtin_scenarios
+
+    return f"a built-in scenario ({', '.join(builtin_scenarios())}) or a scenario JSON file"
+
+
+def _preset_help() -> str:
+    from pcsa_link.radio.profile import PRESETS
+
+    return f"a link preset: {', '.join(PRESETS)}"
+
+
+# a scenario (or link preset) checked when the settings are built, its valid names in --help
+ScenarioName = Annotated[str, AfterValidator(_scenario), Field(description=_scenario_help())]
+LinkPresetName = Annotated[str, AfterValidator(_link_preset), Field(description=_preset_help())]
+# a directory that exists (made if need be) and can be written, checked at start-up
+WritableDirectory = Annotated[Path, AfterValidator(_writable_directory)]
+
+
+class ServiceSettings(BaseSettings):
+    """Settings read from options, ``PCSA_<SERVICE>_*`` and the ``PCSA_CONFIG`` file. Floats
+    must be finite (``nan`` and ``inf`` are refused with the field named)."""
+
+    model_config = SettingsConfigDict(extra="forbid", allow_inf_nan=False)
+    section: ClassVar[str] = ""
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        path = os.environ.get("PCSA_CONFIG")
+        if path:
+            if not Path(path).is_file():
+                raise ValueError(f"PCSA_CONFIG names {path!r}, which is not a file")
+            sources.append(
+                TomlConfigSettingsSource(
+                    settings_cls, toml_file=Path(path), toml_table_header=(cls.section,)
+                )
+            )
+        return tuple(sources)
+
+
+class ZenohSettings(ServiceSettings):
+    """A service that connects to the Zenoh hub."""
+
+    zenoh_mode: Literal["client", "peer"] = "client"
+    zenoh_connect: list[str] = Field(
+        default_factory=lambda: ["tcp/127.0.0.1:7447"], description="Zenoh endpoints"
+    )
+    zenoh_wait: float = Field(
+        60.0, ge=0.0, description="s to keep trying to reach the hub at start-up"
+    )
+    zenoh_tls: Path | None = Field(
+        None, description="certificates (DIR/tls of keys init): mutual TLS to a tls/ hub"
+    )
+
+    def tls_identity(self) -> str:
+        """The certificate this service presents to the hub (its access-control identity)."""
+        return "observer"
+
+    def open_session(self, identity: str | None = None) -> Any:
+        """A Zenoh session, retrying once a second while the hub is not up yet (containers
+        start in any order); the last error after ``zenoh_wait`` seconds. ``identity``: the
+        certificate to present, when not the service's (a simulator hosting many robots)."""
+        import time
+
+        import zenoh
+
+        deadline = time.monotonic() + self.zenoh_wait
+        warned = False
+        while True:
+            try:
+                return zenoh.open(zenoh.Config.from_json5(self.zenoh_config_json(identity)))
+            except zenoh.ZError as error:
+                if time.monotonic() >= deadline:
+                    raise ValueError(
+                        f"zenoh_connect: cannot reach {', '.join(self.zenoh_connect)} "
+                        f"after {self.zenoh_wait:g} s: {error}"
+                    ) from None
+                if not warned:
+                    _log.info("waiting for the Zenoh hub at %s", ", ".join(self.zenoh_connect))
+                    warned = True
+                time.sleep(1.0)
+
+    def zenoh_config_json(self, identity: str | None = None) -> str:
+        return zenoh_client_config(
+            self.zenoh_mode,
+            self.zenoh_connect,
+            tls=self.zenoh_tls,
+            identity=identity or self.tls_identity(),
+        )
+
+
+class SignedSettings(ZenohSettings):
+    """A service whose messages are signed (the teleop's commands, the robot's telemetry):
+    it needs a key directory (``pcsa-link keys init DIR``) or, explicitly, ``--insecure``."""
+
+    keys: Path | None = Field(
+        None, description="key directory (pcsa-link keys init): sign and verify messages"
+    )
+    insecure: bool = Field(
+        False, description="no signatures: anyone who reaches the hub can drive the robot"
+    )
+
+    @model_validator(mode="after")
+    def _signed_or_insecure(self) -> SignedSettings:
+        if self.keys is None and not self.insecure:
+            raise ValueError(
+                "keys: give a key directory (made by pcsa-link keys init DIR), or --insecure "
+                "to run without signatures"
+            )
+        if self.keys is not None and not self.keys.is_dir():
+            raise ValueError(f"keys: {self.keys} is not a directory")
+        return self
+
+
+class TokenSettings(BaseModel):
+    """An HTTP API's bearer token. A secret is never a command-line option (other users can
+    read a process's arguments): ``PCSA_<SERVICE>_TOKEN``, the config file, or ``--token-file``."""
+
+    token: SecretStr | None = Field(None, json_schema_extra={"cli": False})
+    token_file: Path | None = Field(
+        None, description="read the API token from this file (or set PCSA_<SERVICE>_TOKEN)"
+    )
+
+    @model_validator(mode="after")
+    def _read_token_file(self) -> TokenSettings:
+        if self.token_file is not None:
+            self.token = read_secret("token_file", self.token_file)
+        return self
+
+
+def read_secret(field: str, path: Path) -> SecretStr:
+    """A token kept in a file (its first line), or a ValueError naming ``field``."""
+    try:
+        text = path.read_text().strip()
+    except OSError as error:
+        raise ValueError(f"{field} {path}: {error.strerror}") from None
+    if not text:
+        raise ValueError(f"{field} {path} is empty")
+    return SecretStr(text)

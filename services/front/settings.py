@@ -1,0 +1,30 @@
+"""The pose API front's settings (``PCSA_API_*``, ``[api]`` in a config file)."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from services.common.settings import TokenSettings, ZenohSettings
+
+
+class FrontSettings(ZenohSettings, TokenSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_API_", extra="forbid")
+    section: ClassVar[str] = "api"
+
+    def tls_identity(self) -> str:
+        return "api"
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+    reuse_port: bool = Field(
+        False, description="share the port with other fronts (SO_REUSEPORT): run several"
+    )
+    query_timeout: float = Field(2.0, gt=0.0, le=60.0, description="s to wait for a shard's answer")
+    stale_after: float = Field(
+        2.0, gt=0.0, description="wall s without a new estimate: the robot's pose is stale"
+    )
+    log_level: str = "info"
+    access_log: bool = Field(False, description="log every HTTP request")

@@ -1,0 +1,52 @@
+"""``pcsa-link link``'s ``main``: the Zenoh session, the bridge, the stats publisher and the
+control API in one process."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from services.common.shell import serve_http, stop_event
+from services.link.api import create_link_app
+from services.link.bridge import LinkBridge, publish_stats
+from services.link.settings import LinkSettings
+from services.link.state import LinkState
+
+__all__ = ["main"]
+
+log = logging.getLogger("pcsa_link.link")
+
+
+def main(settings: LinkSettings) -> int:
+    """Run the bridge and the control API until SIGINT or SIGTERM."""
+    stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
+    state = LinkState.from_settings(settings, time.monotonic)
+    with settings.open_session() as session:
+        bridge = LinkBridge(session, state)
+        stats_stop = threading.Event()
+        stats = threading.Thread(
+            target=publish_stats, args=(session, state, stats_stop), name="link-stats", daemon=True
+        )
+        stats.start()
+        log.info(
+            "link: uplink %s, downlink %s; control API on http://%s:%d",
+            settings.uplink,
+            settings.downlink,
+            settings.host,
+            settings.port,
+        )
+        try:
+            serve_http(
+                create_link_app(state, settings),
+                settings.host,
+                settings.port,
+                settings.log_level,
+                settings.access_log,
+            )  # returns on SIGINT / SIGTERM
+        finally:
+            stats_stop.set()
+            stats.join(timeout=5)
+            bridge.close()
+            log.info("link: stopped")
+    return 0

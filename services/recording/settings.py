@@ -1,0 +1,53 @@
+"""The recorder's and the Foxglove server's settings (``PCSA_RECORDER_*``, ``PCSA_FOXGLOVE_*``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import ClassVar, Literal
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import SettingsConfigDict
+
+from services.common.settings import ZenohSettings, read_secret
+
+
+class RecorderSettings(ZenohSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_RECORDER_", extra="forbid")
+    section: ClassVar[str] = "recorder"
+
+    def tls_identity(self) -> str:
+        return "recorder"
+
+    output: Path = Field(Path("recordings"), description="directory of the files")
+    name: str = Field("pcsa-{time}", description="file name; {time} and {index} are filled in")
+    keys: list[str] = Field(default_factory=lambda: ["pcsa/**"])
+    chunk_size: int = Field(256 * 1024, ge=1024, description="bytes per chunk")
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    flush_every: float = Field(1.0, gt=0.0, le=60.0, description="s between flushes")
+    rotate_bytes: int | None = Field(None, ge=1 << 20, description="new file beyond this size")
+    rotate_seconds: float | None = Field(None, gt=0.0, description="new file after this long")
+    foxglove: bool = Field(True, description="write the Foxglove channels too")
+    trajectory_every: float = Field(1.0, gt=0.0, description="s between trajectory messages")
+    estimator_url: str | None = Field(None, description="to record the estimator's settings")
+    # the estimator's read token, if it has one: PCSA_RECORDER_ESTIMATOR_TOKEN or the file
+    estimator_token: SecretStr | None = Field(None, json_schema_extra={"cli": False})
+    estimator_token_file: Path | None = Field(
+        None, description="the estimator's read token, from this file (for its /config)"
+    )
+    link_url: str | None = Field(None, description="to record the link profiles")
+
+    @model_validator(mode="after")
+    def _read_token_file(self) -> RecorderSettings:
+        if self.estimator_token_file is not None:
+            self.estimator_token = read_secret("estimator_token_file", self.estimator_token_file)
+        return self
+
+
+class FoxgloveSettings(ZenohSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_FOXGLOVE_", extra="forbid")
+    section: ClassVar[str] = "foxglove"
+
+    host: str = Field("127.0.0.1", description="where the Foxglove WebSocket server listens")
+    port: int = Field(8765, ge=0, le=65535, description="its port (0: any free one)")
+    keys: list[str] = Field(default_factory=lambda: ["pcsa/**"])
+    trajectory_every: float = Field(1.0, gt=0.0, description="s between trajectory messages")

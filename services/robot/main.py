@@ -1,0 +1,290 @@
+"""``pcsa-link robot``: the robot simulator, in real time (or ``time_scale`` times faster).
+
+One process hosts one robot (``robot_id``) or a fleet (``--robots N``: ``r1`` … ``rN``, each
+starting on the course where ``pcsa_link.world.fleet`` puts it, with its own noise stream, its own
+Zenoh session and certificate, and its own signing key). Every control period (the
+scenario's, 25 ms simulated by default) each takes the command gate's verdict
+(``pcsa_link.world.robot``), moves its true vehicle, and publishes on its side of the link:
+
+    pcsa/{id}/robot/odom     Odometry, every period: measured speed and steering (noisy)
+    pcsa/{id}/robot/scan     LandmarkScan, every ``observe_every`` periods
+    pcsa/{id}/robot/status   RobotStatus, ``status_rate`` times a (wall) second
+    pcsa/{id}/truth/pose     GroundTruth, every period; this key never crosses the link
+
+and obeys ``pcsa/{id}/robot/cmd``. Safety timers run on the wall clock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+from pcsa_link.io import load_scenario
+from pcsa_link.seeding import rng_for
+from pcsa_link.world.fleet import robot_index, robot_scenario
+from pcsa_link.world.robot import CommandGate, SafetyConfig, SimulatedRobot, Verdict
+from protocols.codec import DecodeError, decode, encode
+from protocols.keys import robot_key, truth_key
+from protocols.messages import (
+    GroundTruth,
+    LandmarkScan,
+    MotionCommand,
+    Observation,
+    Odometry,
+    RobotState,
+    RobotStatus,
+)
+from services.common.shell import MalformedLog, Publishers, sleep_until, stop_event
+from services.robot.settings import RobotSettings
+from services.security.signing import OPERATOR, Rejected, Signer, Verifier, robot_identity
+
+__all__ = ["RobotNode", "main"]
+
+log = logging.getLogger("pcsa_link.robot")
+
+
+
+
+class RobotNode:
+    """The robot's state between the Zenoh callbacks and the control loop."""
+
+    def __init__(
+        self, settings: RobotSettings, session_id: int, robot_id: str | None = None
+    ) -> None:
+        self.settings = settings
+        self.robot_id = robot_id or settings.robot_id
+        self.scenario = robot_scenario(load_scenario(settings.scenario), self.robot_id)
+        self.session_id = session_id
+        self.gate = CommandGate(
+            SafetyConfig(
+                command_timeout=settings.command_timeout,
+                comms_lost_after=settings.comms_lost_after,
+                brake_decel=settings.brake_decel,
+                max_speed=settings.max_speed,
+            )
+        )
+        self.robot = SimulatedRobot(
+            self.scenario, rng_for(settings.seed, robot_index(self.robot_id))
+        )
+        self.malformed = MalformedLog(log)
+        # signed commands in, signed telemetry out (None: --insecure)
+        self.operators: Verifier | None = None
+        self.signer: Signer | None = None
+        if settings.keys is not None:
+            self.operators = Verifier.load(settings.keys, OPERATOR)
+            self.signer = Signer.load(settings.keys, robot_identity(self.robot_id))
+        self.rejected: dict[str, int] = {}  # unauthenticated commands by cause
+        self.lock = threading.Lock()
+        self.odom_seq = self.scan_seq = self.status_seq = 0
+        self._last_state = self.gate.state
+
+    @property
+    def period(self) -> float:
+        """Wall seconds per control period."""
+        return self.scenario.control_period / self.settings.time_scale
+
+    def on_command(self, payload: bytes, now: float) -> Verdict | None:
+        operator = None
+        if self.operators is not None:
+            try:
+                operator, payload = self.operators.open(payload)
+            except Rejected as rejected:
+                with self.lock:
+                    self.rejected[rejected.cause] = self.rejected.get(rejected.cause, 0) + 1
+                self.malformed.drop(f"cmd ({rejected.cause})", str(rejected))
+                return Verdict.UNAUTHENTICATED
+        try:
+            command = decode(payload, MotionCommand)
+            if command.robot_id != self.robot_id:
+                raise DecodeError(f"robot_id {command.robot_id!r} on this robot's key")
+        except DecodeError as error:
+            self.malformed.drop("cmd", str(error))
+            return None
+        with self.lock:
+            verdict = self.gate.offer(
+                now,
+                session=command.session,
+                seq=command.seq,
+                stamp=command.stamp,
+                speed=command.speed,
+                steer=command.steer,
+                max_age=command.max_age,
+                estop=command.estop,
+                rearm=command.rearm,
+                operator=operator,
+            )
+        if verdict is Verdict.ESTOP:
+            log.warning(
+                "robot %s: e-stop received (seq %d): latched until a re-arm",
+                self.robot_id,
+                command.seq,
+            )
+        return verdict
+
+    def step(self, now: float) -> list[tuple[str, bytes]]:
+        """One control period at wall time ``now``: what to publish, by key."""
+        rid = self.robot_id
+        with self.lock:
+            target = self.gate.target(now)
+            state = self.gate.state
+            cmd_seq, cmd_stamp = self.gate.last_seq, self.gate.last_stamp
+            cmd_received = self.gate.last_received
+        if state is not self._last_state:
+            log.info("robot %s: state %s → %s", rid, self._last_state, state)
+            self._last_state = state
+        robot = self.robot
+        robot.step(target, self.scenario.control_period, self.settings.brake_decel)
+        speed, steer = robot.odometry()
+        out = [
+            (
+                robot_key(rid, "odom"),
+                encode(
+                    Odometry(
+                        robot_id=rid,
+                        session=self.session_id,
+                        seq=self.odom_seq,
+                        stamp=robot.time,
+                        speed=speed,
+                        steer=steer,
+                        dt=self.scenario.control_period,
+                    )
+                ),
+            )
+        ]
+        self.odom_seq += 1
+        if robot.steps % self.scenario.observe_every == 0:
+            ids, z = robot.scan()
+            observations = [
+                Observation(landmark_id=int(i), range=float(r), bearing=float(b))
+                for i, (r, b) in zip(ids, z, strict=True)
+            ]
+            scan = LandmarkScan(
+                robot_id=rid,
+                session=self.session_id,
+                seq=self.scan_seq,
+                stamp=robot.time,
+                observations=observations,
+            )
+            out.append((robot_key(rid, "scan"), encode(scan)))
+            self.scan_seq += 1
+        x, y, heading = (float(v) for v in robot.pose)
+        truth = GroundTruth(
+            robot_id=rid,
+            session=self.session_id,
+            seq=robot.steps,
+            stamp=robot.time,
+            wall_time=time.time(),
+            x=x,
+            y=y,
+            heading=heading,
+            speed=robot.speed,
+            steer=robot.steer,
+            cmd_seq=cmd_seq if target is not None else None,
+            cmd_stamp=cmd_stamp if target is not None else None,
+            cmd_received=cmd_received if target is not None else None,
+        )
+        out.append((truth_key(rid), encode(truth)))  # the simulator's, not the robot's: unsigned
+        if self.signer is not None:
+            signer = self.signer
+            out = [(k, p if k == truth_key(rid) else signer.seal(p)) for k, p in out]
+        return out
+
+    def status(self, now: float) -> bytes:
+        with self.lock:
+            gate = self.gate
+            quality = gate.link_quality(now, 1.0 / self.period)
+            counts = gate.counts
+            message = RobotStatus(
+                robot_id=self.robot_id,
+                session=self.session_id,
+                seq=self.status_seq,
+                stamp=self.robot.time,
+                wall_time=now,
+                state=RobotState(gate.state.value),
+                last_cmd_seq=gate.last_seq,
+                commands_received=counts.received,
+                commands_applied=counts.applied,
+                dropped_duplicate=counts.duplicate,
+                dropped_out_of_order=counts.out_of_order,
+                dropped_stale=counts.stale,
+                dropped_latched=counts.latched,
+                dropped_implausible=counts.implausible,
+                dropped_unauthenticated=sum(self.rejected.values()),
+                operator=gate.holder,
+                malformed=self.malformed.total(),
+                link_quality=quality,
+            )
+        self.status_seq += 1
+        payload = encode(message)
+        return payload if self.signer is None else self.signer.seal(payload)
+
+
+def main(settings: RobotSettings) -> int:
+    """Every hosted robot stepped in one loop, each through its own session."""
+    stop = stop_event()
+    session_id = time.time_ns()
+    nodes = [RobotNode(settings, session_id, rid) for rid in settings.robot_ids()]
+    with contextlib.ExitStack() as stack:
+        publishers, subscribers = [], []
+        for node in nodes:
+            session = stack.enter_context(settings.open_session(robot_identity(node.robot_id)))
+            publishers.append(Publishers(session).put)
+            subscribers.append(
+                session.declare_subscriber(
+                    robot_key(node.robot_id, "cmd"),
+                    lambda s, node=node: node.on_command(s.payload.to_bytes(), time.time()),
+                )
+            )
+        log.info(
+            "%s on %s: %.0f Hz control, time scale %g, timeout %g s, comms lost after %g s",
+            f"robot {nodes[0].robot_id}" if len(nodes) == 1 else f"{len(nodes)} robots",
+            settings.scenario,
+            1.0 / nodes[0].period,
+            settings.time_scale,
+            settings.command_timeout,
+            settings.comms_lost_after,
+        )
+        try:
+            _control_loop(settings, nodes, publishers, stop)
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+    for node in nodes:
+        log.info(
+            "robot %s stopped (%s, %d commands applied)",
+            node.robot_id,
+            node.gate.state,
+            node.gate.counts.applied,
+        )
+    return 0
+
+
+def _control_loop(
+    settings: RobotSettings,
+    nodes: list[RobotNode],
+    publishers: Sequence[Callable[[str, bytes], None]],
+    stop: threading.Event,
+) -> None:
+    period = nodes[0].period
+    next_tick = next_status = time.monotonic()
+    while not stop.is_set():
+        now_mono = time.monotonic()
+        if now_mono - next_tick > 0.25:  # fell far behind (a stall): skip ahead
+            log.warning("control loop %.2f s behind; skipping ahead", now_mono - next_tick)
+            next_tick = now_mono
+        status_due = now_mono >= next_status
+        for node, publish in zip(nodes, publishers, strict=True):
+            for key, payload in node.step(time.time()):
+                publish(key, payload)
+            if status_due:
+                publish(robot_key(node.robot_id, "status"), node.status(time.time()))
+        if status_due:
+            next_status += 1.0 / settings.status_rate
+            if next_status < now_mono:
+                next_status = now_mono + 1.0 / settings.status_rate
+        next_tick += period
+        if sleep_until(next_tick, stop):
+            break

@@ -1,0 +1,42 @@
+"""The robot simulator's settings (``PCSA_ROBOT_*``, ``[robot]`` in a config file)."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from pydantic import Field, model_validator
+from pydantic_settings import SettingsConfigDict
+
+from pcsa_link.world.fleet import fleet_ids
+from services.common.settings import ScenarioName, SignedSettings
+from services.security.signing import robot_identity
+
+
+class RobotSettings(SignedSettings):
+    model_config = SettingsConfigDict(env_prefix="PCSA_ROBOT_", extra="forbid")
+    section: ClassVar[str] = "robot"
+
+    def tls_identity(self) -> str:
+        return robot_identity(self.robot_id)
+
+    robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robots: int = Field(
+        1, ge=1, le=1024, description="simulate a fleet r1…rN in this process (1: robot_id only)"
+    )
+    scenario: ScenarioName = "bailey-webmap"
+    seed: int = Field(0, ge=0)
+    time_scale: float = Field(1.0, gt=0.0, le=100.0, description="simulated s per wall s")
+    command_timeout: float = Field(0.5, gt=0.0, description="wall s")
+    comms_lost_after: float = Field(3.0, gt=0.0, description="wall s")
+    brake_decel: float = Field(60.0, gt=0.0, description="m/s²")
+    max_speed: float = Field(5.0, gt=0.0, description="m/s")
+    status_rate: float = Field(5.0, gt=0.0, le=100.0, description="status messages per wall s")
+
+    @model_validator(mode="after")
+    def _timers(self) -> RobotSettings:
+        if self.comms_lost_after < self.command_timeout:
+            raise ValueError("comms_lost_after must be ≥ command_timeout")
+        return self
+
+    def robot_ids(self) -> list[str]:
+        return fleet_ids(self.robots) if self.robots > 1 else [self.robot_id]

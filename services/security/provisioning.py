@@ -1,0 +1,123 @@
+"""``pcsa-link keys init DIR``: the key directory a secure stack runs from.
+
+A key directory holds one key pair per identity:
+
+    operator.key / operator.pub      signs motion commands (the teleop)
+    robot-{id}.key / robot-{id}.pub  signs the robot's telemetry (odometry, scans)
+    tls/                             the CA and a certificate per service (``tls.py``)
+    zenohd.json5                     a Zenoh router config using them (mutual TLS, access
+                                     control): ``zenohd -c`` or ``pcsa-link hub --zenoh-config``
+
+Private keys are PKCS#8 PEM files readable by their owner only (0600), the directory 0700;
+public keys are raw 32-byte Ed25519 keys in PEM. A key id is the file's stem; rotating a key
+is adding ``operator-2.key`` (say) beside the old one: verifiers trust every ``operator*.pub``
+of their directory, so the old one can be removed once no sender uses it.
+"""
+
+from __future__ import annotations
+
+from pcsa_link.world.fleet import fleet_ids
+from services.security.files import write_file
+from services.security.signing import OPERATOR, robot_identity
+from services.security.tls import make_tls, write_router_config
+
+__all__ = ["add_keys_parser", "init_keys"]
+
+
+import argparse
+import os
+from pathlib import Path
+
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+
+def init_keys(
+    directory: Path,
+    robots: list[str],
+    overwrite: bool = False,
+    hub_listen: str = "tls/0.0.0.0:7447",
+    ground_hub_connect: str | None = None,
+) -> list[Path]:
+    """An operator key pair and one per robot in ``directory`` (made 0700), the certificates,
+    and the hub's Zenoh config listening on ``hub_listen``; with ``ground_hub_connect``, also
+    ``zenohd-ground.json5``: a second site's hub, listening likewise and meshed with the hub
+    at that endpoint. The files made."""
+    directory.mkdir(parents=True, exist_ok=True)
+    os.chmod(directory, 0o700)
+    made = []
+    for identity in [OPERATOR, *(robot_identity(r) for r in robots)]:
+        private, public = directory / f"{identity}.key", directory / f"{identity}.pub"
+        if private.exists() and not overwrite:
+            continue
+        key = Ed25519PrivateKey.generate()
+        write_file(
+            private,
+            key.private_bytes(
+                serialization.Encoding.PEM,
+                serialization.PrivateFormat.PKCS8,
+                serialization.NoEncryption(),
+            ),
+            0o600,
+        )
+        write_file(
+            public,
+            key.public_key().public_bytes(
+                serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+            ),
+            0o644,
+        )
+        made += [private, public]
+    made += make_tls(directory, robots)
+    made += write_router_config(directory, hub_listen)
+    if ground_hub_connect is not None:
+        made += write_router_config(
+            directory, hub_listen, ground_hub_connect, name="zenohd-ground.json5"
+        )
+    return made
+
+
+
+def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    keys = subparsers.add_parser(
+        "keys",
+        help="make the signing keys of the operator and the robots",
+        description=(__doc__ or "").split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    actions = keys.add_subparsers(dest="keys_action", required=True, metavar="{init}")
+    init = actions.add_parser("init", help="make the key pairs in DIR (existing ones are kept)")
+    init.add_argument("directory", type=Path, metavar="DIR")
+    init.add_argument("--robots", default="r1", help="robot ids, comma-separated (default: r1)")
+    init.add_argument(
+        "--fleet", type=int, metavar="N", help="the robots r1…rN (instead of --robots)"
+    )
+    init.add_argument(
+        "--ground-hub-connect",
+        metavar="ENDPOINT",
+        help="also write zenohd-ground.json5: a second site's hub meshed with the hub at "
+        "ENDPOINT (e.g. tls/zenoh:7447)",
+    )
+    init.add_argument("--overwrite", action="store_true", help="replace existing key pairs")
+    init.add_argument(
+        "--hub-listen",
+        default="tls/0.0.0.0:7447",
+        metavar="ENDPOINT",
+        help="where the hub of DIR/zenohd.json5 listens (default: tls/0.0.0.0:7447)",
+    )
+
+    def run(args: argparse.Namespace) -> int:
+        robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+        if args.fleet is not None:
+            robots = fleet_ids(args.fleet)
+        made = init_keys(
+            args.directory, robots, args.overwrite, args.hub_listen, args.ground_hub_connect
+        )
+        print(
+            f"{len(made)} files written in {args.directory} (keys, certificates, zenohd.json5)"
+            if made
+            else f"every key already in {args.directory}: nothing written"
+        )
+        return 0
+
+    init.set_defaults(handler=run)
