@@ -32,7 +32,7 @@ COPY scenarios scenarios
 # The filter kernels compiled once here, into a cache the services' user can read and extend.
 RUN pip install --quiet --no-deps -e . && pcsa-link --help > /dev/null \
     && mkdir -p "$NUMBA_CACHE_DIR" \
-    && python -c "from pcsa_link.motion.kernels import compile_all; compile_all()" \
+    && python -c "from pcsa_link.motion.warmup import compile_all; compile_all()" \
     && chown -R pcsa:pcsa "$NUMBA_CACHE_DIR"
 
 USER pcsa

@@ -4,9 +4,9 @@
 
 The message is the codec's JSON, untouched: the signature covers exactly those bytes (its
 session, sequence number and stamp among them), so nothing is re-encoded to verify it and a
-bit the link flips anywhere fails the verification. ``split`` reads the frame; verifying is
-``services.security.signing``'s, where the keys are. ``codec.decode`` reads through an envelope, so a
-recorder or a replay can read signed messages without the keys.
+bit the link flips anywhere fails the verification. ``split`` reads the frame; verifying
+is ``services.security.signing``'s, where the keys are. ``codec.decode`` reads through an
+envelope, so a recorder or a replay can read signed messages without the keys.
 """
 
 from __future__ import annotations

@@ -199,12 +199,12 @@ def test_weighted_pose_mean_is_the_weighted_mean_with_a_circular_heading():
 COVERAGE_CHECK = """
 import sys
 import numpy as np
-from pcsa_link.motion import jit, kernels
+from pcsa_link.motion import jit, warmup
 from pcsa_link.algorithms import SLAMAlgorithm, make_slam
 from pcsa_link.io import load_scenario
 from pcsa_link.world.simulation import simulate_run
 
-kernels.compile_all()
+warmup.compile_all()
 compiled = {name: list(d.signatures) for name, d in jit.public_kernels().items()}
 assert len(compiled) >= 9, sorted(compiled)
 scenario = load_scenario("bailey-webmap").model_copy(update={"max_duration": 20.0})

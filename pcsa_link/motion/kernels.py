@@ -8,8 +8,8 @@ stage. Each kernel states the formula it computes; ``tests/test_kernels.py`` che
 against the NumPy (matrix) form of that formula.
 
 Here: Cholesky factors, densities, samples and the weighted mean of poses (x, y, heading).
-The motion kernels are the vehicle model's (``pcsa_link.motion.vehicle_model``), the observation
-kernels the sensor model's (``pcsa_link.motion.sensor_model``). ``compile_all`` compiles them all.
+The motion kernels are the vehicle model's (``vehicle_model``), the observation kernels the
+sensor model's (``sensor_model``); ``warmup.compile_all`` compiles them all.
 """
 
 from __future__ import annotations
@@ -19,11 +19,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.motion.jit import kernel, public_kernels
+from pcsa_link.motion.jit import kernel
 
 __all__ = [
     "cholesky3",
-    "compile_all",
     "gaussian_log_pdf",
     "sample_gaussian",
     "weighted_pose_mean",
@@ -143,33 +142,3 @@ def weighted_pose_mean(poses: FloatArray, log_weights: FloatArray) -> FloatArray
     out = np.empty(3)
     out[0], out[1], out[2] = sx, sy, math.atan2(ss, sc)
     return out
-
-
-def compile_all() -> None:
-    """Compile (or load from the disk cache) every kernel for the array types the filter
-    passes, so that a service pays for it at start-up rather than at its first scan."""
-    from pcsa_link.motion import sensor_model, vehicle_model
-
-    n, k, c = 2, 1, 2
-    poses = np.zeros((n, 3))
-    covariances = np.tile(np.eye(3), (n, 1, 1))
-    chol, _ = cholesky3(covariances)
-    gaussian_log_pdf(poses, poses, chol)
-    sample_gaussian(poses, chol, poses)
-    weighted_pose_mean(poses, np.zeros(n))
-    vehicle_model.move_poses(poses, 1.0, 0.1, 4.0)
-    steps = np.ones(1)
-    vehicle_model.propagate_covariances(
-        covariances, steps, steps, steps, np.zeros((1, n)), np.eye(2), 4.0
-    )
-    z = np.ones((k, 2))
-    slots = np.zeros((n, k), dtype=np.intp)
-    use = np.ones((n, k), dtype=np.bool_)
-    means = np.ones((n, c, 2))
-    landmark_covariances = np.tile(np.eye(2), (n, c, 1, 1))
-    r = np.eye(2)
-    sensor_model.scan_log_likelihood(poses, z, slots, use, means, landmark_covariances, r)
-    sensor_model.refine_proposal(poses, covariances, z, slots, use, means, landmark_covariances, r)
-    valid = np.zeros((n, c), dtype=np.bool_)
-    sensor_model.update_landmarks(poses, z, slots, use, ~use, means, landmark_covariances, valid, r)
-    public_kernels()

@@ -68,6 +68,7 @@ def _rmse_vs_n(result: PFBenchResult, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(fig, path, dpi=120)
+    return {"anees": path}
 
 
 def _ess_over_time(result: PFBenchResult, path: Path) -> None:
@@ -320,8 +321,10 @@ def plot_scale_benchmark(result: ScaleResult, directory: Path) -> dict[str, Path
     return {"scale": path}
 
 
-def plot_anees(results: dict[str, ConsistencyResult], path: Path, title: str) -> None:
-    """ANEES over time, one line per labelled run (``"fastslam2, N = 100"``, ``"isam2"``)."""
+def plot_anees(figure: tuple[str, dict[str, ConsistencyResult]], path: Path) -> dict[str, Path]:
+    """ANEES over time, one line per labelled run (``"fastslam2, N = 100"``, ``"isam2"``), of
+    ``figure = (title, runs)``, into the file ``path``."""
+    title, results = figure
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 4))
     for label, result in results.items():
@@ -341,3 +344,4 @@ def plot_anees(results: dict[str, ConsistencyResult], path: Path, title: str) ->
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(fig, path, dpi=120)
+    return {"anees": path}

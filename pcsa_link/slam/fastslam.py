@@ -39,7 +39,7 @@ from pcsa_link.pf.weights import ess_of_weights, normalise
 from pcsa_link.slam.config import Association, FastSLAMConfig, MoveWeight, Proposal
 from pcsa_link.slam.interface import PoseEstimate, UpdateReport, check_control, usable_observations
 from pcsa_link.slam.landmarks import LandmarkEstimate, ParticleMaps, ScanAssociation
-from pcsa_link.slam.proposals import PoseDraw, PoseGaussian, make_proposal
+from pcsa_link.slam.proposals import PoseBelief, PoseDraw, PoseGaussian, make_proposal
 from pcsa_link.validation import require_at_least
 
 __all__ = [
@@ -116,11 +116,20 @@ class FastSLAM:
         """Move every particle by one control period with the measured (speed, steer)."""
         check_control(speed, steer, dt)
         if dt > 0.0:
-            self.proposal.predict(self, speed, steer, dt)
+            self._keep(
+                self.proposal.predict(self._belief(), self.vehicle, (speed, steer, dt), self.rng)
+            )
 
     def flush_prediction(self) -> None:
         """Apply any prediction the proposal has deferred (FastSLAM 2.0's covariance steps)."""
-        self.proposal.flush(self)
+        self._keep(self.proposal.flush(self._belief(), self.vehicle))
+
+    def _belief(self) -> PoseBelief:
+        return PoseBelief(self.poses, self.pose_covariances)
+
+    def _keep(self, belief: PoseBelief) -> None:
+        """The proposal's result becomes the filter's poses and pose covariances."""
+        self.poses, self.pose_covariances = belief.poses, belief.covariances
 
     # -- update -----------------------------------------------------------------------------
     def update(
@@ -136,13 +145,15 @@ class FastSLAM:
                 )
             ess = ess_of_weights(normalise(self.log_weights)[1])
             return UpdateReport(0, 0, 0, dropped, ess, False)
-        self.proposal.flush(self)
+        self.flush_prediction()
         predicted, predicted_cov = self.poses, self.pose_covariances
         if ids is not None:  # 2.
             association = self.maps.associate_known(ids)
         else:
             association = self.maps.associate_unknown(z, predicted, predicted_cov, self.sensor, cfg)
-        draw = self.proposal.draw(self, z, association)  # 3.
+        draw = self.proposal.draw(  # 3.
+            self._belief(), self.sensor, self.maps, (z, association), self.rng
+        )
         weight_at = self._weight(z, association, draw, predicted, predicted_cov)  # 4.
         move = cfg.move
         after = move is not None and move.stage is MoveStage.AFTER_RESAMPLING

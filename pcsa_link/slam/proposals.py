@@ -13,21 +13,21 @@ weights the drawn poses by likelihood·prior/proposal when the proposal is not t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.geometry import wrap_angle
 from pcsa_link.motion import kernels
+from pcsa_link.motion.sensor_model import RangeBearingSensor
+from pcsa_link.motion.vehicle_model import BicycleModel
 from pcsa_link.slam.config import Proposal
-
-if TYPE_CHECKING:
-    from pcsa_link.slam.fastslam import FastSLAM
-    from pcsa_link.slam.landmarks import ScanAssociation
+from pcsa_link.slam.landmarks import ParticleMaps, ScanAssociation
 
 __all__ = [
     "MotionProposal",
+    "PoseBelief",
     "PoseDraw",
     "PoseGaussian",
     "PoseProposal",
@@ -41,6 +41,15 @@ IntArray = NDArray[np.intp]
 
 
 @dataclass(frozen=True)
+class PoseBelief:
+    """The particles' poses and the pose covariances carried with them: what a proposal
+    predicts from and returns; the filter keeps it."""
+
+    poses: FloatArray  # (N, 3)
+    covariances: FloatArray  # (N, 3, 3)
+
+
+@dataclass(frozen=True)
 class PoseDraw:
     """The poses drawn for one scan and the Gaussian they were drawn from."""
 
@@ -50,14 +59,36 @@ class PoseDraw:
 
 
 class PoseProposal(Protocol):
+    """Pure steps over a ``PoseBelief``: each returns what it computed and never reaches
+    into the filter (the proposal's own state is its deferred covariance steps)."""
+
     kind: Proposal
     weighs_by_ratio: bool  # the weight carries prior/proposal (the draw is not the prior)
 
-    def predict(self, slam: FastSLAM, speed: float, steer: float, dt: float) -> None: ...
+    def predict(
+        self,
+        belief: PoseBelief,
+        vehicle: BicycleModel,
+        control: tuple[float, float, float],
+        rng: np.random.Generator,
+    ) -> PoseBelief:
+        """The belief after one control ``(speed, steer, dt)``."""
+        ...
 
-    def flush(self, slam: FastSLAM) -> None: ...
+    def flush(self, belief: PoseBelief, vehicle: BicycleModel) -> PoseBelief:
+        """The belief with every deferred prediction step applied."""
+        ...
 
-    def draw(self, slam: FastSLAM, z: FloatArray, association: ScanAssociation) -> PoseDraw: ...
+    def draw(
+        self,
+        belief: PoseBelief,
+        sensor: RangeBearingSensor,
+        maps: ParticleMaps,
+        scan: tuple[FloatArray, ScanAssociation],
+        rng: np.random.Generator,
+    ) -> PoseDraw:
+        """Each particle's pose drawn for the scan ``(z, association)``."""
+        ...
 
     def redraw(self, draw: PoseDraw, chosen: IntArray, rng: np.random.Generator) -> FloatArray:
         """Fresh poses for the particles ``chosen`` (a move's dead cells), from the draw's
@@ -69,15 +100,30 @@ class MotionProposal:
     kind = Proposal.FASTSLAM1
     weighs_by_ratio = False
 
-    def predict(self, slam: FastSLAM, speed: float, steer: float, dt: float) -> None:
-        speeds, steers = slam.vehicle.sample_controls(speed, steer, slam.n_particles, slam.rng)
-        slam.poses = slam.vehicle.step(slam.poses, speeds, steers, dt)
+    def predict(
+        self,
+        belief: PoseBelief,
+        vehicle: BicycleModel,
+        control: tuple[float, float, float],
+        rng: np.random.Generator,
+    ) -> PoseBelief:
+        speed, steer, dt = control
+        n = belief.poses.shape[0]
+        speeds, steers = vehicle.sample_controls(speed, steer, n, rng)
+        return PoseBelief(vehicle.step(belief.poses, speeds, steers, dt), belief.covariances)
 
-    def flush(self, slam: FastSLAM) -> None:
-        return None
+    def flush(self, belief: PoseBelief, vehicle: BicycleModel) -> PoseBelief:
+        return belief
 
-    def draw(self, slam: FastSLAM, z: FloatArray, association: ScanAssociation) -> PoseDraw:
-        return PoseDraw(slam.poses, slam.poses, slam.pose_covariances)
+    def draw(
+        self,
+        belief: PoseBelief,
+        sensor: RangeBearingSensor,
+        maps: ParticleMaps,
+        scan: tuple[FloatArray, ScanAssociation],
+        rng: np.random.Generator,
+    ) -> PoseDraw:
+        return PoseDraw(belief.poses, belief.poses, belief.covariances)
 
     def redraw(self, draw: PoseDraw, chosen: IntArray, rng: np.random.Generator) -> FloatArray:
         return sample_gaussian(draw.mean[chosen], draw.covariance[chosen], rng)
@@ -92,40 +138,56 @@ class RefinedGaussianProposal:
         # control steps (speed, steer, dt, headings before) whose covariance step is pending
         self.pending: list[tuple[float, float, float, FloatArray]] = []
 
-    def predict(self, slam: FastSLAM, speed: float, steer: float, dt: float) -> None:
+    def predict(
+        self,
+        belief: PoseBelief,
+        vehicle: BicycleModel,
+        control: tuple[float, float, float],
+        rng: np.random.Generator,
+    ) -> PoseBelief:
         # one control for every particle; the heading is wrapped when the pending covariance
         # steps are applied (at the next scan, or after MAX_PENDING steps)
-        self.pending.append((speed, steer, dt, slam.poses[:, 2].copy()))
-        slam.poses = slam.vehicle.move(slam.poses, speed, steer, dt)
+        speed, steer, dt = control
+        self.pending.append((speed, steer, dt, belief.poses[:, 2].copy()))
+        moved = PoseBelief(vehicle.move(belief.poses, speed, steer, dt), belief.covariances)
         if len(self.pending) >= self.MAX_PENDING:  # bound the memory of a long silence
-            self.flush(slam)
+            return self.flush(moved, vehicle)
+        return moved
 
-    def flush(self, slam: FastSLAM) -> None:
+    def flush(self, belief: PoseBelief, vehicle: BicycleModel) -> PoseBelief:
         """Apply the pending control steps to the pose covariances, the headings wrapped."""
         if not self.pending:
-            return
+            return belief
         speeds = np.array([p[0] for p in self.pending])
         steers = np.array([p[1] for p in self.pending])
         dts = np.array([p[2] for p in self.pending])
         headings = np.stack([p[3] for p in self.pending])  # (K, N), before each step
         self.pending.clear()
-        slam.poses[:, 2] = wrap_angle(slam.poses[:, 2])
-        slam.pose_covariances = slam.vehicle.propagate(
-            slam.pose_covariances, speeds, steers, dts, headings
+        poses = belief.poses.copy()
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        return PoseBelief(
+            poses, vehicle.propagate(belief.covariances, speeds, steers, dts, headings)
         )
 
-    def draw(self, slam: FastSLAM, z: FloatArray, association: ScanAssociation) -> PoseDraw:
-        maps = slam.maps
-        mean, cov = slam.sensor.refine(
-            slam.poses,
-            slam.pose_covariances,
+    def draw(
+        self,
+        belief: PoseBelief,
+        sensor: RangeBearingSensor,
+        maps: ParticleMaps,
+        scan: tuple[FloatArray, ScanAssociation],
+        rng: np.random.Generator,
+    ) -> PoseDraw:
+        z, association = scan
+        mean, cov = sensor.refine(
+            belief.poses,
+            belief.covariances,
             z,
             association.slots,
             association.matched,
             maps.means,
             maps.covariances,
         )
-        return PoseDraw(sample_gaussian(mean, cov, slam.rng), mean, cov)
+        return PoseDraw(sample_gaussian(mean, cov, rng), mean, cov)
 
     def redraw(self, draw: PoseDraw, chosen: IntArray, rng: np.random.Generator) -> FloatArray:
         return sample_gaussian(draw.mean[chosen], draw.covariance[chosen], rng)

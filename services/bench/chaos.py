@@ -3,7 +3,7 @@
 Starts the whole stack with ``pcsa-link up`` (free ports, a clean link) and, while the robot
 drives, in three phases:
 
-1. Zenoh: every garbage payload and every hostile valid message of ``services.bench.chaos_cases`` on every
+1. Zenoh: every garbage payload and every hostile valid message of ``chaos_cases`` on every
    key, ``--rounds`` times; then ``--settle`` seconds of driving;
 2. the estimator's API fuzzed from its OpenAPI document (schemathesis, ``--examples`` seeded
    cases per operation; the endless pose stream left out);
@@ -31,11 +31,11 @@ from typing import Any
 
 import httpx2
 
-from pcsa_link.io import write_json
 from protocols.codec import DecodeError, decode
 from protocols.keys import ground_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus
 from services.bench.chaos_cases import zenoh_cases
+from services.bench.page import write_outputs
 from services.bench.stack import RunningStack, running_up
 
 __all__ = ["add_chaos_bench_parser", "run_bench_chaos"]
@@ -175,13 +175,7 @@ def run_bench_chaos(args: argparse.Namespace) -> int:
     data["died"] = text.count(" exited with ")
     data["up_restarts"] = text.count(": restarting it in ")
     _print(data)
-    if args.json:
-        write_json(args.json, data)
-    if args.report:
-        from pcsa_link.present.service_pages import chaos_markdown
-        from services.bench.command import write_page
-
-        write_page(args.report, chaos_markdown, data)
+    write_outputs(args, data, render="pcsa_link.present.service_pages:chaos_markdown")
     return 0 if data["verdict"]["ok"] else 1
 
 

@@ -12,13 +12,11 @@ import concurrent.futures
 import dataclasses
 import logging
 import os
-import shlex
 import sys
 import time
 import tracemalloc
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -33,8 +31,7 @@ from pcsa_link.bench.slam import (
     run_slam_seed,
     summarise,
 )
-from pcsa_link.io import builtin_scenarios, load_scenario, write_json, write_tum
-from pcsa_link.present.pages import Renderer, write_report
+from pcsa_link.io import builtin_scenarios, load_scenario, write_tum
 from pcsa_link.present.tables import (
     format_nees_line,
     format_pf_tables,
@@ -42,6 +39,7 @@ from pcsa_link.present.tables import (
     format_slam_tables,
 )
 from pcsa_link.validation import parse_enum
+from services.bench.page import write_outputs
 from services.common.options import add_config_options, config_from_args, int_list, name_list
 
 __all__ = [
@@ -53,14 +51,6 @@ __all__ = [
 ]
 
 log = logging.getLogger("pcsa_link.bench")
-
-
-def write_page(
-    path: Path, render: Renderer, result: Any, figures: Mapping[str, Path] | None = None
-) -> None:
-    """Write a results page, naming the command line that made it."""
-    write_report(path, render, result, "pcsa-link " + shlex.join(sys.argv[1:]), figures or {})
-    log.info("wrote %s", path)
 
 
 def add_bench_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -124,19 +114,13 @@ def run_bench_pf(args: argparse.Namespace) -> int:
         result = run_pf_benchmark(config, clock=time.perf_counter, progress=progress)
 
     print(format_pf_tables(result))
-    if args.json:
-        write_json(args.json, result.to_dict())
-        log.info("wrote %s", args.json)
-    figures: dict[str, Path] = {}
-    if args.plot:
-        from pcsa_link.present.figures import plot_pf_benchmark
-
-        figures = plot_pf_benchmark(result, args.plot)
-        log.info("wrote %d figures into %s", len(figures), args.plot)
-    if args.report:
-        from pcsa_link.present.pf_page import pf_results_markdown
-
-        write_page(args.report, pf_results_markdown, result, figures)
+    write_outputs(
+        args,
+        result,
+        json_data=result.to_dict(),
+        plot="pcsa_link.present.figures:plot_pf_benchmark",
+        render="pcsa_link.present.pf_page:pf_results_markdown",
+    )
     return 0
 
 
@@ -211,9 +195,6 @@ def run_bench_slam(args: argparse.Namespace) -> int:
                     _log_done(seeds[-1], len(seeds), len(tasks))
     result = summarise(config, scenarios, seeds)
     print(format_slam_tables(result))
-    if args.json:
-        write_json(args.json, result.to_dict())
-        log.info("wrote %s", args.json)
     if args.tum:
         for name in config.scenarios:
             seed0 = result.seed_zero(name)
@@ -223,16 +204,13 @@ def run_bench_slam(args: argparse.Namespace) -> int:
             for algorithm, trace in seed0.traces.items():
                 write_tum(args.tum / f"{name}_{algorithm.value}.tum", times[1:], trace.estimates)
         log.info("wrote TUM trajectories into %s", args.tum)
-    figures: dict[str, Path] = {}
-    if args.plot:
-        from pcsa_link.present.figures import plot_slam_benchmark
-
-        figures = plot_slam_benchmark(result, args.plot)
-        log.info("wrote %d figures into %s", len(figures), args.plot)
-    if args.report:
-        from pcsa_link.present.slam_page import slam_results_markdown
-
-        write_page(args.report, slam_results_markdown, result, figures)
+    write_outputs(
+        args,
+        result,
+        json_data=result.to_dict(),
+        plot="pcsa_link.present.figures:plot_slam_benchmark",
+        render="pcsa_link.present.slam_page:slam_results_markdown",
+    )
     return 0
 
 
@@ -286,18 +264,13 @@ def run_bench_scale(args: argparse.Namespace) -> int:
 
         result = run_scale_benchmark(config, scenario, time.perf_counter, _peak_bytes, progress)
     print(format_scale_tables(result))
-    if args.json:
-        write_json(args.json, result.to_dict())
-        log.info("wrote %s", args.json)
-    figures: dict[str, Path] = {}
-    if args.plot:
-        from pcsa_link.present.figures import plot_scale_benchmark
-
-        figures = plot_scale_benchmark(result, args.plot)
-    if args.report:
-        from pcsa_link.present.pages import scale_results_markdown
-
-        write_page(args.report, scale_results_markdown, result, figures)
+    write_outputs(
+        args,
+        result,
+        json_data=result.to_dict(),
+        plot="pcsa_link.present.figures:plot_scale_benchmark",
+        render="pcsa_link.present.pages:scale_results_markdown",
+    )
     return 0
 
 
@@ -360,16 +333,12 @@ def run_bench_nees(args: argparse.Namespace) -> int:
                 )
             )
             print(lines[-1])
-    names = ", ".join(a.value for a in args.algorithm)
-    if args.plot:
-        from pcsa_link.present.figures import plot_anees
-
-        plot_anees(results, args.plot, f"{names} on {scenario.name}")
-        log.info("wrote %s", args.plot)
-    if args.report:
-        title = f"{names} on {scenario.name}"
-        figures = {"anees": args.plot} if args.plot else {}
-        from pcsa_link.present.pages import nees_markdown
-
-        write_page(args.report, nees_markdown, (title, lines), figures)
+    title = ", ".join(a.value for a in args.algorithm) + f" on {scenario.name}"
+    write_outputs(
+        args,
+        (title, results),
+        plot="pcsa_link.present.figures:plot_anees",
+        render="pcsa_link.present.pages:nees_markdown",
+        page_data=(title, lines),
+    )
     return 0

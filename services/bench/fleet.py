@@ -36,6 +36,7 @@ from typing import Any
 
 import httpx2
 
+from services.bench.page import write_outputs
 from services.bench.stack import RunningStack, running_up
 
 __all__ = ["add_fleet_bench_parser", "run_bench_fleet"]
@@ -299,19 +300,12 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
         "failover_s": failover,
     }
     print(json.dumps(data, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(data, indent=2) + "\n")
-    figures = {}
-    if args.plot:
-        from pcsa_link.present.fleet_page import plot_fleet
-
-        figures = plot_fleet(data, args.plot)
-    if args.report:
-        from pcsa_link.present.fleet_page import fleet_markdown
-        from services.bench.command import write_page
-
-        write_page(args.report, fleet_markdown, data, figures)
+    write_outputs(
+        args,
+        data,
+        render="pcsa_link.present.fleet_page:fleet_markdown",
+        plot="pcsa_link.present.fleet_page:plot_fleet",
+    )
     return 0
 
 

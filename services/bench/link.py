@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pcsa_link.io import write_json
+from services.bench.page import write_outputs
 from services.common.shell import free_port, wait_until_answers
 
 __all__ = ["add_link_bench_parser", "run_bench_link"]
@@ -228,13 +228,7 @@ def run_bench_link(args: argparse.Namespace) -> int:
         "payload_bytes": args.payload,
         "seconds_per_rate": args.seconds,
     }
-    if args.json:
-        write_json(args.json, data)
-    if args.report:
-        from pcsa_link.present.service_pages import link_markdown
-        from services.bench.command import write_page
-
-        write_page(args.report, link_markdown, data)
+    write_outputs(args, data, render="pcsa_link.present.service_pages:link_markdown")
     return 0
 
 

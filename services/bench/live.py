@@ -33,10 +33,10 @@ from typing import Any
 import httpx2
 import numpy as np
 
-from pcsa_link.io import write_json
 from protocols.codec import DecodeError, decode
 from protocols.keys import truth_key
 from protocols.messages import GroundTruth
+from services.bench.page import write_outputs
 from services.bench.stack import running_up
 
 __all__ = ["LiveRepeat", "add_live_bench_parser", "run_bench_live"]
@@ -310,11 +310,5 @@ def run_bench_live(args: argparse.Namespace) -> int:
             for name in asdict(insecure_repeats[0])
         }
     data.update(_security_costs(args))
-    if args.json:
-        write_json(args.json, data)
-    if args.report:
-        from pcsa_link.present.service_pages import live_markdown
-        from services.bench.command import write_page
-
-        write_page(args.report, live_markdown, data)
+    write_outputs(args, data, render="pcsa_link.present.service_pages:live_markdown")
     return 0

@@ -22,10 +22,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pcsa_link.io import write_json
 from protocols.codec import encode
 from protocols.keys import ground_key, robot_key
 from protocols.messages import MotionCommand
+from services.bench.page import write_outputs
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
 from services.recording.recorder import RecordingSink
@@ -166,11 +166,5 @@ def run_bench_record(args: argparse.Namespace) -> int:
         f"{data['live_message_rate']:.0f} msg/s at 1×), replay "
         f"{data['replay_real_time_factor']:.1f}× real time"
     )
-    if args.json:
-        write_json(args.json, data)
-    if args.report:
-        from pcsa_link.present.service_pages import record_markdown
-        from services.bench.command import write_page
-
-        write_page(args.report, record_markdown, data)
+    write_outputs(args, data, render="pcsa_link.present.service_pages:record_markdown")
     return 0

@@ -24,6 +24,7 @@ from typing import Any
 
 import httpx2
 
+from services.bench.page import write_outputs
 from services.bench.stack import running_up
 from services.common.shell import free_port
 
@@ -131,15 +132,7 @@ def run_bench_view(args: argparse.Namespace) -> int:
     config = {k: getattr(args, k) for k in ("repeats", "seconds", "warmup", "scenario")}
     config["time_scale"] = args.time_scale
     data: dict[str, Any] = {"config": config, "runs": runs, "median": median}
-    if args.json:
-        from pcsa_link.io import write_json
-
-        write_json(args.json, data)
-    if args.report:
-        from pcsa_link.present.service_pages import view_markdown
-        from services.bench.command import write_page
-
-        write_page(args.report, view_markdown, data)
+    write_outputs(args, data, render="pcsa_link.present.service_pages:view_markdown")
     return 0
 
 

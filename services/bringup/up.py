@@ -52,8 +52,6 @@ __all__ = ["add_up_parser", "busy_ports", "main"]
 log = logging.getLogger("pcsa_link.up")
 
 
-
-
 def _die_with_parent() -> Callable[[], None] | None:
     """For each child, run between fork and exec: on Linux, ask the kernel for SIGTERM when
     ``up`` dies, however it dies (SIGKILL, an OOM kill, a CI time-out), so that no service

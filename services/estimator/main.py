@@ -7,7 +7,7 @@ import logging
 import time
 from typing import Any
 
-from pcsa_link.motion import kernels
+from pcsa_link.motion import warmup
 from protocols.keys import ground_key, truth_key
 from services.common.shell import Publishers, serve_http, stop_event
 from services.estimator.api import create_app
@@ -25,7 +25,7 @@ log = logging.getLogger("pcsa_link.estimator")
 def main(settings: EstimatorSettings) -> int:
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
     started = time.monotonic()
-    kernels.compile_all()  # seconds on a first start, then loaded from numba's disk cache
+    warmup.compile_all()  # seconds on a first start, then loaded from numba's disk cache
     log.info("estimator: filter kernels ready in %.1f s", time.monotonic() - started)
     with settings.open_session() as session:
         publishers = Publishers(session)

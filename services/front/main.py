@@ -43,8 +43,6 @@ RobotIdPath = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 _NO_AGE = b'"age":null}'
 
 
-
-
 class PoseCache:
     """Each robot's newest estimate as it came (JSON), for the pose route to serve as it is."""
 

@@ -19,8 +19,6 @@ __all__ = ["main"]
 log = logging.getLogger("pcsa_link.hub")
 
 
-
-
 def main(settings: HubSettings) -> int:
     import zenoh
 

@@ -30,4 +30,3 @@ The package, one responsibility per module:
     client.py         ``LinkControl``: the API from tests and scripts
     pytest_plugin.py  the ``link_control`` fixture for users' suites
 """
-

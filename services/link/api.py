@@ -21,10 +21,6 @@ if TYPE_CHECKING:
 __all__ = ["OutageRequest", "create_link_app"]
 
 
-
-
-
-
 class OutageRequest(BaseModel):
     seconds: float = Field(gt=0.0, le=86_400.0)
 

@@ -29,8 +29,6 @@ log = logging.getLogger("pcsa_link.link")
 __all__ = ["LinkBridge", "publish_stats"]
 
 
-
-
 class LinkBridge:
     """Carries messages across the emulated link over Zenoh.
 
@@ -176,5 +174,3 @@ def _stats_message(direction: str, data: dict[str, Any]) -> bytes:
     return encode(
         LinkStatsMessage.model_validate({**data, "latency_ms": latency, "direction": direction})
     )
-
-

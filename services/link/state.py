@@ -18,7 +18,6 @@ class Direction(enum.StrEnum):
     DOWNLINK = "downlink"  # robot → ground: telemetry
 
 
-
 class LinkState:
     """Both directions' emulators, their lock and the service clock (seconds since start).
 

@@ -1,9 +1,9 @@
 """``pcsa-link foxglove``: the live run on a Foxglove WebSocket server (``ws://127.0.0.1:8765``).
 
 Subscribes to ``keys`` on the hub (``pcsa/**``, as the observer identity) and logs onto a
-Foxglove SDK server the channels a recording has (``services.recording.recorder``): one per message key
-with its message's JSON Schema (``pcsa.Odometry`` …, signed messages as their JSON), and the
-derived Foxglove channels (``services.recording.foxglove_channels``: poses, trajectories, landmarks, the
+Foxglove SDK server the channels a recording has (``recorder.py``): one per message key with
+its message's JSON Schema (``pcsa.Odometry`` …, signed messages as their JSON), and the
+derived Foxglove channels (``foxglove_channels.py``: poses, trajectories, landmarks, the
 robot's state changes), with the same schemas, so Foxglove shows the live run with the layout
 of a recording. Open Foxglove, "Open connection", Foxglove WebSocket, ``ws://127.0.0.1:8765``.
 A malformed message is counted and dropped.
@@ -26,8 +26,6 @@ from services.recording.settings import FoxgloveSettings
 __all__ = ["FoxgloveBridge", "main"]
 
 log = logging.getLogger("pcsa_link.foxglove")
-
-
 
 
 class FoxgloveBridge:

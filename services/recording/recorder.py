@@ -65,8 +65,6 @@ def _schema(model: type[Message]) -> dict[str, Any]:
     return schema
 
 
-
-
 class RecordingSink:
     """Decodes, derives the Foxglove messages and writes; single-threaded, clock injected."""
 

@@ -46,8 +46,6 @@ __all__ = ["RobotNode", "main"]
 log = logging.getLogger("pcsa_link.robot")
 
 
-
-
 class RobotNode:
     """The robot's state between the Zenoh callbacks and the control loop."""
 

@@ -3,11 +3,10 @@ key is never readable by others, not even while it is written)."""
 
 from __future__ import annotations
 
-__all__ = ["write_file"]
-
-
 import os
 from pathlib import Path
+
+__all__ = ["write_file"]
 
 
 def write_file(path: Path, data: bytes, mode: int) -> None:

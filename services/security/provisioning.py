@@ -16,20 +16,19 @@ of their directory, so the old one can be removed once no sender uses it.
 
 from __future__ import annotations
 
-from pcsa_link.world.fleet import fleet_ids
-from services.security.files import write_file
-from services.security.signing import OPERATOR, robot_identity
-from services.security.tls import make_tls, write_router_config
-
-__all__ = ["add_keys_parser", "init_keys"]
-
-
 import argparse
 import os
 from pathlib import Path
 
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from pcsa_link.world.fleet import fleet_ids
+from services.security.files import write_file
+from services.security.signing import OPERATOR, robot_identity
+from services.security.tls import make_tls, write_router_config
+
+__all__ = ["add_keys_parser", "init_keys"]
 
 
 def init_keys(
@@ -75,7 +74,6 @@ def init_keys(
             directory, hub_listen, ground_hub_connect, name="zenohd-ground.json5"
         )
     return made
-
 
 
 def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

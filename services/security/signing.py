@@ -90,9 +90,3 @@ class Verifier:
                 "bad_signature", f"the signature of {key_id!r} does not verify"
             ) from None
         return key_id, message
-
-
-
-
-
-

@@ -62,8 +62,6 @@ __all__ = [
 log = logging.getLogger("pcsa_link.teleop")
 
 
-
-
 class TeleopNode:
     """The teleop's logic, apart from Zenoh and the clock: feed it the robot's status and the
     pose with ``on_status`` / ``on_pose`` (payload bytes; malformed ones counted), and call
