@@ -85,6 +85,18 @@ def fleet_markdown(
         "estimator cores | robots per estimator core | stack cores | memory (MB) | MB per robot |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    lines += _fleet_rows(fleets) + _service_section(fleets) + _slope_section(fleets)
+    lines += _filter_alone_section(data, keeping)
+    if "fleet" in figures:
+        lines += ["", f"![CPU and lag by fleet size]({figures['fleet']})"]
+    lines += _load_section(data) + _failover_section(data)
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _fleet_rows(fleets: list[dict[str, Any]]) -> list[str]:
+    """The main table's rows, one per fleet size."""
+    lines: list[str] = []
     for f in fleets:
         cores = _grouped(f["cpu_cores"])
         total_mb = sum(f["rss_mb"].values())
@@ -95,6 +107,12 @@ def fleet_markdown(
             f"{cores['estimators']:.2f} | {f['robots'] / max(cores['estimators'], 1e-9):.1f} | "
             f"{sum(cores.values()):.2f} | {total_mb:.0f} | {total_mb / f['robots']:.1f} |"
         )
+    return lines
+
+
+def _service_section(fleets: list[dict[str, Any]]) -> list[str]:
+    """CPU and memory by service, one row per fleet size."""
+    lines: list[str] = []
     lines += [
         "",
         "CPU by service (cores, over the measured window) and memory (resident MB):",
@@ -111,6 +129,12 @@ def fleet_markdown(
             + " / ".join(f"{memory[g]:.0f}" for g in GROUPS)
             + " |"
         )
+    return lines
+
+
+def _slope_section(fleets: list[dict[str, Any]]) -> list[str]:
+    """What each added robot costs: the slope of the totals from the first fleet to the last."""
+    lines: list[str] = []
     if len(fleets) >= 2:
         first, last = fleets[0], fleets[-1]
         extra = last["robots"] - first["robots"]
@@ -121,6 +145,13 @@ def fleet_markdown(
             f"Each robot added between {first['robots']} and {last['robots']} costs "
             f"{cpu * 100:.1f}% of a core and {mb:.1f} MB (the slope of the totals).",
         ]
+    return lines
+
+
+def _filter_alone_section(data: dict[str, Any], keeping: list[int]) -> list[str]:
+    """The filter offline against in the fleet."""
+    fleets = data["fleets"]
+    lines: list[str] = []
     alone = data.get("filter_alone")
     if alone and fleets:
         live = statistics.median(f["cpu_rtf"] for f in fleets if f["keeps_up"]) if keeping else None
@@ -140,11 +171,7 @@ def fleet_markdown(
             if live is not None
             else "",
         ]
-    if "fleet" in figures:
-        lines += ["", f"![CPU and lag by fleet size]({figures['fleet']})"]
-    lines += _load_section(data) + _failover_section(data)
-    lines.append("")
-    return "\n".join(lines)
+    return lines
 
 
 def _load_section(data: dict[str, Any]) -> list[str]:
