@@ -10,13 +10,14 @@ Sequence numbers, per stream (odometry, scans) and per robot session:
   (the best guess of what the robot did meanwhile), then once with that message;
 - a number already seen: ``duplicate``, dropped; an older unseen one: ``late``, dropped (the
   filter has moved past it);
-- a new robot session (the robot restarted): the filter starts again from the start pose
-  once a second message of that session follows the first with none of the current session
-  between (the first is dropped and counted ``implausible``);
-- a jump ahead of more than ``max_jump`` messages is held, not obeyed: it is applied (with the
-  gap bridged as above) only when the next message of the stream continues from it; a held
-  message that nothing confirms is dropped and counted ``implausible``, so one forged or
-  corrupted number can neither move the estimate nor make every real message after it late;
+- sessions and far jumps are the guard's (``pcsa_link.guard``, the robot's command gate's
+  too): a new robot session (the robot restarted) starts the filter again from the start
+  pose once a second message of that session follows the first with none of the current
+  session between (the first is dropped and counted ``implausible``); a jump ahead of more
+  than ``max_jump`` messages is held, not obeyed: it is applied (with the gap bridged as
+  above) only when the next message of the stream continues from it; a held message that
+  nothing confirms is dropped and counted ``implausible``, so one forged or corrupted number
+  can neither move the estimate nor make every real message after it late;
 - an odometry ``dt`` outside [0, ``max_dt``] s is dropped, counted ``implausible``.
 Scans are applied at the filter's time: a scan stamped ahead of the odometry waits (up to
 ``max_pending_scans``) until the odometry reaches it; one more than ``scan_tolerance`` seconds
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pcsa_link.guard import Admission, SessionGuard
 from pcsa_link.slam.interface import SLAMFilter, UpdateReport
 
 __all__ = ["RobotEstimator", "StreamCounts"]
@@ -92,15 +94,6 @@ class _Sequence:
 
 
 @dataclass(frozen=True)
-class _Held:
-    """A message held until the next one of its stream confirms it (data only: checkpoints
-    pickle it)."""
-
-    seq: int
-    args: tuple[Any, ...]  # what ``_predict`` or ``_take_scan`` takes
-
-
-@dataclass(frozen=True)
 class _PendingScan:
     stamp: float
     ids: NDArray[np.intp]
@@ -128,9 +121,7 @@ class RobotEstimator:
         self.max_bridge = max_bridge
         self.max_jump = max_jump
         self.max_dt = max_dt
-        self._held: dict[str, _Held] = {}  # per stream: a far jump waiting for confirmation
-        self._candidate_session: int | None = None
-        self.session: int | None = None
+        self.guard = SessionGuard(max_jump)  # sessions and far jumps (pcsa_link.guard)
         self.restarts = 0
         self.odometry = _Sequence()
         self.scans = _Sequence()
@@ -142,37 +133,23 @@ class RobotEstimator:
         self.updates = 0  # scans applied to the filter
         self._pending: list[_PendingScan] = []
 
-    def _check_session(self, session: int, counts: StreamCounts) -> bool:
-        """False for a message from an older robot session (counted late), or from a newer
-        one that no second message has confirmed yet (counted implausible): dropped."""
-        if self.session is not None and session < self.session:
-            counts.received += 1
-            counts.late += 1
-            return False
-        if self.session is None:
-            self.session = session
-        elif session == self.session:
-            self._candidate_session = None  # the current session goes on: no restart
-        elif session > self.session:
-            if self._candidate_session != session:
-                self._candidate_session = session  # confirmed by the next message, if real
-                counts.received += 1
-                counts.implausible += 1
-                return False
-            self._candidate_session = None
-            self.session = session
-            self._held.clear()
-            self.restarts += 1
-            self.slam = self._make_filter()
-            self.stamp = None
-            self.first_odometry_seq = None
-            self.start_stamp = None
-            self.last_report = None
-            self._pending.clear()
-            self.odometry.last = self.scans.last = None
-            self.odometry.seen.clear()
-            self.scans.seen.clear()
-        return session == self.session
+    @property
+    def session(self) -> int | None:
+        """The robot session whose telemetry is believed."""
+        return self.guard.session
+
+    def _restart(self) -> None:
+        """A new robot session: the filter and every stream start afresh."""
+        self.restarts += 1
+        self.slam = self._make_filter()
+        self.stamp = None
+        self.first_odometry_seq = None
+        self.start_stamp = None
+        self.last_report = None
+        self._pending.clear()
+        self.odometry.last = self.scans.last = None
+        self.odometry.seen.clear()
+        self.scans.seen.clear()
 
     def on_odometry(
         self, session: int, seq: int, stamp: float, speed: float, steer: float, dt: float
@@ -183,26 +160,30 @@ class RobotEstimator:
             counts.received += 1
             counts.implausible += 1
             return []
-        if not self._check_session(session, counts):
-            return []
-        return self._confirmed("odom", (seq, stamp, speed, steer, dt))
+        return self._admitted("odom", session, (seq, stamp, speed, steer, dt))
 
-    def _confirmed(self, stream: str, args: tuple[Any, ...]) -> list[UpdateReport]:
-        """Apply the message now, or hold it if it jumps more than ``max_jump`` ahead; a held
-        message is applied before the one that continues from it, dropped otherwise."""
+    def _admitted(self, stream: str, session: int, args: tuple[Any, ...]) -> list[UpdateReport]:
+        """Apply the message if the guard believes it (after the held one it confirms);
+        nothing if it is of an older session (late) or held."""
         sequence, apply = (
             (self.odometry, self._predict) if stream == "odom" else (self.scans, self._take_scan)
         )
         seq = int(args[0])
-        held = self._held.pop(stream, None)
-        if held is not None and seq == held.seq + 1:
-            return apply(*held.args) + apply(*args)  # the jump is confirmed
-        if held is not None:
+        admission, held = self.guard.admit(
+            stream, session, seq, sequence.last, sequence.counts, args
+        )
+        if admission is Admission.OLDER:
             sequence.counts.received += 1
-            sequence.counts.implausible += 1
-        if sequence.jump(seq) > self.max_jump:
-            self._held[stream] = _Held(seq, args)
+            sequence.counts.late += 1
             return []
+        if admission is Admission.HELD:
+            sequence.counts.received += 1
+            return []
+        if admission is Admission.RESTART:
+            self._restart()
+        if admission is Admission.CONFIRMED:  # the jump is confirmed
+            sequence.counts.received -= 1  # counted when it was held; classify counts it again
+            return apply(*held) + apply(*args)
         return apply(*args)
 
     def _predict(
@@ -234,9 +215,7 @@ class RobotEstimator:
         measurements: FloatArray,
     ) -> UpdateReport | None:
         """Apply (or hold, or drop) one scan; the report when it was applied now."""
-        if not self._check_session(session, self.scans.counts):
-            return None
-        reports = self._confirmed("scan", (seq, stamp, list(landmark_ids), measurements))
+        reports = self._admitted("scan", session, (seq, stamp, list(landmark_ids), measurements))
         return reports[-1] if reports else None
 
     def _take_scan(

@@ -118,23 +118,22 @@ def test_the_layering_check_catches_a_forbidden_import(tmp_path):
 
 LIVE_SERVICES = (
     "estimator",
-    "up",
-    "replay",
+    "bringup",
+    "recording",
     "robot",
     "teleop",
     "link",
-    "recorder",
     "hub",
-    "foxglove_live",
+    "front",
 )
 
 
 @pytest.mark.parametrize("name", LIVE_SERVICES)
 def test_the_live_services_take_their_algorithms_from_the_registry_not_a_benchmark(name):
     """The filters the live stack runs come from pcsa_link.algorithms; no live service
-    imports a benchmark harness (pcsa_link.bench_*)."""
-    module = ROOT / "services" / name
-    paths = sorted(module.rglob("*.py")) if module.is_dir() else [module.with_suffix(".py")]
+    imports a benchmark harness (pcsa_link.bench)."""
+    paths = sorted((ROOT / "services" / name).rglob("*.py"))
+    assert paths, f"services/{name}/ has no modules"
     imports = set().union(*(imported_modules(p) for p in paths))
     bad = {m for m in imports if m.startswith("pcsa_link.bench")}
-    assert not bad, f"services/{name}.py imports {sorted(bad)}"
+    assert not bad, f"services/{name}/ imports {sorted(bad)}"

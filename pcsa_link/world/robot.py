@@ -9,8 +9,9 @@ The command gate follows the conventions of ROS teleop stacks (REFERENCE.md):
 - a command is applied only if it is newer than every command applied before from the same
   sender session (a duplicate or an out-of-order command is dropped and counted) and no older
   than its ``max_age`` by the robot's clock (a stale one is dropped and counted);
-- a newer sender session (a restarted teleop) starts the sequence numbers afresh; an older one
-  is dropped as out of order;
+- sessions and far sequence jumps are the guard's (``pcsa_link.guard``, the estimator's
+  too): a newer sender session (a restarted teleop) starts the sequence numbers afresh once
+  its second command confirms it; an older one is dropped as out of order;
 - the applied command is in force until ``stamp + command_timeout``; after that the robot
   brakes to a stop on its own (state ``holding``), since a single "stop" could be lost;
 - after ``comms_lost_after`` seconds without a valid command the state latches
@@ -30,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcsa_link.geometry import wrap_angle, wrap_scalar
+from pcsa_link.guard import Admission, SessionGuard
 from pcsa_link.motion.vehicle import observe, vehicle_step, visible_landmarks
 from pcsa_link.validation import require_positive
 from pcsa_link.world.scenario import Scenario
@@ -93,7 +95,7 @@ class GateCounts:
     out_of_order: int = 0
     stale: int = 0
     latched: int = 0
-    implausible: int = 0  # far jumps and new sessions that no next command confirmed
+    implausible: int = 0  # far jumps no next command confirmed, new sessions' first commands
 
 
 @dataclass
@@ -103,7 +105,6 @@ class CommandGate:
     config: SafetyConfig = field(default_factory=SafetyConfig)
     state: SafetyState = SafetyState.HOLDING
     counts: GateCounts = field(default_factory=GateCounts)
-    session: int | None = None
     last_seq: int | None = None
     speed: float = 0.0
     steer: float = 0.0
@@ -113,8 +114,16 @@ class CommandGate:
     last_received: float | None = None  # wall clock at which the last valid one arrived
     _seen: deque[int] = field(default_factory=deque)
     _arrivals: deque[float] = field(default_factory=deque)
-    _held: tuple[int, int] | None = None  # (session, seq) waiting for its successor
     holder: str | None = None  # the operator whose commands the robot obeys (signed runs)
+    guard: SessionGuard = field(init=False)  # sessions and far jumps (pcsa_link.guard)
+
+    def __post_init__(self) -> None:
+        self.guard = SessionGuard(self.config.max_jump)
+
+    @property
+    def session(self) -> int | None:
+        """The operator session whose commands are believed."""
+        return self.guard.session
 
     def offer(
         self,
@@ -147,15 +156,35 @@ class CommandGate:
             self.state = SafetyState.ESTOP
             self.valid_until = -math.inf
             return Verdict.ESTOP
-        if self.session is not None and session < self.session:
+        admission, held = self.guard.admit(
+            "cmd", session, seq, self.last_seq, self.counts, (seq, stamp, speed, steer, rearm)
+        )
+        if admission is Admission.OLDER:
             self.counts.out_of_order += 1
             return Verdict.OUT_OF_ORDER
-        if self._implausible(session, seq):
-            self.counts.implausible += 1
+        if admission is Admission.HELD:
             return Verdict.IMPLAUSIBLE
-        if self.session is None or session > self.session:
-            self.session, self.last_seq = session, None
+        if admission is Admission.RESTART:
+            self.last_seq = None
             self._seen.clear()
+        if admission is Admission.CONFIRMED:  # the held one first: it came first
+            self._judge(now, *held, max_age=max_age, operator=operator)
+        return self._judge(now, seq, stamp, speed, steer, rearm, max_age=max_age, operator=operator)
+
+    def _judge(
+        self,
+        now: float,
+        seq: int,
+        stamp: float,
+        speed: float,
+        steer: float,
+        rearm: bool,
+        *,
+        max_age: float,
+        operator: str | None,
+    ) -> Verdict:
+        """A command of the current session the guard believes: a duplicate, late, stale,
+        latched, or applied."""
         if seq in self._seen:
             self.counts.duplicate += 1
             return Verdict.DUPLICATE
@@ -185,25 +214,6 @@ class CommandGate:
         self.state = SafetyState.DRIVING
         self.counts.applied += 1
         return Verdict.APPLIED
-
-    def _implausible(self, session: int, seq: int) -> bool:
-        """A new session, or a number more than ``max_jump`` ahead, is held, not obeyed: it is
-        believed when the next command continues from it (session, seq + 1), so one forged or
-        corrupted command can neither take over the robot nor make every real one after it
-        out of order. The first session of all is believed at once."""
-        new_session = self.session is not None and session > self.session
-        far = (
-            not new_session
-            and self.last_seq is not None
-            and seq - self.last_seq > self.config.max_jump
-        )
-        if not (new_session or far):
-            return False
-        if self._held == (session, seq - 1):
-            self._held = None
-            return False
-        self._held = (session, seq)
-        return True
 
     def _remember(self, seq: int) -> None:
         self._seen.append(seq)
