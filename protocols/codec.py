@@ -14,6 +14,7 @@ from typing import TypeVar
 from pydantic import ValidationError
 
 from protocols.envelope import EnvelopeError, split
+from protocols.keys import KEY_CHUNK
 from protocols.messages import (
     GroundTruth,
     LandmarkMap,
@@ -59,7 +60,7 @@ KIND_MODELS: dict[str, type[Message]] = {
 _ALL: list[type[Message]] = list(dict.fromkeys(KIND_MODELS.values()))
 MESSAGE_TYPES: dict[str, type[Message]] = {f"pcsa.{model.__name__}": model for model in _ALL}
 
-_KEY = re.compile(r"^pcsa/[A-Za-z0-9_-]{1,64}/(?:(?:ground|robot)/([a-z]+)|([a-z]+/[a-z]+))$")
+_KEY = re.compile(rf"^pcsa/{KEY_CHUNK}/(?:(?:ground|robot)/([a-z]+)|([a-z]+/[a-z]+))$")
 
 
 class DecodeError(ValueError):

@@ -20,7 +20,9 @@ import re
 
 __all__ = [
     "DOWNLINK_KINDS",
+    "KEY_CHUNK",
     "QUERIES",
+    "ROBOT_ID_PATTERN",
     "SHARDS",
     "UPLINK_KINDS",
     "estimate_key",
@@ -39,8 +41,10 @@ UPLINK_KINDS = ("cmd",)
 SHARDS = "pcsa/_estimators"
 QUERIES = ("pose", "map", "trajectory", "stats", "particles")
 DOWNLINK_KINDS = ("odom", "scan", "status")
-_ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-_SIDE_KEY = re.compile(r"^pcsa/([A-Za-z0-9_-]{1,64})/(ground|robot)/([a-z]+)$")
+KEY_CHUNK = r"[A-Za-z0-9_-]{1,64}"  # a robot id or a shard name: one chunk of a key expression
+ROBOT_ID_PATTERN = rf"^{KEY_CHUNK}$"
+_ROBOT_ID = re.compile(ROBOT_ID_PATTERN)
+_SIDE_KEY = re.compile(rf"^pcsa/({KEY_CHUNK})/(ground|robot)/([a-z]+)$")
 
 
 def _check(robot_id: str) -> str:

@@ -20,6 +20,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from protocols.keys import ROBOT_ID_PATTERN
+
 __all__ = [
     "SCHEMA_VERSION",
     "GroundTruth",
@@ -39,7 +41,7 @@ __all__ = [
 
 SCHEMA_VERSION: Literal[1] = 1
 
-RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+RobotId = Annotated[str, Field(pattern=ROBOT_ID_PATTERN)]  # one robot id type, everywhere
 Seq = Annotated[int, Field(ge=0, lt=2**63)]
 Session = Annotated[int, Field(ge=0, lt=2**63)]
 Count = Annotated[int, Field(ge=0)]

@@ -66,11 +66,38 @@ def test_results_serialise_to_strict_json(small_result):
     assert len(data["table3_ess"]["pf"]["over_time"]) == SMALL.steps
 
 
+def test_every_algorithm_filters_the_same_data_from_the_same_random_stream(monkeypatch):
+    """Common random numbers: at each N and batch, every algorithm's filter gets a generator
+    in the same state and the same observations; other batches and Ns get other streams."""
+    import pcsa_link.bench.pf as bench
+
+    given: dict[tuple[str, int], list[tuple[str, bytes]]] = {}
+    make, run = bench.make_filter, bench.run_filter
+
+    def spy_make(algorithm, model, n, rng, runs):
+        state = str(rng.bit_generator.state)
+        given.setdefault((algorithm.value, n), []).append([state])
+        return make(algorithm, model, n, rng, runs=runs)
+
+    def spy_run(particle_filter, observations, observer):
+        last = list(given.values())[-1][-1]
+        last.append(observations.tobytes())
+        return run(particle_filter, observations, observer)
+
+    monkeypatch.setattr(bench, "make_filter", spy_make)
+    monkeypatch.setattr(bench, "run_filter", spy_run)
+    bench.run_pf_benchmark(SMALL, clock=fake_clock())
+    for n in SMALL.particles:
+        streams = [given[(a.value, n)] for a in SMALL.algorithms]
+        assert all(s == streams[0] for s in streams), f"N = {n}: algorithms drew differently"
+    states = {batch[0] for batches in given.values() for batch in batches}
+    assert len(states) == len({(n, len(b)) for (_, n), b in given.items()}) >= 2
+
+
 def test_common_random_numbers_and_determinism(small_result):
     again = run_pf_benchmark(SMALL, clock=fake_clock())
     for key, cell in small_result.cells.items():
         np.testing.assert_array_equal(cell.rmse, again.cells[key].rmse)
-    # a filter whose move step never fires sees exactly PF's random stream and data
     from dataclasses import replace
 
     other_seed = run_pf_benchmark(replace(SMALL, seed=6), clock=fake_clock())

@@ -48,6 +48,38 @@ def test_every_seed_has_every_cell_with_finite_metrics(result):
             assert metrics.seconds == 0.5  # one tick of the injected clock per run
 
 
+def test_every_algorithm_filters_the_same_run_from_the_same_random_stream(monkeypatch):
+    """Common random numbers: for one seed, every algorithm at N filters the same simulated
+    run with a generator in the same state; another seed gets another run and stream."""
+    import pcsa_link.bench.slam as bench
+
+    given: dict[int, dict[SLAMAlgorithm, tuple[str, bytes]]] = {}
+    make, run = bench.make_slam, bench.filter_run
+    current: list[tuple[int, SLAMAlgorithm, str]] = []
+
+    def spy_make(algorithm, scenario, n, rng, association):
+        current.append((n, algorithm, str(rng.bit_generator.state)))
+        return make(algorithm, scenario, n, rng, association)
+
+    def spy_run(slam, simulated, scenario, clock):
+        n, algorithm, state = current[-1]
+        if n == CONFIG.particles:
+            given.setdefault(seed[0], {})[algorithm] = (state, simulated.measured_speeds.tobytes())
+        return run(slam, simulated, scenario, clock)
+
+    monkeypatch.setattr(bench, "make_slam", spy_make)
+    monkeypatch.setattr(bench, "filter_run", spy_run)
+    seed = [0]
+    for seed[0] in (0, 1):
+        bench.run_slam_seed(CONFIG, SHORT, seed[0], ticking_clock())
+    for index in (0, 1):
+        draws = list(given[index].values())
+        assert set(given[index]) == set(CONFIG.algorithms)
+        assert all(d == draws[0] for d in draws), f"seed {index}: algorithms drew differently"
+    first, second = next(iter(given[0].values())), next(iter(given[1].values()))
+    assert first[0] != second[0] and first[1] != second[1]
+
+
 def test_common_random_numbers_and_determinism(result):
     again = run_slam_seed(CONFIG, SHORT, 1, ticking_clock())
     original = next(s for s in result.seeds if s.seed_index == 1)

@@ -95,16 +95,26 @@ def test_console_script_entry_point_runs():
     assert "pf" in result.stdout
 
 
-def test_parser_is_built_fresh_each_time():
-    assert build_parser() is not build_parser()
+def test_a_parser_is_built_for_its_command_and_carries_nothing_to_the_next():
+    """build_parser gives the full parser only to the command named (the others are one-line
+    stand-ins), and a parser built for one command leaves no trace in the next one built."""
+    argv = ["bench", "pf", "--runs", "3"]
+    assert build_parser(argv).parse_args(argv).runs == 3
+    robot = build_parser(["robot"])
+    assert robot.parse_args(["robot", "--time-scale", "2"]).time_scale == "2"
+    with pytest.raises(SystemExit) as exit_info:  # bench is a stand-in in robot's parser
+        robot.parse_args(argv)
+    assert exit_info.value.code == 2
+    assert build_parser(argv).parse_args(argv).runs == 3
 
 
 HEAVY = ("numba", "scipy", "matplotlib", "zenoh", "uvicorn")
 COMMANDS = [
     ["up"], ["estimator"], ["link"], ["robot"], ["teleop"], ["record"], ["hub"], ["foxglove"],
-    ["replay"], ["recover"], ["export"], ["healthcheck"], ["bench", "pf"], ["bench", "slam"],
-    ["bench", "scale"], ["bench", "nees"], ["bench", "link"], ["bench", "live"],
-    ["bench", "record"],
+    ["replay"], ["recover"], ["export"], ["healthcheck"], ["api"], ["keys"], ["bench", "pf"],
+    ["bench", "slam"], ["bench", "scale"], ["bench", "nees"], ["bench", "link"],
+    ["bench", "live"], ["bench", "record"], ["bench", "chaos"], ["bench", "view"],
+    ["bench", "fleet"],
 ]  # fmt: skip
 
 

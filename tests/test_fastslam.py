@@ -54,28 +54,75 @@ def planted_filter(proposal, n):
     return slam
 
 
-@pytest.mark.parametrize(("proposal", "tolerance"), [("fastslam2", 0.02), ("fastslam1", 0.08)])
-def test_one_update_matches_the_exact_ekf_posterior(proposal, tolerance):
-    """The weighted particles after one scan have the EKF's posterior mean and spread."""
-    slam = planted_filter(proposal, 100_000)
-    slam.flush_prediction()
-    if proposal == "fastslam2":
-        prior_mean, prior_cov = slam.poses[0].copy(), slam.pose_covariances[0].copy()
-    else:
-        prior_mean, prior_cov = slam.poses.mean(axis=0), np.cov(slam.poses.T)
-    z = np.array([[9.0, 0.30]])
-    zp, hv, hf = observation_jacobians(prior_mean[None], np.array([[10.0, 3.0]]))
-    s = hv[0] @ prior_cov @ hv[0].T + hf[0] @ (np.eye(2) * 1e-6) @ hf[0].T + R
-    gain = prior_cov @ hv[0].T @ np.linalg.inv(s)
-    ekf_mean = prior_mean + gain @ (z[0] - zp[0])
-    ekf_sd = np.sqrt(np.diag(prior_cov - gain @ s @ gain.T))
+LANDMARK = np.array([200.0, 5.0])  # far: the observation is nearly linear over the prior
+R_FINE = np.diag([0.02**2, 0.0002**2])  # range 2 cm, bearing 0.2 mrad (4 cm across at 200 m)
+PRIOR_MEAN = np.zeros(3)
+PRIOR_COV = np.diag([0.3**2, 0.3**2, 0.0002**2])  # 0.3 m: ten times the sensor's noise
 
-    slam.update(z, np.array([7]))
+
+def prior_filter(proposal, n, seed=0):
+    """A filter whose pose prior is N(PRIOR_MEAN, PRIOR_COV) (FastSLAM 2.0: every particle
+    carries it; 1.0: the particles are drawn from it) and that knows landmark 7 exactly."""
+    config = FastSLAMConfig(
+        Q, R_FINE, 4.0, n_particles=n, proposal=proposal, initial_capacity=4, sensor_range=1e3
+    )
+    config = replace(config, resampling=replace(config.resampling, policy="never"))
+    slam = FastSLAM(config, np.random.default_rng(seed))
+    slam.known_slots[7] = 0
+    slam.landmark_means[:, 0] = LANDMARK
+    slam.landmark_covariances[:, 0] = np.eye(2) * 1e-10
+    slam.landmark_valid[:, 0] = True
+    if proposal == "fastslam2":
+        slam.poses = np.tile(PRIOR_MEAN, (n, 1))
+        slam.pose_covariances = np.tile(PRIOR_COV, (n, 1, 1))
+    else:
+        draws = np.random.default_rng(seed + 1).multivariate_normal(PRIOR_MEAN, PRIOR_COV, n)
+        slam.poses = draws
+    return slam
+
+
+def ekf_posterior(prior_mean, prior_cov):
+    """The EKF's update of the prior with a scan one innovation sd off in range and bearing:
+    the scan, the posterior mean and its sd."""
+    zp, hv, hf = observation_jacobians(prior_mean[None], LANDMARK[None])
+    s = hv[0] @ prior_cov @ hv[0].T + hf[0] @ (np.eye(2) * 1e-10) @ hf[0].T + R_FINE
+    z = zp[0] + np.sqrt(np.diag(s))
+    gain = prior_cov @ hv[0].T @ np.linalg.inv(s)
+    return z, prior_mean + gain @ (z - zp[0]), np.sqrt(np.diag(prior_cov - gain @ s @ gain.T))
+
+
+def assert_matches(slam, ekf_mean, ekf_sd, sd_tolerance):
+    """The weighted particles' mean within 4.5 of its Monte Carlo standard errors of the
+    EKF's (Σ w² (x − mean)²)^½, their spread within ``sd_tolerance`` of the EKF's sd."""
     w = slam.weights()
     mean = w @ slam.poses
+    standard_error = np.sqrt(w**2 @ (slam.poses - mean) ** 2)
+    np.testing.assert_array_less(np.abs(mean - ekf_mean), 4.5 * standard_error)
     sd = np.sqrt(w @ (slam.poses - mean) ** 2)
-    np.testing.assert_allclose(mean, ekf_mean, atol=3 * ekf_sd.max())
-    np.testing.assert_allclose(sd, ekf_sd, rtol=tolerance)
+    np.testing.assert_allclose(sd, ekf_sd, rtol=sd_tolerance)
+    return standard_error
+
+
+@pytest.mark.parametrize(
+    ("proposal", "n", "sd_tolerance"), [("fastslam2", 1000, 0.1), ("fastslam1", 20_000, 0.25)]
+)
+def test_one_update_matches_the_exact_ekf_posterior(proposal, n, sd_tolerance):
+    """The weighted particles after one scan have the EKF's posterior mean (within a few
+    Monte Carlo standard errors) and spread; the scan moves the mean by many of those
+    errors, so a filter that ignored it fails (shown: the update removed)."""
+    slam = prior_filter(proposal, n)
+    prior_mean, prior_cov = (
+        (PRIOR_MEAN, PRIOR_COV)
+        if proposal == "fastslam2"
+        else (slam.poses.mean(axis=0), np.cov(slam.poses.T))
+    )
+    z, ekf_mean, ekf_sd = ekf_posterior(prior_mean, prior_cov)
+    slam.update(z[None], np.array([7]))
+    standard_error = assert_matches(slam, ekf_mean, ekf_sd, sd_tolerance)
+    assert (np.abs(ekf_mean - prior_mean)[:2] > 30 * standard_error[:2]).all()
+    ignored = prior_filter(proposal, n)  # the same filter, the scan never applied
+    with pytest.raises(AssertionError):
+        assert_matches(ignored, ekf_mean, ekf_sd, sd_tolerance)
 
 
 def test_with_zero_noise_the_filter_recovers_the_true_path_and_map():
@@ -174,23 +221,37 @@ def test_empty_scans_zero_range_nan_and_long_gaps_are_handled():
 
 
 def test_pcsa_move_acts_on_sampled_poses_and_reports_its_moves():
+    """At a scan, PCSA-FastSLAM 2.0 draws the same poses as FastSLAM 2.0 (same generator),
+    then moves some of them: only moved particles differ, no more than the moves it reports
+    accepted, and each moved particle's weight rose against the unmoved ones' (a move is kept
+    only when it raises the weight), which is what the weights relative to plain FastSLAM
+    2.0's show."""
     scenario = load_scenario("paper-table4")
     run = simulate_run(scenario.model_copy(update={"max_duration": 30.0}), np.random.default_rng(2))
-    slam = make_slam("pcsa-fastslam2", scenario, 50, np.random.default_rng(3))
-    slam = FastSLAM(
-        replace(slam.config, move=PCSAMove(growth_rate=0.2)),
-        np.random.default_rng(3),
-        scenario.start,
+    base = make_slam("fastslam2", scenario, 50, np.random.default_rng(3)).config
+    base = replace(base, resampling=replace(base.resampling, policy="never"))
+    moving = FastSLAM(
+        replace(base, move=PCSAMove(growth_rate=0.2)), np.random.default_rng(3), scenario.start
     )
+    plain = FastSLAM(base, np.random.default_rng(3), scenario.start)
     scans = run.scans_by_step()
-    accepted = proposed = 0
-    for k in range(run.steps):
-        slam.predict(float(run.measured_speeds[k]), float(run.measured_steers[k]), run.dt)
+    for k in range(run.steps):  # until the first scan at which a move is kept
+        for slam in (moving, plain):
+            slam.predict(float(run.measured_speeds[k]), float(run.measured_steers[k]), run.dt)
         if (k + 1) in scans:
-            report = slam.update(scans[k + 1].measurements, scans[k + 1].landmark_ids)
-            accepted += report.moves_accepted
-            proposed += report.moves_proposed
-    assert proposed > 0 and 0 < accepted <= proposed
+            scan = scans[k + 1]
+            report = moving.update(scan.measurements, scan.landmark_ids)
+            plain.update(scan.measurements, scan.landmark_ids)
+            if report.moves_accepted:
+                break
+            np.testing.assert_array_equal(moving.poses, plain.poses)  # no move: no change
+    moved = np.any(moving.poses != plain.poses, axis=1)
+    assert 0 < moved.sum() <= report.moves_accepted <= report.moves_proposed
+    assert moved.sum() < moving.n_particles  # the best one, at least, stays
+    ratio = moving.weights() / plain.weights()
+    unmoved = ratio[~moved]
+    np.testing.assert_allclose(unmoved, unmoved[0], rtol=1e-9)  # one normaliser apart
+    assert np.all(ratio[moved] > unmoved[0] * (1 + 1e-9))
 
 
 @pytest.mark.parametrize(

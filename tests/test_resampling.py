@@ -26,16 +26,45 @@ def test_every_scheme_gives_each_particle_n_w_copies_on_average(scheme):
     assert np.all(counts.sum(axis=1) == n)
 
 
-@pytest.mark.parametrize("scheme", SCHEMES)
-def test_low_variance_schemes_keep_copies_within_one_of_n_w(scheme):
+def cumulative_error(scheme, weights, rng):
+    """max over i of |copies of particles 0…i − N·(w_0 + … + w_i)| for one resampling."""
+    n = weights.size
+    counts = np.bincount(get_resampler(scheme)(weights, n, rng), minlength=n)
+    return np.abs(np.cumsum(counts) - n * np.cumsum(weights)).max(), counts
+
+
+@pytest.mark.parametrize("scheme", ["systematic", "stratified"])
+def test_stratified_and_systematic_keep_every_cumulative_count_within_one_of_n_w(scheme):
+    """One uniform per stratum [k/N, (k+1)/N): the copies of the first i particles never
+    differ from N times their cumulative weight by one or more, so no particle's copies
+    differ from N·w by two or more (systematic, one shared uniform: by one or more)."""
     rng = np.random.default_rng(3)
-    weights = rng.dirichlet(np.ones(30))
-    counts = np.bincount(get_resampler(scheme)(weights, 30, rng), minlength=30)
-    if scheme in ("systematic", "residual"):
-        # systematic: |copies - N·w| < 1; residual: copies ≥ ⌊N·w⌋
-        assert np.all(counts >= np.floor(30 * weights))
-    if scheme == "systematic":
-        assert np.all(np.abs(counts - 30 * weights) < 1.0 + 1e-9)
+    for _ in range(200):
+        weights = rng.dirichlet(np.full(30, 0.5))
+        error, counts = cumulative_error(scheme, weights, rng)
+        assert error < 1.0 + 1e-9
+        bound = 1.0 if scheme == "systematic" else 2.0
+        assert np.all(np.abs(counts - 30 * weights) < bound + 1e-9)
+
+
+def test_multinomial_is_not_low_variance():
+    """The same check fails for multinomial draws: it is the baseline the others improve on."""
+    rng = np.random.default_rng(3)
+    errors = [
+        cumulative_error("multinomial", rng.dirichlet(np.full(30, 0.5)), rng)[0] for _ in range(200)
+    ]
+    assert max(errors) >= 2.0
+
+
+def test_residual_keeps_the_deterministic_copies():
+    """Residual resampling gives every particle ⌊N·w⌋ copies first, the rest drawn."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        weights = rng.dirichlet(np.full(30, 0.5))
+        counts = np.bincount(get_resampler("residual")(weights, 30, rng), minlength=30)
+        floors = np.floor(30 * weights)
+        assert np.all(counts >= floors)
+        assert np.all(counts - floors <= 30 - floors.sum())
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)

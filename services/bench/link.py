@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from services.bench.page import write_outputs
-from services.common.shell import free_port, wait_until_answers
+from services.common.processes import free_port, stop_processes, wait_until_answers
 
 __all__ = ["add_link_bench_parser", "run_bench_link"]
 
@@ -215,8 +215,7 @@ def run_bench_link(args: argparse.Namespace) -> int:
                     break
                 sustained = rate
         finally:
-            service.terminate()
-            service.wait(timeout=15)
+            stop_processes([service], 15.0)
     print(
         f"highest sustained rate tried: {sustained:.0f} messages/s "
         "(≥ 99% delivered, sender on pace, p99 < 50 ms)"

@@ -8,7 +8,7 @@ stops the stack (SIGTERM, SIGKILL after 30 s) and keeps its log in ``stack.log``
 
 from __future__ import annotations
 
-import signal
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcsa_link.world.fleet import fleet_ids
+from services.common.processes import free_port, stop_processes, wait_until_answers
 from services.common.settings import zenoh_client_config
-from services.common.shell import free_port, wait_until_answers
 from services.security.provisioning import init_keys
 
 __all__ = ["RunningStack", "running_up"]
@@ -84,12 +84,9 @@ def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterato
             wait_until_answers(f"{stack.base}/readyz", stack.process, 60.0, "pcsa-link up")
             yield stack
         finally:
-            stack.process.send_signal(signal.SIGTERM)
-            try:
-                stack.process.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                stack.process.kill()
-                stack.process.wait()
+            stop_processes([stack.process], 30.0)
             stack.returncode = stack.process.returncode
             output.seek(0)
             stack.log = output.read().decode(errors="replace")
+            if keys is not None:
+                shutil.rmtree(keys, ignore_errors=True)

@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from services.common.processes import free_port, stop_processes
 from services.common.settings import zenoh_client_config
-from services.common.shell import free_port
 from services.security.provisioning import init_keys
 
 __all__ = ["transport_latency"]
@@ -96,21 +96,21 @@ def _block(keys: Path, secure: bool, messages: int, rate: float) -> list[float]:
     finally:
         for session in sessions:
             session.close()
-        hub.terminate()
-        hub.wait(timeout=10)
+        stop_processes([hub], 10.0)
 
 
 def transport_latency(messages: int = 600, rate: float = 50.0, blocks: int = 3) -> dict[str, Any]:
     """p50/p99 (ms) per block and pooled, plain TCP against mutual TLS with access control."""
-    keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-transport-"))
-    init_keys(keys, ["r1"])
     pooled: dict[str, list[float]] = {"tls": [], "tcp": []}
     per_block: list[dict[str, float]] = []
-    for index in range(blocks):
-        for name in ("tls", "tcp") if index % 2 == 0 else ("tcp", "tls"):
-            latencies = _block(keys, name == "tls", messages, rate)
-            pooled[name] += latencies
-            per_block.append({"security": float(name == "tls"), **_quantiles(latencies)})
+    with tempfile.TemporaryDirectory(prefix="pcsa-bench-transport-") as directory:
+        keys = Path(directory)
+        init_keys(keys, ["r1"])
+        for index in range(blocks):
+            for name in ("tls", "tcp") if index % 2 == 0 else ("tcp", "tls"):
+                latencies = _block(keys, name == "tls", messages, rate)
+                pooled[name] += latencies
+                per_block.append({"security": float(name == "tls"), **_quantiles(latencies)})
     return {
         "messages_per_block": messages,
         "rate": rate,

@@ -26,7 +26,7 @@ import httpx2
 
 from services.bench.page import write_outputs
 from services.bench.stack import running_up
-from services.common.shell import free_port
+from services.common.processes import free_port
 
 __all__ = ["add_view_bench_parser", "run_bench_view"]
 

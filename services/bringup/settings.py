@@ -9,6 +9,7 @@ from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
+from protocols.messages import RobotId
 from services.common.settings import LinkPresetName, ScenarioName, ServiceSettings
 
 
@@ -16,7 +17,7 @@ class UpSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_UP_", extra="forbid")
     section: ClassVar[str] = "up"
 
-    robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robot_id: RobotId = "r1"
     robots: int = Field(
         1, ge=1, le=256, description="a fleet r1…rN, each from its own start on the course"
     )

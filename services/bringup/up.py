@@ -44,6 +44,7 @@ from typing import IO
 from pcsa_link.world.fleet import fleet_ids
 from services.bringup.commands import restartable, service_commands, shard_port
 from services.bringup.settings import UpSettings
+from services.common.processes import stop_processes, wait_until
 from services.common.shell import stop_event
 from services.security.provisioning import init_keys
 
@@ -85,17 +86,6 @@ def _pump(name: str, stream: IO[str], out: IO[str], lock: threading.Lock) -> Non
             out.flush()
 
 
-def _wait_until(ready: Callable[[], bool], timeout: float, child: _Child, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if child.process.poll() is not None:
-            raise RuntimeError(f"{child.name} exited with {child.process.returncode}")
-        if ready():
-            return
-        time.sleep(0.05)
-    raise RuntimeError(f"{child.name} did not {what} within {timeout} s")
-
-
 def _recording(directory: Path, since: float) -> bool:
     return any(p.stat().st_mtime >= since - 1 for p in directory.glob("*.mcap"))
 
@@ -106,6 +96,13 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+def _ready(ready: Callable[[], bool], child: _Child, what: str) -> None:
+    try:
+        wait_until(ready, 30.0, f"{child.name} {what}", process=child.process)
+    except (RuntimeError, TimeoutError) as error:
+        raise RuntimeError(f"{child.name}: {error}") from None
+
+
 def _stop(children: list[_Child]) -> None:
     """SIGTERM in stages, each awaited (SIGKILL after 10 s): the operator, then the robot, then
     the estimator, recorder and link together, the hub last."""
@@ -114,17 +111,8 @@ def _stop(children: list[_Child]) -> None:
     stages.append([c for c in children if c.name not in (*order, "hub")])
     stages.append([c for c in children if c.name == "hub"])
     for stage in stages:
-        running = [c for c in stage if c.process.poll() is None]
-        for child in running:
-            child.process.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 10.0
-        for child in running:
-            try:
-                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop in 10 s: killed", child.name)
-                child.process.kill()
-                child.process.wait()
+        for i in stop_processes([c.process for c in stage], 10.0):
+            log.warning("%s did not stop in 10 s: killed", stage[i].name)
     for child in children:  # every line the services wrote reaches the log before we exit
         child.reader.join(timeout=10)
 
@@ -210,11 +198,11 @@ class _Stack:
             child = self.launch(name)
             self.children.append(child)
             if name in ports:
-                ready, what = partial(_listening, ports[name]), f"open port {ports[name]}"
-                _wait_until(ready, 30.0, child, what)
+                ready, what = partial(_listening, ports[name]), f"to open port {ports[name]}"
+                _ready(ready, child, what)
             elif name == "recorder" and s.record is not None:
-                ready, what = partial(_recording, s.record, launched), f"write in {s.record}"
-                _wait_until(ready, 30.0, child, what)
+                ready, what = partial(_recording, s.record, launched), f"to write in {s.record}"
+                _ready(ready, child, what)
 
     def watch(self, stop: threading.Event) -> int:
         """Until Ctrl-C or a failure: restart what may be restarted; the exit code."""

@@ -9,21 +9,13 @@ import os
 import signal
 import threading
 import time
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    from fastapi import FastAPI
+from typing import Any
 
 __all__ = [
     "MalformedLog",
     "Publishers",
-    "api_app",
-    "free_port",
-    "require_bearer",
-    "serve_http",
     "sleep_until",
     "stop_event",
-    "wait_until_answers",
 ]
 
 
@@ -112,155 +104,3 @@ class Publishers:
         if publisher is None:
             publisher = self._publishers[key] = self._session.declare_publisher(key)
         publisher.put(payload)
-
-
-def api_app(**kwargs: Any) -> FastAPI:
-    """A FastAPI app as every service's API is: ``/docs`` (Swagger UI) and ``/redoc`` load
-    their scripts, styles and icon from the ``fastapi-offline`` package, not from a CDN; a
-    request that fails validation gets a 422 naming the field whatever its input was (an
-    ``Infinity``, a ``NaN`` or a deeply nested body is echoed as text, never a 500)."""
-    from fastapi.encoders import jsonable_encoder
-    from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import JSONResponse
-    from fastapi_offline import FastAPIOffline
-    from starlette.requests import Request
-
-    kwargs.setdefault(
-        "responses", {400: {"description": "a body that cannot be read (not JSON, too deep)"}}
-    )
-    app: FastAPI = FastAPIOffline(**kwargs)
-
-    async def invalid(_request: Request, error: Exception) -> JSONResponse:
-        assert isinstance(error, RequestValidationError)
-        detail = []
-        for item in error.errors():
-            shown = {k: v for k, v in item.items() if k not in ("input", "ctx")}
-            try:
-                shown["input"] = jsonable_encoder(_json_safe(item.get("input")))
-            except RecursionError:
-                shown["input"] = "(too deeply nested to show)"
-            if "ctx" in item:
-                shown["ctx"] = {k: str(v) for k, v in item["ctx"].items()}
-            detail.append(shown)
-        return JSONResponse(status_code=422, content={"detail": detail})
-
-    app.add_exception_handler(RequestValidationError, invalid)
-    from starlette.exceptions import HTTPException as StarletteHTTPException
-
-    app.add_exception_handler(StarletteHTTPException, _http_error)
-    return app
-
-
-async def _http_error(request: Any, error: Exception) -> Any:
-    """FastAPI's answer to an HTTP error, but a 405 lists in ``Allow`` every method the path
-    takes, over all routers (Starlette names only the first route's)."""
-    from fastapi.exception_handlers import http_exception_handler
-    from starlette.exceptions import HTTPException as StarletteHTTPException
-    from starlette.responses import JSONResponse
-
-    assert isinstance(error, StarletteHTTPException)
-    if error.status_code != 405:
-        return await http_exception_handler(request, error)
-    allowed = {m.strip() for m in (error.headers or {}).get("Allow", "").split(",") if m.strip()}
-    path = request.url.path
-    for route in _routes(request.app.routes):
-        regex = getattr(route, "path_regex", None)
-        if regex is not None and regex.match(path):
-            allowed |= set(getattr(route, "methods", None) or ())
-    headers = {"Allow": ", ".join(sorted(allowed))} if allowed else None
-    return JSONResponse({"detail": error.detail}, status_code=405, headers=headers)
-
-
-def _routes(routes: Any) -> Any:
-    """Every route, those of included routers too."""
-    for route in routes:
-        inner = getattr(route, "original_router", None)
-        yield from _routes(inner.routes) if inner is not None else [route]
-
-
-def _json_safe(value: Any) -> Any:
-    """``value`` with every non-finite float as its text (JSON has no inf or nan)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)
-    if isinstance(value, dict):
-        return {key: _json_safe(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(item) for item in value]
-    return value
-
-
-def serve_http(
-    app: Any, host: str, port: int, log_level: str, access_log: bool, reuse_port: bool = False
-) -> None:
-    """Serve ``app`` with uvicorn until SIGINT or SIGTERM. ``reuse_port``: bind with
-    SO_REUSEPORT, so that several processes serve one port (the kernel spreads connections)."""
-    import socket
-
-    import uvicorn
-
-    server = uvicorn.Server(
-        uvicorn.Config(
-            app,
-            host=host,
-            port=port,
-            log_level=log_level,
-            access_log=access_log,
-            lifespan="on",  # the estimator's lifespan owns its worker
-        )
-    )
-    if not reuse_port:
-        server.run()
-        return
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-    sock.bind((host, port))
-    server.run(sockets=[sock])
-
-
-def free_port() -> int:
-    """A TCP port free on loopback now."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-def wait_until_answers(url: str, process: Any, timeout: float, name: str) -> None:
-    """Poll ``url`` until it answers 200; RuntimeError if ``process`` (a Popen) exits first
-    or ``timeout`` seconds pass."""
-    import httpx2
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"{name} exited during start-up")
-        try:
-            if httpx2.get(url, timeout=0.5).status_code == 200:
-                return
-        except httpx2.HTTPError:
-            pass
-        time.sleep(0.05)
-    raise RuntimeError(f"{name} did not answer {url} within {timeout:g} s")
-
-
-def require_bearer(request: Any, authorization: str | None, what: str) -> None:
-    """401 unless ``Authorization`` carries the app's token (``app.state.token``, a SecretStr
-    or None: open). Compared in constant time; the 401 says how to authenticate."""
-    import hmac
-
-    from fastapi import HTTPException
-
-    secret = getattr(request.app.state, "token", None)
-    if secret is None:
-        return
-    expected = f"Bearer {secret.get_secret_value()}".encode()
-    if not hmac.compare_digest((authorization or "").encode(), expected):
-        raise HTTPException(
-            401,
-            f"{what}: send Authorization: Bearer <token>",
-            headers={"WWW-Authenticate": f'Bearer realm="{request.app.title}"'},
-        )

@@ -20,7 +20,6 @@ from fastapi import (
     FastAPI,
     Header,
     HTTPException,
-    Path,
     Query,
     Request,
     Response,
@@ -30,7 +29,7 @@ from prometheus_client import CollectorRegistry, generate_latest
 from pydantic import BaseModel, Field
 
 from protocols.messages import LandmarkMap, PoseEstimate
-from services.common.shell import api_app, require_bearer
+from services.common.http import RobotIdPath, api_app, require_bearer
 from services.estimator.core import EstimatorCore
 from services.estimator.prometheus import EstimatorCollector
 from services.estimator.settings import EstimatorSettings
@@ -38,8 +37,6 @@ from services.estimator.snapshot import RobotSnapshot, RobotStats
 from services.estimator.worker import EstimatorService, WorkerState
 
 __all__ = ["create_app"]
-
-RobotIdPath = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
 class Health(BaseModel):

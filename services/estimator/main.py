@@ -9,7 +9,8 @@ from typing import Any
 
 from pcsa_link.motion import warmup
 from protocols.keys import ground_key, truth_key
-from services.common.shell import Publishers, serve_http, stop_event
+from services.common.http import serve_http
+from services.common.shell import Publishers, stop_event
 from services.estimator.api import create_app
 from services.estimator.core import EstimatorCore
 from services.estimator.queries import serve_queries

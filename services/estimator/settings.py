@@ -10,20 +10,20 @@ from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
 from pcsa_link.slam.fastslam import Association
+from protocols.keys import ROBOT_ID_PATTERN
+from services.common.http import HTTPSettings
 from services.common.settings import ScenarioName, SignedSettings, TokenSettings, WritableDirectory
 
 __all__ = ["EstimatorSettings"]
 
 
-class EstimatorSettings(SignedSettings, TokenSettings):
+class EstimatorSettings(SignedSettings, TokenSettings, HTTPSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ESTIMATOR_", extra="forbid")
     section: ClassVar[str] = "estimator"
 
     def tls_identity(self) -> str:
         return "estimator"
 
-    host: str = "127.0.0.1"
-    port: int = Field(8000, ge=1, le=65535)
     scenario: ScenarioName = "bailey-webmap"
     algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
     particles: int = Field(100, ge=1, le=100_000)
@@ -70,7 +70,7 @@ class EstimatorSettings(SignedSettings, TokenSettings):
     )
     shard: str | None = Field(
         None,
-        pattern=r"^[A-Za-z0-9_-]{1,64}$",
+        pattern=ROBOT_ID_PATTERN,  # a shard's name is a key chunk, as a robot id is
         description="serve a share of the fleet as this shard: the shards alive split the "
         "robots among them (Zenoh liveliness), and take over a dead one's from state_dir",
     )
@@ -83,8 +83,6 @@ class EstimatorSettings(SignedSettings, TokenSettings):
     backlog_seconds: float = Field(
         20.0, gt=0.0, description="s of telemetry a shard keeps of the robots it does not serve"
     )
-    log_level: str = "info"
-    access_log: bool = Field(False, description="log every HTTP request")
 
     # what decides the estimates: a replay needs these, a checkpoint must match them
     IDENTITY_FIELDS: ClassVar[tuple[str, ...]] = (

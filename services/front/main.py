@@ -26,20 +26,19 @@ import threading
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Query, Request
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Query, Request
 from fastapi.responses import Response
 from pydantic import BaseModel
 
 from protocols.codec import DecodeError, decode
 from protocols.keys import SHARDS, estimate_key, estimate_query_key, robot_id_of, shard_key
 from protocols.messages import PoseEstimate
-from services.common.shell import api_app, require_bearer
+from services.common.http import RobotIdPath, api_app, require_bearer
 from services.front.settings import FrontSettings
 
 __all__ = ["PoseCache", "create_front_app", "main"]
 
 log = logging.getLogger("pcsa_link.front")
-RobotIdPath = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 _NO_AGE = b'"age":null}'
 
 
@@ -265,7 +264,8 @@ def create_front_app(front: Front) -> FastAPI:
 
 
 def main(settings: FrontSettings) -> int:
-    from services.common.shell import serve_http, stop_event
+    from services.common.http import serve_http
+    from services.common.shell import stop_event
 
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
     with settings.open_session() as session:

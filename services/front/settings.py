@@ -7,18 +7,17 @@ from typing import ClassVar
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from services.common.http import HTTPSettings
 from services.common.settings import TokenSettings, ZenohSettings
 
 
-class FrontSettings(ZenohSettings, TokenSettings):
+class FrontSettings(ZenohSettings, TokenSettings, HTTPSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_API_", extra="forbid")
     section: ClassVar[str] = "api"
 
     def tls_identity(self) -> str:
         return "api"
 
-    host: str = "127.0.0.1"
-    port: int = Field(8000, ge=1, le=65535)
     reuse_port: bool = Field(
         False, description="share the port with other fronts (SO_REUSEPORT): run several"
     )
@@ -26,5 +25,3 @@ class FrontSettings(ZenohSettings, TokenSettings):
     stale_after: float = Field(
         2.0, gt=0.0, description="wall s without a new estimate: the robot's pose is stale"
     )
-    log_level: str = "info"
-    access_log: bool = Field(False, description="log every HTTP request")

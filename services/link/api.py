@@ -6,13 +6,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Request, Response
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
 
 from pcsa_link.radio.emulator import LinkEmulator
 from pcsa_link.radio.profile import LinkProfile, preset
-from services.common.shell import api_app, require_bearer
+from services.common.http import RobotIdPath, api_app, require_bearer
 from services.link.state import Direction, LinkState
 
 if TYPE_CHECKING:
@@ -106,7 +106,6 @@ robot_changing = APIRouter(
 
 # a robot's links live under /robots/{robot}/links/…: no path of them can be read as one of
 # the direction's (/links/{robot}/{direction} would also match /links/uplink/outage)
-RobotId = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
 MAX_ROBOT_PROFILES = 1024  # robots × directions with a profile of their own
@@ -153,7 +152,7 @@ def get_link(direction: Direction, state: State) -> LinkProfile:
 
 
 @robot_reading.get("/robots/{robot}/links/{direction}")
-def get_robot_link(robot: RobotId, direction: Direction, state: State) -> LinkProfile:
+def get_robot_link(robot: RobotIdPath, direction: Direction, state: State) -> LinkProfile:
     """The profile in force for ``robot``: its own, or the shared one."""
     return _get(state, direction, robot)
 
@@ -170,7 +169,7 @@ def put_link(direction: Direction, profile: LinkProfile, state: State) -> LinkPr
 
 @robot_changing.put("/robots/{robot}/links/{direction}")
 def put_robot_link(
-    robot: RobotId, direction: Direction, profile: LinkProfile, state: State
+    robot: RobotIdPath, direction: Direction, profile: LinkProfile, state: State
 ) -> LinkProfile:
     """Give ``robot`` a profile of its own in ``direction``: only its messages meet it."""
     return _put(state, direction, robot, profile)
@@ -191,7 +190,7 @@ def patch_link(direction: Direction, changes: dict[str, Any], state: State) -> L
 
 @robot_changing.patch("/robots/{robot}/links/{direction}")
 def patch_robot_link(
-    robot: RobotId, direction: Direction, changes: dict[str, Any], state: State
+    robot: RobotIdPath, direction: Direction, changes: dict[str, Any], state: State
 ) -> LinkProfile:
     """Merge fields into the profile in force for ``robot``, which becomes its own."""
     return _patch(state, direction, robot, changes)
@@ -210,7 +209,7 @@ def _patch(
 @robot_changing.delete(
     "/robots/{robot}/links/{direction}", responses={404: {"description": "none of its own"}}
 )
-def delete_robot_link(robot: RobotId, direction: Direction, state: State) -> LinkProfile:
+def delete_robot_link(robot: RobotIdPath, direction: Direction, state: State) -> LinkProfile:
     """``robot`` back on the shared profile (404 if it had none of its own)."""
     with state.lock:
         if state.robot_emulators.pop((robot, direction), None) is None:
@@ -227,7 +226,7 @@ def start_outage(direction: Direction, request: OutageRequest, state: State) -> 
 
 @robot_changing.post("/robots/{robot}/links/{direction}/outage")
 def start_robot_outage(
-    robot: RobotId, direction: Direction, request: OutageRequest, state: State
+    robot: RobotIdPath, direction: Direction, request: OutageRequest, state: State
 ) -> OutageWindow:
     """Cut ``robot``'s link alone (it gets a profile of its own if it had none)."""
     return _start_outage(state, direction, robot, request)
@@ -253,7 +252,7 @@ def end_outage(direction: Direction, state: State) -> OutagesEnded:
 
 
 @robot_changing.delete("/robots/{robot}/links/{direction}/outage")
-def end_robot_outage(robot: RobotId, direction: Direction, state: State) -> OutagesEnded:
+def end_robot_outage(robot: RobotIdPath, direction: Direction, state: State) -> OutagesEnded:
     return _end_outage(state, direction, robot)
 
 
@@ -278,7 +277,7 @@ def outage_now(direction: Direction, state: State) -> OutageState:
 
 
 @robot_reading.get("/robots/{robot}/links/{direction}/outage")
-def robot_outage_now(robot: RobotId, direction: Direction, state: State) -> OutageState:
+def robot_outage_now(robot: RobotIdPath, direction: Direction, state: State) -> OutageState:
     return _outage_now(state, direction, robot)
 
 
@@ -300,7 +299,7 @@ def link_stats(direction: Direction, state: State) -> dict[str, Any]:
 @robot_reading.get(
     "/robots/{robot}/links/{direction}/stats", responses={404: {"description": "shared"}}
 )
-def robot_link_stats(robot: RobotId, direction: Direction, state: State) -> dict[str, Any]:
+def robot_link_stats(robot: RobotIdPath, direction: Direction, state: State) -> dict[str, Any]:
     """The counts of ``robot``'s own emulator (404 while it shares the direction's)."""
     return _stats(state, direction, robot)
 

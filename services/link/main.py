@@ -7,7 +7,8 @@ import logging
 import threading
 import time
 
-from services.common.shell import serve_http, stop_event
+from services.common.http import serve_http
+from services.common.shell import stop_event
 from services.link.api import create_link_app
 from services.link.bridge import LinkBridge, publish_stats
 from services.link.settings import LinkSettings

@@ -7,10 +7,11 @@ from typing import ClassVar
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from services.common.http import HTTPSettings
 from services.common.settings import LinkPresetName, TokenSettings, ZenohSettings
 
 
-class LinkSettings(ZenohSettings, TokenSettings):
+class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
     """The link service's configuration (see ``services.common.settings``): ``PCSA_LINK_*``."""
 
     model_config = SettingsConfigDict(env_prefix="PCSA_LINK_", extra="forbid")
@@ -19,12 +20,9 @@ class LinkSettings(ZenohSettings, TokenSettings):
     def tls_identity(self) -> str:
         return "link"
 
-    host: str = "127.0.0.1"
-    port: int = Field(8001, ge=1, le=65535)
+    port: int = Field(8001, ge=1, le=65535, description="port of the control API")
     uplink: LinkPresetName = "perfect"
     downlink: LinkPresetName = "perfect"
-    log_level: str = "info"
-    access_log: bool = Field(False, description="log every HTTP request")
     cors_origins: list[str] = Field(
         default_factory=list,
         description="web origins whose pages may call this API (the estimator's live map)",

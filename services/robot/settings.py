@@ -8,6 +8,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.world.fleet import fleet_ids
+from protocols.messages import RobotId
 from services.common.settings import ScenarioName, SignedSettings
 from services.security.signing import robot_identity
 
@@ -19,7 +20,7 @@ class RobotSettings(SignedSettings):
     def tls_identity(self) -> str:
         return robot_identity(self.robot_id)
 
-    robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robot_id: RobotId = "r1"
     robots: int = Field(
         1, ge=1, le=1024, description="simulate a fleet r1…rN in this process (1: robot_id only)"
     )

@@ -9,6 +9,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.world.fleet import fleet_ids
+from protocols.messages import RobotId
 from services.common.settings import ScenarioName, SignedSettings
 
 
@@ -19,7 +20,7 @@ class TeleopSettings(SignedSettings):
     def tls_identity(self) -> str:
         return "operator"
 
-    robot_id: str = Field("r1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    robot_id: RobotId = "r1"
     robots: int = Field(
         1, ge=1, le=1024, description="drive a fleet r1…rN by autopilot (1: robot_id only)"
     )

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import uvicorn
 
-from services.common.shell import free_port
+from services.common.processes import free_port
 from services.estimator.api import create_app
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings

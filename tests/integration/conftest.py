@@ -2,14 +2,12 @@
 
 import json
 import os
-import signal
-import socket
+import shutil
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import httpx2
@@ -17,27 +15,18 @@ import pytest
 import zenoh
 
 from protocols.codec import DecodeError, decode
-from protocols.keys import ground_key, teleop_key, truth_key
-from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
+from protocols.keys import ground_key, robot_key, teleop_key, truth_key
+from protocols.messages import GroundTruth, MotionCommand, RobotStatus, TeleopStatus
+from services.common.processes import free_port, stop_processes
+from services.common.processes import wait_until as wait_for
 from services.security.provisioning import init_keys
 
 KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-keys-"))  # one key set for the whole run
 init_keys(KEYS, ["r1"])
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(condition: Callable[[], bool], timeout: float, what: str, interval: float = 0.02):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(KEYS, ignore_errors=True)  # the run's keys go with it
 
 
 @pytest.fixture
@@ -103,14 +92,10 @@ class Service:
         return self.log.read()
 
     def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
         try:
-            return self.process.wait(timeout=15)
+            stop_processes([self.process], 15.0)
+            return self.process.returncode
         finally:
-            if self.process.poll() is None:
-                self.process.kill()
-                self.process.wait()
             self.log.close()
 
 
@@ -186,6 +171,7 @@ class Stack:
                 (truth_key("r1"), GroundTruth),
                 (ground_key("r1", "status"), RobotStatus),
                 (teleop_key("r1"), TeleopStatus),
+                (robot_key("r1", "cmd"), MotionCommand),  # what the link delivered
             ],
         )
         self._start("link", ["link", "--port", self.link_url.rsplit(":", 1)[1]])

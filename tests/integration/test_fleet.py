@@ -7,6 +7,7 @@ crosses the router-to-router hop), those two with mutual TLS and access control 
 import json
 import math
 import os
+import shutil
 import signal
 import tempfile
 import time
@@ -19,8 +20,8 @@ import zenoh
 from pcsa_link.world.fleet import fleet_ids, owner
 from protocols.keys import ground_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
+from services.common.processes import free_port
 from services.common.settings import zenoh_client_config
-from services.common.shell import free_port
 from services.security.provisioning import init_keys
 from services.security.tls import write_router_config
 from tests.integration.conftest import Observer, Service, wait_for
@@ -29,6 +30,14 @@ FLEET = 8
 KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-fleet-keys-"))
 init_keys(KEYS, fleet_ids(FLEET))
 SHARDS = ["estimator-1", "estimator-2"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _remove_fleet_keys():
+    yield
+    shutil.rmtree(KEYS, ignore_errors=True)
+
+
 COURSE_WALL_SECONDS = 49.0 / 2.0  # yard-loop at 2×
 
 

@@ -100,7 +100,11 @@ def test_uplink_outage_stops_the_robot_within_the_timeout_and_it_resumes(stack):
             wait_for(lambda: s.speed() == 0.0, 5.0, "the robot to stop")
             truths = s.observer.get(truth_key("r1"))
             stopped_at = next(t for t, m in truths if t >= start and m.speed == 0.0)
-            assert stopped_at - start <= timeout + 0.1, stopped_at - start
+            # measured from the last command the link delivered, not from the HTTP call
+            delivered = [t for t, _ in s.observer.get(robot_key("r1", "cmd")) if t <= stopped_at]
+            last_command = max(delivered)
+            assert last_command >= start - 0.1  # commands flowed until the outage began
+            assert stopped_at - last_command <= timeout + 0.1, stopped_at - last_command
             wait_for(lambda: state() == "holding", 2.0, "status holding")
             # 2 s < comms_lost_after (3 s): when the link returns the robot drives on
             wait_for(lambda: s.speed() > 1.0, 5.0, "the robot to drive again")
@@ -139,7 +143,8 @@ def test_bursty_downlink_loss_estimator_keeps_serving_counts_and_stays_bounded(s
     stats = s.get("/robots/r1/stats").json()
     odom = stats["messages"]["odom"]
     assert 0.2 < odom["lost"] / (odom["lost"] + odom["applied"]) < 0.4
-    assert stats["bridged_steps"] == odom["lost"] or stats["bridged_steps"] > 0
+    assert odom["lost"] > 0
+    assert stats["bridged_steps"] == odom["lost"]  # every gap short: bridged message by message
     assert stats["messages"]["scan"]["lost"] > 0
 
 
@@ -240,8 +245,12 @@ def test_killing_and_restarting_the_estimator_leaves_the_robot_unaffected(stack)
     os.kill(estimator.pid, signal.SIGKILL)
     estimator.wait(timeout=10)
     killed_at = time.monotonic()
-    time.sleep(1.0)  # the robot drives on with no estimator for a second
-    moving = [m.speed for t, m in s.observer.get(truth_key("r1")) if t > killed_at]
+
+    def truth_after_a_second():
+        return any(t > killed_at + 1.0 for t, _ in s.observer.get(truth_key("r1")))
+
+    wait_for(truth_after_a_second, 10.0, "a second of driving with no estimator")
+    moving = [m.speed for t, m in s.observer.get(truth_key("r1")) if killed_at < t <= killed_at + 1]
     assert len(moving) > 20 and min(moving) > 1.0
     assert s.observer.last(ground_key("r1", "status")).state == "driving"
     s.start_estimator(wait=True)

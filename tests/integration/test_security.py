@@ -1,9 +1,7 @@
 """Only the operator drives the robot: forged, replayed, re-stamped and corrupted commands and
 forged telemetry against a running stack with signatures on (the stack's default here)."""
 
-import tempfile
 import time
-from pathlib import Path
 
 import pytest
 
@@ -19,7 +17,7 @@ pytestmark = pytest.mark.integration
 
 
 def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counted(
-    stack, zenoh_client
+    stack, zenoh_client, tmp_path
 ):
     s = stack()
     s.drive()
@@ -30,7 +28,7 @@ def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counte
     wait_for(lambda: len(captured) > 5, 10.0, "a real signed command to capture")
     spy.undeclare()
     real = captured[-1]
-    stranger_dir = Path(tempfile.mkdtemp())
+    stranger_dir = tmp_path / "stranger"
     init_keys(stranger_dir, ["r1"])
     stranger = Signer.load(stranger_dir, "operator")
     now = time.time()

@@ -3,13 +3,11 @@
 import json
 import subprocess
 import sys
-import tempfile
-import time
-from pathlib import Path
 
 import pytest
 import zenoh
 
+from services.common.processes import stop_processes
 from services.common.settings import zenoh_client_config
 from services.security.provisioning import init_keys
 from tests.integration.conftest import free_port, wait_for
@@ -18,9 +16,9 @@ pytestmark = pytest.mark.integration
 
 
 @pytest.fixture(params=["--tls", "--zenoh-config"])
-def tls_hub(request):
+def tls_hub(request, tmp_path):
     """The hub told --tls DIR/tls, or given the zenohd.json5 keys init writes (compose's)."""
-    keys = Path(tempfile.mkdtemp())
+    keys = tmp_path / "keys"
     endpoint = f"tls/127.0.0.1:{free_port()}"
     init_keys(keys, ["r1"], hub_listen=endpoint)
     source = ["--listen", endpoint, "--tls", str(keys / "tls")]
@@ -35,8 +33,7 @@ def tls_hub(request):
         wait_for(lambda: _can_open(endpoint, keys / "tls", "observer"), 15.0, "the hub up")
         yield endpoint, keys / "tls"
     finally:
-        hub.terminate()
-        hub.wait(timeout=10)
+        stop_processes([hub], 10.0)
 
 
 def _open(endpoint, tls, identity):
@@ -53,7 +50,7 @@ def _can_open(endpoint, tls, identity):
         return False
 
 
-def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hub):
+def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hub, tmp_path):
     endpoint, tls = tls_hub
     bare = {
         "mode": "client",
@@ -65,7 +62,7 @@ def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hu
     }
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenoh.Config.from_json5(json.dumps(bare)))
-    other = Path(tempfile.mkdtemp())
+    other = tmp_path / "another-ca"
     init_keys(other, ["r1"])
     with pytest.raises(zenoh.ZError):
         _open(endpoint, other / "tls", "operator")
@@ -84,13 +81,20 @@ def test_each_identity_publishes_only_its_own_keys(tls_hub):
     with _open(endpoint, tls, "observer") as observer:
         observer.declare_subscriber("pcsa/**", lambda s: seen.append(str(s.key_expr)))
         with _open(endpoint, tls, "robot-r1") as robot, _open(endpoint, tls, "operator") as op:
-            time.sleep(0.5)  # the subscription reaches the hub
-            robot.put("pcsa/r1/robot/odom", b"1")  # its own: delivered
+            odom = robot.declare_publisher("pcsa/r1/robot/odom")
+            cmd = op.declare_publisher("pcsa/r1/ground/cmd")
+            for publisher in (odom, cmd):  # the observer's subscription has reached the hub
+                wait_for(lambda p=publisher: p.matching_status.matching, 10.0, "a subscriber")
+            odom.put(b"1")  # its own: delivered
             robot.put("pcsa/r1/ground/cmd", b"2")  # the operator's key: denied
             robot.put("pcsa/r2/robot/odom", b"3")  # another robot's: denied
-            op.put("pcsa/r1/ground/cmd", b"4")  # its own: delivered
+            cmd.put(b"4")  # its own: delivered
             op.put("pcsa/r1/robot/cmd", b"5")  # only the link crosses the link: denied
             op.put("pcsa/r1/estimate/pose", b"6")  # the estimator's: denied
-            wait_for(lambda: len(seen) >= 2, 5.0, "the allowed messages")
-            time.sleep(0.5)  # and nothing else arrives
-    assert sorted(seen) == ["pcsa/r1/ground/cmd", "pcsa/r1/robot/odom"]
+            # each session's messages arrive in order: once both last ones are in, anything
+            # denied that got through would have arrived before them
+            odom.put(b"end")
+            cmd.put(b"end")
+            wait_for(lambda: seen.count("pcsa/r1/robot/odom") == 2, 10.0, "the robot's last")
+            wait_for(lambda: seen.count("pcsa/r1/ground/cmd") == 2, 10.0, "the operator's last")
+    assert sorted(seen) == ["pcsa/r1/ground/cmd"] * 2 + ["pcsa/r1/robot/odom"] * 2

@@ -14,6 +14,7 @@ import httpx2
 import pytest
 
 from pcsa_link.io import read_recording
+from services.common.processes import stop_processes
 from tests.integration.conftest import free_port, wait_for
 
 pytestmark = pytest.mark.integration
@@ -54,14 +55,9 @@ def output(log):
 def stop_up(process, log, sig=signal.SIGINT):
     """Stop an ``up`` started by ``up()`` (``sig``, then SIGKILL after 60 s, reaped either
     way); its whole log, the log file closed."""
-    if process.poll() is None:
-        process.send_signal(sig)
     try:
-        process.wait(timeout=60)
+        stop_processes([process], 60.0, sig)
     finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait(timeout=10)
         text = output(log)
         log.close()
     return text
@@ -84,14 +80,12 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     process, log, ports = up("--time-scale", "4", "--exit-when-done", "--record", str(tmp_path))
     try:
         try:
-            assert process.wait(timeout=120) == 0, output(log)
+            code = process.wait(timeout=120)
         except subprocess.TimeoutExpired:
             raise AssertionError(f"up still running after 120 s:\n{output(log)[-4000:]}") from None
     finally:
-        if process.poll() is None:
-            process.kill()
-    text = output(log)
-    log.close()
+        text = stop_up(process, log)
+    assert code == 0, text
     assert f"curl http://127.0.0.1:{ports['--api-port']}/robots/r1/pose" in text
     for name in ("hub", "link", "estimator", "recorder", "robot", "teleop"):
         assert f"\n{name:<11} | " in text, name
@@ -135,13 +129,9 @@ def test_ctrl_c_stops_every_service_cleanly():
             10.0,
             "the estimate to move on",
         )
-        process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=60) == 0
     finally:
-        if process.poll() is None:
-            process.kill()
-    text = output(log)
-    log.close()
+        text = stop_up(process, log, signal.SIGINT)
+    assert process.returncode == 0, text
     for name in ("teleop", "robot", "estimator", "link", "hub"):
         assert any(
             line.startswith(f"{name:<11} | ") and "stopped" in line for line in text.splitlines()
@@ -212,17 +202,14 @@ def test_no_service_outlives_up_killed_with_sigkill():
         process.wait(timeout=10)
         try:  # each has its SIGTERM at once; 30 s covers a slow stop on a loaded machine
             wait_for(lambda: not any(alive(pid) for pid in services), 30.0, "every service to exit")
-        except AssertionError:
+        except TimeoutError:
             survivors = [Path(f"/proc/{p}/cmdline").read_bytes() for p in services if alive(p)]
             raise AssertionError(f"still running after up was killed: {survivors}") from None
         with socket.socket() as probe:  # nothing listens on the hub's port any more
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
             probe.bind(("127.0.0.1", ports["--hub-port"]))
     finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=10)  # reaped here, not left to a later test's garbage collector
-        log.close()
+        stop_up(process, log)  # reaped here, not left to a later test's garbage collector
 
 
 def _child_pid(parent, service):
@@ -275,11 +262,9 @@ def test_a_dead_link_stops_the_stack_with_a_failure():
         assert link is not None
         os.kill(link, signal.SIGKILL)
         assert process.wait(timeout=60) == 1
-        assert "link exited with -9: stopping the stack" in output(log)
     finally:
-        if process.poll() is None:
-            process.kill()
-        log.close()
+        text = stop_up(process, log)
+    assert "link exited with -9: stopping the stack" in text
 
 
 def test_up_runs_a_sharded_fleet_securely_behind_the_pose_api_front():

@@ -27,17 +27,34 @@ FUZZ = hypothesis.settings(
 _core = EstimatorCore(settings(stale_after=3600.0))
 for _key, _payload in telemetry(120)[1]:
     _core.process(_key, _payload)
-_service = EstimatorService(_core)
-_service.start()  # running: the health endpoints answer 200 throughout
+_service = EstimatorService(_core)  # its worker runs only while this module's tests do
 ESTIMATOR = create_app(_core.settings, _service)
 _clock = [0.0]
 LINK_STATE = LinkState.from_settings(LinkSettings(), lambda: _clock[0])
 LINK = create_link_app(LINK_STATE, LinkSettings())
 
-estimator_schema = schemathesis.openapi.from_asgi("/openapi.json", ESTIMATOR).exclude(
+
+def _schema(app):
+    """The app's OpenAPI document, read without serving it: serving runs the app's lifespan,
+    which would start (and then stop) the estimator's worker at import."""
+    schema = schemathesis.openapi.from_dict(app.openapi())
+    schema.app = app
+    return schema
+
+
+estimator_schema = _schema(ESTIMATOR).exclude(
     path="/robots/{robot_id}/pose/stream"  # an endless stream: tested on its own
 )
-link_schema = schemathesis.openapi.from_asgi("/openapi.json", LINK)
+link_schema = _schema(LINK)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def running_worker():
+    """The estimator's worker running, so its health endpoints answer 200 throughout; stopped
+    when the module's tests are done."""
+    _service.start()
+    yield
+    _service.stop()
 
 
 @estimator_schema.parametrize()
@@ -58,9 +75,8 @@ def test_the_link_api_under_fuzzing(case):
     case.call_and_validate(excluded_checks=CROSS_FIELD_RULES)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def still_working_afterwards():
-    yield
+def test_both_services_still_work_after_the_fuzzing():
+    """Runs after the fuzz tests above (pytest keeps a module's order)."""
     # the estimator still estimates: more telemetry moves its pose on
     before = _core.snapshots["r1"].pose.stamp
     _, messages = telemetry(200)

@@ -103,12 +103,17 @@ def test_a_shard_hands_over_a_robot_with_its_checkpoint_when_it_is_no_longer_its
     for key, payload in telemetry(100)[1]:
         service.submit(key, payload)
     assert service.wait_idle(10.0) and "r1" in core.robots
-    if owner("r1", SHARDS) == "estimator-2":
-        router.announce()
-        router.change(joined="estimator-2")  # r1 is the other's now
-        assert service.wait_idle(10.0)
-        assert "r1" not in core.robots and "r1" not in core.snapshots
-        assert (tmp_path / "robots" / "r1.pkl").exists()
+    # a shard that joins and to which rendezvous hashing gives r1
+    other = next(
+        f"estimator-{k}"
+        for k in range(2, 100)
+        if owner("r1", ["estimator-1", f"estimator-{k}"]) != "estimator-1"
+    )
+    router.announce()
+    router.change(joined=other)  # r1 is the other's now
+    assert service.wait_idle(10.0)
+    assert "r1" not in core.robots and "r1" not in core.snapshots
+    assert (tmp_path / "robots" / "r1.pkl").exists()
     service.stop()
 
 
