@@ -12,10 +12,21 @@ every robot.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
+
+from pydantic_settings import BaseSettings
 
 from services.bringup.settings import UpSettings
+from services.common.cli import child_settings, settings_arguments
+from services.estimator.settings import EstimatorSettings
+from services.front.settings import FrontSettings
+from services.hub.settings import HubSettings
+from services.link.settings import LinkSettings
+from services.recording.settings import FoxgloveSettings, RecorderSettings
+from services.robot.settings import RobotSettings
+from services.teleop.settings import TeleopSettings
 
-__all__ = ["RESTARTABLE", "restartable", "service_commands", "shard_port"]
+__all__ = ["RESTARTABLE", "children", "restartable", "service_commands", "shard_port"]
 
 
 # the robot and the operator do not depend on them (a shard is "estimator-K", a front "api…")
@@ -35,128 +46,142 @@ def service_commands(
     settings: UpSettings, state_dir: Path | None = None, keys: Path | None = None
 ) -> list[tuple[str, list[str]]]:
     """(name, pcsa-link arguments) of each service, in start order."""
-    key_dir = keys or settings.keys
-    secure = not settings.insecure and key_dir is not None
-    security = ["--keys", str(key_dir)] if secure else ["--insecure"]
-    state = state_dir or settings.state_dir
-    checkpoints = ["--state-dir", str(state)] if state is not None else []
-    # secure: mutual TLS to the hub, which lets each certificate use only its own keys
-    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{settings.hub_port}"
-    tls = ["--zenoh-tls", str(Path(str(key_dir)) / "tls")] if secure else []
-    connect = ["--zenoh-connect", hub, *tls]
-    common = ["--robot-id", settings.robot_id, "--scenario", settings.scenario]
-    if settings.robots > 1:
-        common += ["--robots", str(settings.robots)]
-    scale = ["--time-scale", str(settings.time_scale)]
-    loops = ["--loops", str(settings.loops)] if settings.loops else []
-    teleop = ["teleop", *common, *scale, *loops, *security, *connect]
-    teleop.append("--auto-rearm" if settings.auto_rearm else "--no-auto-rearm")
-    if settings.exit_when_done:
-        teleop.append("--exit-when-done")
-    estimators = _estimators(settings, [*checkpoints, *security, *connect])
-    recorder = []
-    if settings.record is not None:
-        recorder = [
-            (
-                "recorder",
-                [
-                    "record",
-                    "--output",
-                    str(settings.record),
-                    *connect,
-                    "--estimator-url",  # where it reads the settings a replay needs
-                    f"http://127.0.0.1:{_estimator_port(settings)}",
-                    "--link-url",
-                    f"http://127.0.0.1:{settings.link_port}",
-                ],
-            )
-        ]
-    if settings.foxglove_port:
-        port = ["--host", settings.host, "--port", str(settings.foxglove_port)]
-        recorder.append(("foxglove", ["foxglove", *port, *connect]))
     return [
-        ("hub", ["hub", "--listen", hub, *(["--tls", tls[1]] if tls else [])]),
-        ("link", _link_command(settings, connect)),
-        *estimators,
-        *_fronts(settings, connect),
-        *recorder,
-        ("robot", ["robot", *common, *scale, "--seed", str(settings.seed), *security, *connect]),
-        ("teleop", teleop),
+        (name, [command, *settings_arguments(child)])
+        for name, command, child in children(settings, state_dir, keys)
     ]
 
 
-def _link_command(settings: UpSettings, connect: list[str]) -> list[str]:
+def children(
+    settings: UpSettings, state_dir: Path | None = None, keys: Path | None = None
+) -> list[tuple[str, str, BaseSettings]]:
+    """(name, subcommand, settings) of each service, in start order: each child's settings
+    object, built from ``up``'s (``child_settings`` checks every field name and value)."""
+    key_dir = keys or settings.keys
+    secure = not settings.insecure and key_dir is not None
+    security: dict[str, Any] = {"keys": key_dir} if secure else {"insecure": True}
+    # secure: mutual TLS to the hub, which lets each certificate use only its own keys
+    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{settings.hub_port}"
+    tls = Path(str(key_dir)) / "tls" if secure else None
+    connect: dict[str, Any] = {"zenoh_connect": [hub], **({"zenoh_tls": tls} if tls else {})}
+    fleet = {"robots": settings.robots} if settings.robots > 1 else {}
+    common = {"robot_id": settings.robot_id, "scenario": settings.scenario, **fleet}
+    teleop = child_settings(
+        TeleopSettings,
+        **common,
+        time_scale=settings.time_scale,
+        **({"loops": settings.loops} if settings.loops else {}),
+        **security,
+        **connect,
+        auto_rearm=settings.auto_rearm,
+        **({"exit_when_done": True} if settings.exit_when_done else {}),
+    )
+    robot = child_settings(
+        RobotSettings,
+        **common,
+        time_scale=settings.time_scale,
+        seed=settings.seed,
+        **security,
+        **connect,
+    )
+    state = state_dir or settings.state_dir
+    checkpoints = {"state_dir": state} if state is not None else {}
+    hub_settings = child_settings(HubSettings, listen=[hub], **({"tls": tls} if tls else {}))
+    return [
+        ("hub", "hub", hub_settings),
+        ("link", "link", _link(settings, connect)),
+        *_estimators(settings, {**checkpoints, **security, **connect}),
+        *_fronts(settings, connect),
+        *_recorders(settings, connect),
+        ("robot", "robot", robot),
+        ("teleop", "teleop", teleop),
+    ]
+
+
+def _recorders(
+    settings: UpSettings, connect: dict[str, Any]
+) -> list[tuple[str, str, BaseSettings]]:
+    """The recorder (with ``--record``) and the Foxglove server (unless its port is 0)."""
+    made: list[tuple[str, str, BaseSettings]] = []
+    if settings.record is not None:
+        recorder = child_settings(
+            RecorderSettings,
+            output=settings.record,
+            **connect,
+            # where it reads the settings a replay needs
+            estimator_url=f"http://127.0.0.1:{_estimator_port(settings)}",
+            link_url=f"http://127.0.0.1:{settings.link_port}",
+        )
+        made.append(("recorder", "record", recorder))
+    if settings.foxglove_port:
+        foxglove = child_settings(
+            FoxgloveSettings, host=settings.host, port=settings.foxglove_port, **connect
+        )
+        made.append(("foxglove", "foxglove", foxglove))
+    return made
+
+
+def _link(settings: UpSettings, connect: dict[str, Any]) -> BaseSettings:
     # the estimator's live map may call the link API from the browser, by either name
     local = settings.host in ("127.0.0.1", "localhost")
     hosts = ["127.0.0.1", "localhost"] if local else [settings.host]
-    page = [w for h in hosts for w in ("--cors-origins", f"http://{h}:{settings.api_port}")]
-    return [
-        "link",
-        "--host",
-        settings.host,
-        "--port",
-        str(settings.link_port),
-        "--uplink",
-        settings.uplink,
-        "--downlink",
-        settings.downlink,
-        *page,
-        *connect,
-    ]
+    return child_settings(
+        LinkSettings,
+        host=settings.host,
+        port=settings.link_port,
+        uplink=settings.uplink,
+        downlink=settings.downlink,
+        cors_origins=[f"http://{h}:{settings.api_port}" for h in hosts],
+        **connect,
+    )
 
 
 def _estimator_port(settings: UpSettings) -> int:
     return settings.api_port if settings.shards == 1 else shard_port(settings, 0)
 
 
-def _estimators(settings: UpSettings, extra: list[str]) -> list[tuple[str, list[str]]]:
+def _estimators(settings: UpSettings, extra: dict[str, Any]) -> list[tuple[str, str, BaseSettings]]:
     """One estimator on ``api_port``, or K shards on ports of their own."""
-    fleet = ["--max-robots", str(max(16, settings.robots))]
+    fleet: dict[str, Any] = {"max_robots": max(16, settings.robots)}
     if settings.robots > 1:  # a pose every 2nd odometry between scans: 20 Hz at 1×
-        fleet += ["--estimate-period", "0.05"]
+        fleet["estimate_period"] = 0.05
     if settings.shards == 1:
-        return [("estimator", _estimator_command(settings, settings.api_port, [*fleet, *extra]))]
+        return [
+            ("estimator", "estimator", _estimator(settings, settings.api_port, {**fleet, **extra}))
+        ]
     return [
         (
             f"estimator-{i + 1}",
-            _estimator_command(
-                settings,
-                shard_port(settings, i),
-                [*fleet, "--shard", f"estimator-{i + 1}", *extra],
+            "estimator",
+            _estimator(
+                settings, shard_port(settings, i), {**fleet, "shard": f"estimator-{i + 1}", **extra}
             ),
         )
         for i in range(settings.shards)
     ]
 
 
-def _fronts(settings: UpSettings, connect: list[str]) -> list[tuple[str, list[str]]]:
+def _fronts(settings: UpSettings, connect: dict[str, Any]) -> list[tuple[str, str, BaseSettings]]:
     """The pose API front(s) on ``api_port``, when the estimators are sharded."""
     if settings.shards == 1:
         return []
-    shared = ["--reuse-port"] if settings.fronts > 1 else []
-    command = ["api", "--host", settings.host, "--port", str(settings.api_port), *shared]
-    return [
-        ("api" if i == 0 else f"api-{i + 1}", [*command, *connect]) for i in range(settings.fronts)
-    ]
+    shared = {"reuse_port": True} if settings.fronts > 1 else {}
+    front = child_settings(
+        FrontSettings, host=settings.host, port=settings.api_port, **shared, **connect
+    )
+    return [("api" if i == 0 else f"api-{i + 1}", "api", front) for i in range(settings.fronts)]
 
 
-def _estimator_command(settings: UpSettings, port: int, extra: list[str]) -> list[str]:
-    return [
-        "estimator",
-        "--host",
-        settings.host,
-        "--port",
-        str(port),
-        "--scenario",
-        settings.scenario,
-        "--algorithm",
-        str(settings.algorithm),
-        "--particles",
-        str(settings.particles),
-        "--seed",
-        str(settings.seed),
-        "--link-url",
-        f"http://{settings.host}:{settings.link_port}",
-        "--show-truth",  # the simulator's true path on the live map
-        *extra,
-    ]
+def _estimator(settings: UpSettings, port: int, extra: dict[str, Any]) -> BaseSettings:
+    return child_settings(
+        EstimatorSettings,
+        host=settings.host,
+        port=port,
+        scenario=settings.scenario,
+        algorithm=settings.algorithm,
+        particles=settings.particles,
+        seed=settings.seed,
+        link_url=f"http://{settings.host}:{settings.link_port}",
+        show_truth=True,  # the simulator's true path on the live map
+        **extra,
+    )

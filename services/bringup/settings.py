@@ -1,4 +1,6 @@
-"""`pcsa-link up`'s own settings (``PCSA_UP_*``, ``[up]`` in a config file)."""
+"""`pcsa-link up`'s own settings (``PCSA_UP_*``, ``[up]`` in a config file). What it passes on
+to a child takes its bounds from that child's field (``field_like``), so ``up`` accepts exactly
+what the child does."""
 
 from __future__ import annotations
 
@@ -10,7 +12,12 @@ from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.algorithms import SLAMAlgorithm
 from protocols.messages import RobotId
-from services.common.settings import LinkPresetName, ScenarioName, ServiceSettings
+from services.common.settings import LinkPresetName, ScenarioName, ServiceSettings, field_like
+from services.estimator.settings import EstimatorSettings
+from services.link.settings import LinkSettings
+from services.recording.settings import FoxgloveSettings
+from services.robot.settings import RobotSettings
+from services.teleop.settings import TeleopSettings
 
 
 class UpSettings(ServiceSettings):
@@ -18,8 +25,8 @@ class UpSettings(ServiceSettings):
     section: ClassVar[str] = "up"
 
     robot_id: RobotId = "r1"
-    robots: int = Field(
-        1, ge=1, le=256, description="a fleet r1…rN, each from its own start on the course"
+    robots: int = field_like(  # the simulator's bound (the teleop's is the same: tested)
+        RobotSettings, "robots", description="a fleet r1…rN, each from its own start on the course"
     )
     shards: int = Field(
         1,
@@ -30,21 +37,31 @@ class UpSettings(ServiceSettings):
     )
     fronts: int = Field(1, ge=1, le=16, description="pose API front processes (with --shards)")
     scenario: ScenarioName = "bailey-webmap"
-    algorithm: SLAMAlgorithm = SLAMAlgorithm.PCSA
-    particles: int = Field(100, ge=1, le=100_000)
-    seed: int = Field(0, ge=0)
+    algorithm: SLAMAlgorithm = field_like(EstimatorSettings, "algorithm")
+    particles: int = field_like(EstimatorSettings, "particles")
+    seed: int = field_like(
+        RobotSettings, "seed", description="the simulator's and the filters' seed"
+    )
     uplink: LinkPresetName = "perfect"  # commands
     downlink: LinkPresetName = "perfect"  # telemetry
-    time_scale: float = Field(1.0, gt=0.0, le=100.0)
-    loops: int | None = Field(None, ge=1, description="override the scenario's loop count")
+    time_scale: float = field_like(RobotSettings, "time_scale")
+    loops: int | None = field_like(TeleopSettings, "loops")
     host: str = Field("127.0.0.1", description="address the HTTP APIs bind to")
-    api_port: int = Field(8000, ge=1, le=65535, description="estimator API")
-    link_port: int = Field(8001, ge=1, le=65535, description="link control API")
+    api_port: int = field_like(EstimatorSettings, "port", description="estimator API")
+    link_port: int = field_like(LinkSettings, "port", description="link control API")
     hub_port: int = Field(7447, ge=1, le=65535, description="Zenoh hub on 127.0.0.1")
     foxglove_port: int = Field(
-        8765, ge=0, le=65535, description="Foxglove WebSocket server of the live run (0: none)"
+        field_like(FoxgloveSettings, "port").default,
+        ge=0,  # 0: no Foxglove server
+        le=65535,
+        description="Foxglove WebSocket server of the live run (0: none)",
     )
-    auto_rearm: bool = Field(True, description="the autopilot re-arms after comms lost")
+    auto_rearm: bool = field_like(
+        TeleopSettings,
+        "auto_rearm",
+        default=True,
+        description="the autopilot re-arms after comms lost",
+    )
     exit_when_done: bool = Field(False, description="stop the stack when the course is done")
     record: Path | None = Field(None, description="record every message into MCAP files here")
     state_dir: Path | None = Field(

@@ -16,12 +16,21 @@ import sys
 import typing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeAlias
+from typing import Annotated, Any, TypeAlias, TypeVar
 
-from pydantic import ValidationError
+from pydantic import TypeAdapter, ValidationError
 from pydantic_settings import BaseSettings
 
-__all__ = ["add_settings_arguments", "build_parser", "main", "settings_from_args"]
+__all__ = [
+    "add_settings_arguments",
+    "build_parser",
+    "child_settings",
+    "main",
+    "settings_arguments",
+    "settings_from_args",
+]
+
+S = TypeVar("S", bound=BaseSettings)
 
 # option aliases kept for the names the link and hub had before the generic options
 _ALIASES = {"zenoh_connect": ["--connect"]}
@@ -72,6 +81,54 @@ def add_settings_arguments(parser: argparse.ArgumentParser, settings: type[BaseS
             group.add_argument(
                 *flags, dest=name, metavar=name.upper(), choices=choices, help=help_text
             )
+
+
+def child_settings(settings: type[S], **values: Any) -> S:
+    """The settings ``up`` gives a child: each of ``values`` validated as its field is (a name
+    that is no field of ``settings`` is a ValueError: a renamed option fails here, in a unit
+    test, not in the child at start-up); every other field is left unset, for the child's
+    own environment and config file. No model validator runs: the child runs them."""
+    fields = settings.model_fields
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ValueError(f"{settings.__name__} has no field {', '.join(unknown)}")
+    checked = {
+        name: TypeAdapter(_annotated(fields[name])).validate_python(value)
+        for name, value in values.items()
+    }
+    return settings.model_construct(_fields_set=set(values), **checked)
+
+
+def _annotated(info: Any) -> Any:
+    """A field's type with its constraints (``Field(ge=…)``, validators), for a TypeAdapter."""
+    return Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+
+
+def settings_arguments(settings: BaseSettings) -> list[str]:
+    """The options that give a child ``settings``' fields that were set: the inverse of
+    ``add_settings_arguments`` (``--no-x`` for a false bool, a list's option repeated)."""
+    arguments: list[str] = []
+    for name, info in type(settings).model_fields.items():
+        if name not in settings.model_fields_set:
+            continue
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        if extra.get("cli") is False:
+            raise ValueError(f"{name} is a secret: never a command-line option")
+        value, flag = getattr(settings, name), "--" + name.replace("_", "-")
+        if value is None:
+            continue
+        if _is_bool(info.annotation):
+            arguments.append(flag if value else "--no-" + name.replace("_", "-"))
+        elif _is_list(info.annotation):
+            for item in value:
+                arguments += [flag, _option_text(item)]
+        else:
+            arguments += [flag, _option_text(value)]
+    return arguments
+
+
+def _option_text(value: Any) -> str:
+    return str(value.value) if isinstance(value, enum.Enum) else str(value)
 
 
 def settings_from_args(settings: type[BaseSettings], args: argparse.Namespace) -> Any:

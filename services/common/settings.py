@@ -8,6 +8,7 @@ variables, the service's table (``[robot]``, ``[estimator]``, …) of the TOML f
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -16,6 +17,7 @@ from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import AfterValidator, BaseModel, Field, SecretStr, model_validator
+from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -100,6 +102,14 @@ ScenarioName = Annotated[str, AfterValidator(_scenario), Field(description=_scen
 LinkPresetName = Annotated[str, AfterValidator(_link_preset), Field(description=_preset_help())]
 # a directory that exists (made if need be) and can be written, checked at start-up
 WritableDirectory = Annotated[Path, AfterValidator(_writable_directory)]
+
+
+def field_like(settings: type[BaseModel], name: str, **changes: Any) -> Any:
+    """A field with the type constraints (bounds, pattern) and default of ``settings``'
+    field ``name``, ``changes`` (a description, say) applied: one service's settings take
+    their bounds from another's, as ``up``'s from its children's, so they cannot disagree."""
+    info = copy.copy(settings.model_fields[name])
+    return FieldInfo.merge_field_infos(info, **changes)
 
 
 class ServiceSettings(BaseSettings):

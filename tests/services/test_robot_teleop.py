@@ -220,3 +220,73 @@ def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
     progress = decode(third["pcsa/r1/teleop/status"], Progress)
     assert progress.robot_state is RobotState.COMMS_LOST and progress.commands_sent == 3
     assert node.malformed.counts == {"status": 1} and node.statuses_received == 1
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"time_scale": 3.0, "api_port": 9000, "loops": 1},
+        {"robots": 8, "shards": 2, "fronts": 2, "record": "rec", "exit_when_done": True},
+        {"auto_rearm": False, "algorithm": "ekf-slam", "uplink": "wifi-edge", "secure": True},
+    ],
+    ids=["one robot", "a sharded fleet, recorded", "secure"],
+)
+def test_up_gives_each_child_exactly_the_settings_it_built(options, tmp_path, monkeypatch):
+    """Each child's arguments, parsed by that child's own parser, give back the settings
+    object up built for it, field by field: an option renamed in a child fails here."""
+    from services.bringup.commands import children
+    from services.common.cli import build_parser, settings_arguments, settings_from_args
+
+    monkeypatch.chdir(tmp_path)  # the recorder's output and the state directory land here
+    (tmp_path / "keys" / "tls").mkdir(parents=True)
+    secure = options.pop("secure", False)
+    settings = UpSettings(**options, **({"keys": tmp_path / "keys"} if secure else {}))
+    made = children(settings, state_dir=tmp_path / "state")
+    assert {name for name, _, _ in made} >= {
+        "hub",
+        "link",
+        "estimator" if settings.shards == 1 else "api",
+        "robot",
+        "teleop",
+    }
+    for name, command, child in made:
+        argv = [command, *settings_arguments(child)]
+        parsed = settings_from_args(type(child), build_parser(argv).parse_args(argv))
+        for field in child.model_fields_set:
+            assert getattr(parsed, field) == getattr(child, field), (name, field)
+    teleop = next(child for name, _, child in made if name == "teleop")
+    assert teleop.auto_rearm is settings.auto_rearm and teleop.insecure is not secure
+
+
+def test_a_field_up_names_that_its_child_lacks_is_an_error():
+    from services.common.cli import child_settings
+    from services.robot.settings import RobotSettings
+
+    with pytest.raises(ValueError, match="RobotSettings has no field time_scal"):
+        child_settings(RobotSettings, time_scal=2.0)
+    with pytest.raises(ValueError, match="less than or equal to 100"):
+        child_settings(RobotSettings, time_scale=1e6)
+
+
+def test_up_accepts_exactly_what_its_children_accept():
+    from pydantic import ValidationError
+
+    from services.estimator.settings import EstimatorSettings
+    from services.robot.settings import RobotSettings
+    from services.teleop.settings import TeleopSettings
+
+    pairs = [
+        ("robots", RobotSettings, "robots"),
+        ("robots", TeleopSettings, "robots"),
+        ("particles", EstimatorSettings, "particles"),
+        ("time_scale", RobotSettings, "time_scale"),
+        ("time_scale", TeleopSettings, "time_scale"),
+        ("loops", TeleopSettings, "loops"),
+        ("api_port", EstimatorSettings, "port"),
+    ]
+    for up_field, child, field in pairs:
+        assert UpSettings.model_fields[up_field].metadata == child.model_fields[field].metadata
+    top = RobotSettings.model_fields["robots"].metadata[-1].le
+    assert UpSettings(robots=top).robots == top
+    with pytest.raises(ValidationError, match="robots"):
+        UpSettings(robots=top + 1)
