@@ -32,7 +32,6 @@ __all__ = [
     "RecoverReport",
     "builtin_scenarios",
     "load_scenario",
-    "read_json",
     "read_recording",
     "recording_metadata",
     "recording_summary",
@@ -65,10 +64,6 @@ def to_jsonable(value: Any) -> Any:
 def write_json(path: Path, data: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(to_jsonable(data), indent=1, allow_nan=False) + "\n")
-
-
-def read_json(path: Path) -> Any:
-    return json.loads(path.read_text())
 
 
 def builtin_scenarios() -> list[str]:

@@ -19,7 +19,6 @@ __all__ = [
     "ess_of_weights",
     "log_sum_exp",
     "normalise",
-    "normalise_log_weights",
     "normalised_weights",
 ]
 
@@ -63,11 +62,6 @@ def _normalise_rows(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
         log_w = np.where(dead, -math.log(n), log_weights - (peak + np.log(total)))
         w = np.where(dead, 1.0 / n, shifted / total)
     return log_w, w
-
-
-def normalise_log_weights(log_weights: FloatArray) -> FloatArray:
-    """Log-weights shifted so that Σ exp(·) = 1."""
-    return normalise(log_weights)[0]
 
 
 def normalised_weights(log_weights: FloatArray) -> FloatArray:

@@ -3,6 +3,7 @@ rendered from the JSON data the benchmark writes with ``--json``."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,7 @@ def live_markdown(
         f"| {m['applied_ms_p50']:.2f} | {m['applied_ms_p99']:.2f} |",
         f"| estimator filter update (ms) | {m['update_ms_p50']:.2f} | {m['update_ms_p99']:.2f} |",
         f"| `GET /robots/r1/pose` (ms) | {m['pose_ms_p50']:.2f} | {m['pose_ms_p99']:.2f} |",
+        *_load_row(cfg, m),
         "",
         f"Estimator real-time factor inside the live system: **{m['estimator_rtf']:.1f}×** "
         "(simulated seconds filtered per second of filter time; above 1 it keeps up). Pose "
@@ -99,6 +101,17 @@ def live_markdown(
     lines.append("")
     lines += _security_section(data)
     return "\n".join(lines)
+
+
+def _load_row(cfg: dict[str, Any], m: dict[str, Any]) -> list[str]:
+    """The pose under load (``wrk -t1 -c8``), when it was measured."""
+    if not cfg.get("wrk_seconds") or not math.isfinite(m.get("load_requests_per_s", math.nan)):
+        return []
+    return [
+        f"| `GET /robots/r1/pose` under `wrk -t1 -c8` for {cfg['wrk_seconds']:g} s (ms; "
+        f"**{m['load_requests_per_s']:,.0f} requests/s**) | {m['load_ms_p50']:.2f} "
+        f"| {m['load_ms_p99']:.2f} |"
+    ]
 
 
 def _security_section(data: dict[str, Any]) -> list[str]:

@@ -25,11 +25,8 @@ import argparse
 import json
 import logging
 import os
-import re
-import shutil
 import signal
 import statistics
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -37,7 +34,7 @@ from typing import Any
 import httpx2
 
 from services.bench.page import write_outputs
-from services.bench.stack import RunningStack, running_up
+from services.bench.stack import RunningStack, running_up, wrk_load
 
 __all__ = ["add_fleet_bench_parser", "run_bench_fleet"]
 
@@ -97,29 +94,6 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def _wrk(url: str, seconds: float) -> dict[str, float] | None:
-    """Requests per second and latency percentiles (ms) from ``wrk --latency``."""
-    if shutil.which("wrk") is None:
-        log.warning("wrk is not installed (apt-get install wrk): no pose API load figures")
-        return None
-    text = subprocess.run(
-        ["wrk", "-t1", "-c8", f"-d{seconds:g}s", "--latency", url],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=seconds + 30,
-    ).stdout
-    units = {"us": 1e-3, "ms": 1.0, "s": 1e3}
-    result = {"requests_per_s": float(re.search(r"Requests/sec:\s+([\d.]+)", text).group(1))}  # type: ignore[union-attr]
-    for q in ("50", "90", "99"):
-        match = re.search(rf"^\s+{q}%\s+([\d.]+)(us|ms|s)\s*$", text, re.MULTILINE)
-        if match:
-            result[f"p{q}_ms"] = float(match.group(1)) * units[match.group(2)]
-    errors = re.search(r"Non-2xx or 3xx responses: (\d+)", text)
-    result["non_2xx"] = float(errors.group(1)) if errors else 0.0
-    return result
-
-
 def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
     return [
         "--robots",
@@ -164,7 +138,7 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
             for pid, name in processes.items():
                 rss[name] += _rss_mb(pid)
             stats = [client.get(f"/robots/{r}/stats").json() for r in ids]
-        load = _wrk(f"{stack.base}/robots/r1/pose", args.wrk_seconds)
+        load = wrk_load(f"{stack.base}/robots/r1/pose", args.wrk_seconds)
         subscriber.undeclare()
     p99 = {r: _pct(v, 99) for r, v in lags.items()}
     served = all(lags.values())

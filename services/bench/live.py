@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import statistics
 import tempfile
@@ -37,7 +38,7 @@ from protocols.codec import DecodeError, decode
 from protocols.keys import truth_key
 from protocols.messages import GroundTruth
 from services.bench.page import write_outputs
-from services.bench.stack import running_up
+from services.bench.stack import running_up, wrk_load
 
 __all__ = ["LiveRepeat", "add_live_bench_parser", "run_bench_live"]
 
@@ -63,6 +64,10 @@ class LiveRepeat:
     achieved_rate: float
     pose_ms_p50: float
     pose_ms_p99: float
+    # the pose under load: wrk -t1 -c8 for --wrk-seconds (NaN: not measured)
+    load_requests_per_s: float = math.nan
+    load_ms_p50: float = math.nan
+    load_ms_p99: float = math.nan
 
 
 class _Truths:
@@ -134,6 +139,11 @@ def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> Li
             )
             truths.recording = False
             subscriber.undeclare()
+            load = (
+                wrk_load(f"{stack.base}/robots/r1/pose", args.wrk_seconds)
+                if args.wrk_seconds > 0
+                else None
+            )
         stats = httpx2.get(f"{stack.base}/robots/r1/stats", timeout=5.0).json()
     if stack.returncode not in (0, -signal.SIGTERM):
         raise RuntimeError(f"pcsa-link up failed:\n{stack.log[-3000:]}")
@@ -159,6 +169,15 @@ def _one_repeat(args: argparse.Namespace, index: int, secure: bool = True) -> Li
         achieved_rate=achieved,
         pose_ms_p50=_pct(latencies, 50),
         pose_ms_p99=_pct(latencies, 99),
+        **(
+            {}
+            if load is None
+            else {
+                "load_requests_per_s": load["requests_per_s"],
+                "load_ms_p50": load.get("p50_ms", math.nan),
+                "load_ms_p99": load.get("p99_ms", math.nan),
+            }
+        ),
     )
 
 
@@ -173,6 +192,13 @@ def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     parser.add_argument("--seconds", type=float, default=20.0, help="measured time per repeat")
     parser.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring")
     parser.add_argument("--rate", type=float, default=200.0, help="pose requests per second")
+    parser.add_argument(
+        "--wrk-seconds",
+        type=float,
+        default=10.0,
+        help="then the pose under load for this long: Debian's wrk -t1 -c8 (apt-get install "
+        "wrk; 0: not measured)",
+    )
     parser.add_argument("--scenario", default="bailey-webmap")
     parser.add_argument("--algorithm", default="pcsa-fastslam2")
     parser.add_argument("--particles", type=int, default=100)
@@ -275,7 +301,8 @@ def run_bench_live(args: argparse.Namespace) -> int:
                 f"commands); estimator RTF {r.estimator_rtf:.1f}×, update p50 "
                 f"{r.update_ms_p50:.2f} ms p99 {r.update_ms_p99:.2f} ms; GET pose p50 "
                 f"{r.pose_ms_p50:.2f} ms p99 {r.pose_ms_p99:.2f} ms at {r.achieved_rate:.0f} "
-                f"req/s ({r.failed_requests} failed)",
+                f"req/s ({r.failed_requests} failed); under wrk {r.load_requests_per_s:.0f} req/s, "
+                f"p50 {r.load_ms_p50:.2f} ms p99 {r.load_ms_p99:.2f} ms",
                 flush=True,
             )
     median = {
@@ -295,6 +322,7 @@ def run_bench_live(args: argparse.Namespace) -> int:
             "particles",
             "time_scale",
             "hub_commands",
+            "wrk_seconds",
         )
     }
     config["security"] = args.security

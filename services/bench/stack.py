@@ -8,6 +8,8 @@ stops the stack (SIGTERM, SIGKILL after 30 s) and keeps its log in ``stack.log``
 
 from __future__ import annotations
 
+import logging
+import re
 import shutil
 import subprocess
 import sys
@@ -22,7 +24,9 @@ from services.common.processes import free_port, stop_processes, wait_until_answ
 from services.common.settings import zenoh_client_config
 from services.security.provisioning import init_keys
 
-__all__ = ["RunningStack", "running_up"]
+log = logging.getLogger("pcsa_link.bench")
+
+__all__ = ["RunningStack", "running_up", "wrk_load"]
 
 
 @dataclass
@@ -90,3 +94,27 @@ def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterato
             stack.log = output.read().decode(errors="replace")
             if keys is not None:
                 shutil.rmtree(keys, ignore_errors=True)
+
+
+def wrk_load(url: str, seconds: float) -> dict[str, float] | None:
+    """Requests per second and latency percentiles (ms) of ``url`` under Debian's ``wrk``
+    (``-t1 -c8 --latency``: one thread, eight keep-alive connections); None without wrk."""
+    if shutil.which("wrk") is None:
+        log.warning("wrk is not installed (apt-get install wrk): no pose API load figures")
+        return None
+    text = subprocess.run(
+        ["wrk", "-t1", "-c8", f"-d{seconds:g}s", "--latency", url],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=seconds + 30,
+    ).stdout
+    units = {"us": 1e-3, "ms": 1.0, "s": 1e3}
+    result = {"requests_per_s": float(re.search(r"Requests/sec:\s+([\d.]+)", text).group(1))}  # type: ignore[union-attr]
+    for q in ("50", "90", "99"):
+        match = re.search(rf"^\s+{q}%\s+([\d.]+)(us|ms|s)\s*$", text, re.MULTILINE)
+        if match:
+            result[f"p{q}_ms"] = float(match.group(1)) * units[match.group(2)]
+    errors = re.search(r"Non-2xx or 3xx responses: (\d+)", text)
+    result["non_2xx"] = float(errors.group(1)) if errors else 0.0
+    return result

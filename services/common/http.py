@@ -4,18 +4,32 @@ settings of their server, the robot-id path parameter, the app with offline docs
 
 from __future__ import annotations
 
+import hmac
 import math
+import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import Path
 from pydantic import BaseModel, Field
+from pydantic_core import to_json
 
 from protocols.keys import ROBOT_ID_PATTERN
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
 
-__all__ = ["HTTPSettings", "RobotIdPath", "api_app", "require_bearer", "serve_http"]
+__all__ = [
+    "HTTPSettings",
+    "PoseFastPath",
+    "RobotIdPath",
+    "api_app",
+    "pose_with_age",
+    "require_bearer",
+    "serve_http",
+]
+
+NO_AGE = b'"age":null}'  # how an estimate's JSON ends as the estimator makes it
 
 RobotIdPath = Annotated[str, Path(pattern=ROBOT_ID_PATTERN)]  # protocols.messages.RobotId's
 
@@ -152,3 +166,42 @@ def require_bearer(request: Any, authorization: str | None, what: str) -> None:
             f"{what}: send Authorization: Bearer <token>",
             headers={"WWW-Authenticate": f'Bearer realm="{request.app.title}"'},
         )
+
+
+def pose_with_age(payload: bytes, wall_time: float, now: float) -> bytes:
+    """The JSON of ``GET /robots/{id}/pose``: an estimate's JSON (``payload``, ending in
+    ``"age":null}``) with its age at ``now`` spliced in, formatted as pydantic formats a float,
+    so the bytes are those the route's model would give."""
+    return payload[: -len(NO_AGE)] + b'"age":' + to_json(max(0.0, now - wall_time)) + b"}"
+
+
+class PoseFastPath:
+    """ASGI middleware answering ``GET /robots/{id}/pose`` straight from ``served(robot_id,
+    now)`` (the bytes the route would send, or None): no routing, dependencies or thread hop.
+    The hot path under load of both the estimator and the pose API front. Everything else, a
+    wrong token and an unknown robot included, goes to the app, which answers as it would."""
+
+    def __init__(
+        self, app: Any, served: Callable[[str, float], bytes | None], token: Any = None
+    ) -> None:
+        self.app, self.served = app, served
+        self.expected = None if token is None else f"Bearer {token.get_secret_value()}".encode()
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        path = scope.get("path", "") if scope["type"] == "http" else ""
+        if scope.get("method") == "GET" and path.startswith("/robots/") and path.endswith("/pose"):
+            body = self._body(path[len("/robots/") : -len("/pose")], scope)
+            if body is not None:
+                headers = [(b"content-type", b"application/json")]
+                headers.append((b"content-length", str(len(body)).encode()))
+                await send({"type": "http.response.start", "status": 200, "headers": headers})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
+
+    def _body(self, robot_id: str, scope: Any) -> bytes | None:
+        if self.expected is not None:
+            given = dict(scope["headers"]).get(b"authorization", b"")
+            if not hmac.compare_digest(given, self.expected):
+                return None  # the route answers 401
+        return self.served(robot_id, time.time())

@@ -29,7 +29,7 @@ from prometheus_client import CollectorRegistry, generate_latest
 from pydantic import BaseModel, Field
 
 from protocols.messages import LandmarkMap, PoseEstimate
-from services.common.http import RobotIdPath, api_app, require_bearer
+from services.common.http import PoseFastPath, RobotIdPath, api_app, require_bearer
 from services.estimator.core import EstimatorCore
 from services.estimator.prometheus import EstimatorCollector
 from services.estimator.settings import EstimatorSettings
@@ -188,10 +188,11 @@ def list_robots(snapshots: Snapshots) -> list[RobotSummary]:
     ]
 
 
-@robots.get("/robots/{robot_id}/pose")
-def pose(robot: Robot) -> PoseEstimate:
-    assert robot.pose is not None
-    return with_age(robot.pose)
+@robots.get("/robots/{robot_id}/pose", response_model=PoseEstimate)
+def pose(robot: Robot) -> Response:
+    """Served by ``PoseFastPath`` before the app when the robot has an estimate (the same
+    bytes, ``RobotSnapshot.served_pose``); here for the rest: a 401, a 404, the schema."""
+    return Response(robot.served_pose(time.time()), media_type="application/json")
 
 
 @robots.get(
@@ -366,6 +367,12 @@ def create_app(settings: EstimatorSettings, service: EstimatorService | None = N
     for router in (health, robots, service_routes):
         app.include_router(router)
     add_live_page(app)
+
+    def served(robot_id: str, now: float) -> bytes | None:
+        snapshot = service.core.snapshots.get(robot_id)
+        return None if snapshot is None else snapshot.served_pose(now)
+
+    app.add_middleware(PoseFastPath, served=served, token=settings.token)
     return app
 
 

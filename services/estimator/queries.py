@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 from fastapi import HTTPException
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from protocols.keys import QUERIES, robot_id_of
+from protocols.keys import QUERIES, estimate_query_key, robot_id_of
 from services.estimator import api
 from services.estimator.snapshot import RobotSnapshot
 
@@ -47,9 +48,11 @@ def answer(
         if parameters and what != "trajectory":
             raise ValueError(f"{what} takes no parameters, got {', '.join(parameters)}")
         result: BaseModel
-        if what == "pose":
-            result = api.pose(robot)
-        elif what == "map":
+        if what == "pose":  # the same bytes as the route's (RobotSnapshot.served_pose)
+            body = robot.served_pose(time.time())
+            assert body is not None  # robot_snapshot: the robot has an estimate
+            return 200, body
+        if what == "map":
             result = api.landmark_map(robot)
         elif what == "trajectory":
             query = TrajectoryQuery.model_validate(parameters)
@@ -73,7 +76,6 @@ def _error(status: int, detail: Any) -> bytes:
 
 def serve_queries(session: Any, snapshots: Callable[[], Mapping[str, RobotSnapshot]]) -> Any:
     """The queryable on ``pcsa/*/estimate/api/*``; undeclare it at exit."""
-    from protocols.keys import estimate_query_key
 
     def on_query(query: Any) -> None:
         key = str(query.key_expr)

@@ -12,11 +12,13 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from types import MappingProxyType
+from functools import cached_property
 
 from pydantic import BaseModel, Field
 
+from protocols.codec import encode
 from protocols.messages import LandmarkMap, PoseEstimate
+from services.common.http import pose_with_age
 
 __all__ = [
     "LatencySummary",
@@ -25,7 +27,6 @@ __all__ = [
     "StreamCountsModel",
     "TrajectoryBuffer",
     "TrajectoryView",
-    "empty_snapshots",
 ]
 
 TrajectoryPoint = tuple[float, float, float, float]  # stamp, x, y, heading
@@ -156,6 +157,14 @@ class RobotSnapshot:
     truth: TrajectoryView | None = None  # a simulated robot's true path (None: none seen)
     particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, weight
 
+    @cached_property
+    def pose_json(self) -> bytes | None:
+        """The estimate's JSON (``"age":null``), encoded once, at the first request for it."""
+        return None if self.pose is None else encode(self.pose)
 
-def empty_snapshots() -> MappingProxyType[str, RobotSnapshot]:
-    return MappingProxyType({})
+    def served_pose(self, now: float) -> bytes | None:
+        """The body of ``GET /robots/{id}/pose`` at wall time ``now`` (None: no estimate yet):
+        the one pose-serving path, of the route and of the fast path before it."""
+        if self.pose is None or self.pose_json is None:
+            return None
+        return pose_with_age(self.pose_json, self.pose.wall_time, now)

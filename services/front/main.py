@@ -33,13 +33,19 @@ from pydantic import BaseModel
 from protocols.codec import DecodeError, decode
 from protocols.keys import SHARDS, estimate_key, estimate_query_key, robot_id_of, shard_key
 from protocols.messages import PoseEstimate
-from services.common.http import RobotIdPath, api_app, require_bearer
+from services.common.http import (
+    NO_AGE,
+    PoseFastPath,
+    RobotIdPath,
+    api_app,
+    pose_with_age,
+    require_bearer,
+)
 from services.front.settings import FrontSettings
 
 __all__ = ["PoseCache", "create_front_app", "main"]
 
 log = logging.getLogger("pcsa_link.front")
-_NO_AGE = b'"age":null}'
 
 
 class PoseCache:
@@ -54,7 +60,7 @@ class PoseCache:
         robot_id = robot_id_of(key)
         try:
             pose = decode(payload, PoseEstimate)
-            if pose.robot_id != robot_id or not payload.endswith(_NO_AGE):
+            if pose.robot_id != robot_id or not payload.endswith(NO_AGE):
                 raise DecodeError(f"not an estimate of {robot_id!r} as the estimator sends it")
         except DecodeError:
             with self._lock:
@@ -72,8 +78,7 @@ class PoseCache:
         if entry is None:
             return None
         pose, payload = entry
-        age = max(0.0, now - pose.wall_time)
-        return payload[: -len(_NO_AGE)] + b'"age":%.6f}' % age
+        return pose_with_age(payload, pose.wall_time, now)
 
 
 def _shard_error(payload: bytes) -> tuple[int, Any]:
@@ -218,39 +223,6 @@ def shards(front: FrontDep) -> list[str]:
     return front.shards()
 
 
-class PoseFastPath:
-    """ASGI middleware answering ``GET /robots/{id}/pose`` for a robot in the cache straight
-    from it: the same bytes the route would send, without the framework's routing,
-    dependencies and thread hop (the hot path under load; measured in ``bench fleet``).
-    Everything else, a wrong token and an unknown robot included, goes to the app."""
-
-    def __init__(self, app: Any, front: Front) -> None:
-        self.app, self.front = app, front
-        token = front.settings.token
-        self.expected = None if token is None else f"Bearer {token.get_secret_value()}".encode()
-
-    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
-        path = scope.get("path", "") if scope["type"] == "http" else ""
-        if scope.get("method") == "GET" and path.startswith("/robots/") and path.endswith("/pose"):
-            body = self._served(path[len("/robots/") : -len("/pose")], scope)
-            if body is not None:
-                headers = [(b"content-type", b"application/json")]
-                headers.append((b"content-length", str(len(body)).encode()))
-                await send({"type": "http.response.start", "status": 200, "headers": headers})
-                await send({"type": "http.response.body", "body": body})
-                return
-        await self.app(scope, receive, send)
-
-    def _served(self, robot_id: str, scope: Any) -> bytes | None:
-        if self.expected is not None:
-            import hmac
-
-            given = dict(scope["headers"]).get(b"authorization", b"")
-            if not hmac.compare_digest(given, self.expected):
-                return None  # the route answers 401
-        return self.front.cache.served(robot_id, time.time())
-
-
 def create_front_app(front: Front) -> FastAPI:
     app = api_app(
         title="pcsa-link pose API",
@@ -259,7 +231,7 @@ def create_front_app(front: Front) -> FastAPI:
     app.state.front, app.state.token = front, front.settings.token
     for router in (health, robots):
         app.include_router(router)
-    app.add_middleware(PoseFastPath, front=front)
+    app.add_middleware(PoseFastPath, served=front.cache.served, token=front.settings.token)
     return app
 
 

@@ -305,3 +305,30 @@ def test_a_gaussian_estimator_has_no_particles():
 def test_the_live_estimator_refuses_isam2_without_landmark_ids():
     with pytest.raises(ValueError, match="isam2 takes known landmark ids only"):
         settings(algorithm="isam2", association="unknown")
+
+
+def test_the_pose_is_served_by_one_path_with_the_bytes_the_model_gives(served, monkeypatch):
+    """GET /robots/{id}/pose goes through the fast path (the route never runs for a robot
+    with an estimate), and its body is byte for byte the model's JSON with its age, as the
+    route gave it before the fast path, at any age pydantic might format differently."""
+    import services.estimator.api as api
+
+    core, _, client = served
+    for key, payload in telemetry(120)[1]:
+        core.process(key, payload)
+    snapshot = core.snapshots["r1"]
+    wall = snapshot.pose.wall_time
+    for later in (0.0, 5e-5, 0.123456789, 3.0, 12345.678):
+        now = wall + later
+        expected = snapshot.pose.model_copy(update={"age": now - wall}).model_dump_json()
+        assert snapshot.served_pose(now) == expected.encode()
+    assert (
+        snapshot.served_pose(wall - 1.0)
+        == snapshot.pose.model_copy(update={"age": 0.0}).model_dump_json().encode()
+    )  # a clock behind the estimate's: age 0, never negative
+    monkeypatch.setattr(api, "pose", None)  # were the route to run, it would fail
+    response = client.get("/robots/r1/pose")
+    assert response.status_code == 200 and response.headers["content-type"] == "application/json"
+    served_pose = PoseEstimate.model_validate_json(response.content)
+    assert served_pose.model_copy(update={"age": None}) == snapshot.pose
+    assert client.get("/robots/r9/pose").status_code == 404  # the app answers the rest
