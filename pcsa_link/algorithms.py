@@ -29,6 +29,7 @@ from pcsa_link.slam.dead_reckoning import DeadReckoning
 from pcsa_link.slam.ekf_slam import EKFSLAM
 from pcsa_link.slam.fastslam import Association, FastSLAM, FastSLAMConfig, Proposal
 from pcsa_link.slam.interface import JointSLAMConfig, SLAMFilter
+from pcsa_link.slam.smoother import ISAM2Config, ISAM2Smoother
 from pcsa_link.validation import parse_enum
 from pcsa_link.world.scenario import Scenario
 
@@ -191,8 +192,6 @@ def _make_joint(
         max_landmarks=max_landmarks,
     )
     if family is SLAMFamily.SMOOTHER:
-        from pcsa_link.slam.smoother import ISAM2Config, ISAM2Smoother  # GTSAM: imported when used
-
         return ISAM2Smoother(ISAM2Config(**vars(config)), scenario.start)
     if family is SLAMFamily.EKF:
         return EKFSLAM(config, scenario.start)

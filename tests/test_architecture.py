@@ -147,7 +147,8 @@ SERVICE_LAYERS = [
     {"security"},
     {"common"},
     {"link", "robot", "teleop", "estimator", "front", "hub"},  # the processes
-    {"recording", "bringup"},  # replay drives the estimator's core; up starts processes
+    {"recording"},  # replay drives the estimator's core
+    {"bringup"},  # up builds every process's settings and starts them
     {"bench"},
 ]
 
@@ -204,6 +205,41 @@ def test_each_process_has_one_folder_with_its_settings_and_main(name):
     assert (folder / "settings.py").is_file() and (folder / "main.py").is_file()
     tree = ast.parse((folder / "main.py").read_text())
     assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body)
+
+
+# imported inside the function that uses them: the heavy ones (so --help stays light:
+# tests/test_cli.py's HEAVY), those only the dev extra installs, and the platform's own
+DEV_ONLY = ("hypothesis", "schemathesis", "playwright", "websockets")
+PLATFORM_ONLY = ("termios", "tty", "select", "ctypes")
+
+
+def lazy_imports(path: Path) -> list[str]:
+    """``module (line)`` of each import inside a function of ``path``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            for inner in ast.walk(node):
+                if isinstance(inner, ast.Import):
+                    found += [f"{a.name} ({inner.lineno})" for a in inner.names]
+                elif isinstance(inner, ast.ImportFrom):
+                    found.append(f"{'.' * inner.level}{inner.module or ''} ({inner.lineno})")
+    return sorted(set(found))
+
+
+@pytest.mark.parametrize("module", sorted(MODULES), ids=str)
+def test_imports_are_at_the_top_unless_heavy(module):
+    from tests.test_cli import HEAVY
+
+    allowed = (*HEAVY, *DEV_ONLY, *PLATFORM_ONLY)
+    found = lazy_imports(MODULES[module])
+    bad = [name for name in found if name.split(" ")[0].split(".")[0] not in allowed]
+    assert bad == [], f"{module} imports inside functions: {bad}"
+
+
+def test_the_lazy_import_check_sees_a_lazy_import(tmp_path):
+    source = tmp_path / "lazy.py"
+    source.write_text("def f():\n    import json\n    from os import path\n")
+    assert lazy_imports(source) == ["json (2)", "os (3)"]
 
 
 def long_functions(path: Path, limit: int = MAX_FUNCTION_LINES) -> list[str]:

@@ -108,7 +108,7 @@ def test_a_parser_is_built_for_its_command_and_carries_nothing_to_the_next():
     assert build_parser(argv).parse_args(argv).runs == 3
 
 
-HEAVY = ("numba", "scipy", "matplotlib", "zenoh", "uvicorn")
+HEAVY = ("numba", "scipy", "matplotlib", "zenoh", "uvicorn", "gtsam", "foxglove")
 COMMANDS = [
     ["up"], ["estimator"], ["link"], ["robot"], ["teleop"], ["record"], ["hub"], ["foxglove"],
     ["replay"], ["recover"], ["export"], ["healthcheck"], ["api"], ["keys"], ["bench", "pf"],

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMAlgorithm
 from pcsa_link.present.reproducibility import TIMING_REPRODUCIBILITY
 from pcsa_link.stats import paired_comparison
 
@@ -310,7 +311,6 @@ def view_markdown(
 
 def _particles(cfg: Mapping[str, Any]) -> str:
     """' with N particles' for a particle filter; nothing for a Gaussian estimator."""
-    from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMAlgorithm
 
     particle_filter = SLAM_ALGORITHMS[SLAMAlgorithm(cfg["algorithm"])].particles
     return f" with {cfg['particles']} particles" if particle_filter else ""

@@ -39,7 +39,13 @@ from pcsa_link.present.tables import (
     format_slam_tables,
 )
 from pcsa_link.validation import parse_enum
+from services.bench.chaos import add_chaos_bench_parser
+from services.bench.fleet import add_fleet_bench_parser
+from services.bench.link import add_link_bench_parser
+from services.bench.live import add_live_bench_parser
 from services.bench.page import write_outputs
+from services.bench.record import add_record_bench_parser
+from services.bench.view import add_view_bench_parser
 from services.common.options import add_config_options, config_from_args, int_list, name_list
 
 __all__ = [
@@ -87,12 +93,6 @@ def add_bench_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPar
     _add_slam_parser(kinds)
     _add_scale_parser(kinds)
     _add_nees_parser(kinds)
-    from services.bench.chaos import add_chaos_bench_parser
-    from services.bench.fleet import add_fleet_bench_parser
-    from services.bench.link import add_link_bench_parser
-    from services.bench.live import add_live_bench_parser
-    from services.bench.record import add_record_bench_parser
-    from services.bench.view import add_view_bench_parser
 
     add_link_bench_parser(kinds)
     add_live_bench_parser(kinds)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import os
 import signal
 import statistics
@@ -33,8 +34,12 @@ from typing import Any
 
 import httpx2
 
+from pcsa_link.io import load_scenario
 from services.bench.page import write_outputs
+from services.bench.record import message_stream
 from services.bench.stack import RunningStack, running_up, wrk_load
+from services.estimator.core import EstimatorCore
+from services.estimator.settings import EstimatorSettings
 
 __all__ = ["add_fleet_bench_parser", "run_bench_fleet"]
 
@@ -191,8 +196,6 @@ def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> lis
 def _filter_alone(args: argparse.Namespace) -> dict[str, float]:
     """The filter on robot r1's first ``warmup + seconds`` of telemetry offline, alone and as
     two copies at once on the two cores (what contention alone does to its CPU time)."""
-    import multiprocessing
-
     alone = _offline_core(args)
     with multiprocessing.get_context("spawn").Pool(2) as pool:
         pair = pool.map(_offline_core, [args, args])
@@ -208,13 +211,9 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
     real-time factor, and the whole core's (decoding, bookkeeping, estimates, snapshots).
     ``pace``: at the real-time pace, a control period's sleep after each odometry message
     (the first 10 s only), as a live estimator of one robot at 1× idles between messages."""
-    from services.bench.record import message_stream
-    from services.estimator.core import EstimatorCore
-    from services.estimator.settings import EstimatorSettings
 
     seconds = min(args.warmup + args.seconds, 10.0) if pace else args.warmup + args.seconds
     stream, simulated = message_stream(args.scenario, seconds, args.algorithm, args.particles)
-    from pcsa_link.io import load_scenario
 
     period = load_scenario(args.scenario).control_period
     ground = [(k, p) for k, p in stream if "/ground/" in k and not k.endswith("/cmd")]

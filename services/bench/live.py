@@ -34,11 +34,14 @@ from typing import Any
 import httpx2
 import numpy as np
 
-from protocols.codec import DecodeError, decode
+from protocols.codec import DecodeError, decode, encode
 from protocols.keys import truth_key
-from protocols.messages import GroundTruth
+from protocols.messages import GroundTruth, MotionCommand
 from services.bench.page import write_outputs
 from services.bench.stack import running_up, wrk_load
+from services.bench.transport import transport_latency
+from services.security.provisioning import init_keys
+from services.security.signing import Signer, Verifier
 
 __all__ = ["LiveRepeat", "add_live_bench_parser", "run_bench_live"]
 
@@ -225,10 +228,6 @@ def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
 
 def signing_cost(repeats: int = 2000) -> dict[str, float]:
     """Median µs to sign and to verify one typical command, over ``repeats`` of each."""
-    from protocols.codec import encode
-    from protocols.messages import MotionCommand
-    from services.security.provisioning import init_keys
-    from services.security.signing import Signer, Verifier
 
     with tempfile.TemporaryDirectory() as directory:
         init_keys(Path(directory), [])
@@ -259,8 +258,6 @@ def _security_costs(args: argparse.Namespace) -> dict[str, Any]:
     """The hub alone, TLS against TCP (with --security both), and the signatures' cost."""
     out: dict[str, Any] = {}
     if args.security == "both" and args.hub_commands > 0:
-        from services.bench.transport import transport_latency
-
         log.info("the hub alone: plain TCP against mutual TLS and access control")
         out["transport"] = transport_latency(args.hub_commands)
         print(

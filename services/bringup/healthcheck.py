@@ -13,6 +13,8 @@ import os
 import socket
 import sys
 
+import httpx2
+
 __all__ = ["add_healthcheck_parser", "check"]
 
 
@@ -26,7 +28,6 @@ def check(target: str | None, timeout: float = 3.0) -> tuple[bool, str]:
                 return True, f"{target} accepts connections"
         except (OSError, ValueError) as error:
             return False, f"{target}: {error}"
-    import httpx2
 
     try:
         response = httpx2.get(target, timeout=timeout)

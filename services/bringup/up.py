@@ -44,6 +44,7 @@ from typing import IO
 from pcsa_link.world.fleet import fleet_ids
 from services.bringup.commands import restartable, service_commands, shard_port
 from services.bringup.settings import UpSettings
+from services.common.cli import add_settings_arguments, settings_from_args
 from services.common.processes import stop_processes, wait_until
 from services.common.shell import stop_event
 from services.security.provisioning import init_keys
@@ -299,7 +300,6 @@ def main(settings: UpSettings) -> int:
 
 
 def add_up_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from services.common.cli import add_settings_arguments, settings_from_args
 
     parser = subparsers.add_parser(
         "up",

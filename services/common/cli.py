@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import importlib
 import logging
 import sys
 import typing
@@ -166,7 +167,6 @@ def _service_command(
     ``package.settings``), then its ``main`` (in ``package.main``, or ``package.main_module``)."""
 
     def register(subparsers: Subparsers) -> None:
-        import importlib
 
         settings_cls: type[BaseSettings] = getattr(
             importlib.import_module(f"{package}.settings"), settings_name
@@ -191,7 +191,6 @@ def _service_command(
 
 def _lazy(module: str, function: str) -> Callable[[Subparsers], None]:
     def register(subparsers: Subparsers) -> None:
-        import importlib
 
         getattr(importlib.import_module(module), function)(subparsers)
 

@@ -6,13 +6,21 @@ from __future__ import annotations
 
 import hmac
 import math
+import socket
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import Path
+from fastapi import HTTPException, Path
+from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel, Field
 from pydantic_core import to_json
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import Request
 
 from protocols.keys import ROBOT_ID_PATTERN
 
@@ -49,11 +57,6 @@ def api_app(**kwargs: Any) -> FastAPI:
     their scripts, styles and icon from the ``fastapi-offline`` package, not from a CDN; a
     request that fails validation gets a 422 naming the field whatever its input was (an
     ``Infinity``, a ``NaN`` or a deeply nested body is echoed as text, never a 500)."""
-    from fastapi.encoders import jsonable_encoder
-    from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import JSONResponse
-    from fastapi_offline import FastAPIOffline
-    from starlette.requests import Request
 
     kwargs.setdefault(
         "responses", {400: {"description": "a body that cannot be read (not JSON, too deep)"}}
@@ -75,7 +78,6 @@ def api_app(**kwargs: Any) -> FastAPI:
         return JSONResponse(status_code=422, content={"detail": detail})
 
     app.add_exception_handler(RequestValidationError, invalid)
-    from starlette.exceptions import HTTPException as StarletteHTTPException
 
     app.add_exception_handler(StarletteHTTPException, _http_error)
     return app
@@ -84,9 +86,6 @@ def api_app(**kwargs: Any) -> FastAPI:
 async def _http_error(request: Any, error: Exception) -> Any:
     """FastAPI's answer to an HTTP error, but a 405 lists in ``Allow`` every method the path
     takes, over all routers (Starlette names only the first route's)."""
-    from fastapi.exception_handlers import http_exception_handler
-    from starlette.exceptions import HTTPException as StarletteHTTPException
-    from starlette.responses import JSONResponse
 
     assert isinstance(error, StarletteHTTPException)
     if error.status_code != 405:
@@ -124,7 +123,6 @@ def serve_http(
 ) -> None:
     """Serve ``app`` with uvicorn until SIGINT or SIGTERM. ``reuse_port``: bind with
     SO_REUSEPORT, so that several processes serve one port (the kernel spreads connections)."""
-    import socket
 
     import uvicorn
 
@@ -152,9 +150,6 @@ def serve_http(
 def require_bearer(request: Any, authorization: str | None, what: str) -> None:
     """401 unless ``Authorization`` carries the app's token (``app.state.token``, a SecretStr
     or None: open). Compared in constant time; the 401 says how to authenticate."""
-    import hmac
-
-    from fastapi import HTTPException
 
     secret = getattr(request.app.state, "token", None)
     if secret is None:

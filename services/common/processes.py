@@ -10,6 +10,8 @@ import subprocess
 import time
 from collections.abc import Callable, Sequence
 
+import httpx2
+
 __all__ = ["answers", "free_port", "stop_processes", "wait_until", "wait_until_answers"]
 
 
@@ -44,7 +46,6 @@ def wait_until(
 
 def answers(url: str) -> Callable[[], bool]:
     """A condition for ``wait_until``: ``url`` answers 200 now."""
-    import httpx2
 
     def check() -> bool:
         try:

@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -24,6 +25,10 @@ from pydantic_settings import (
     SettingsConfigDict,
     TomlConfigSettingsSource,
 )
+
+from pcsa_link.io import builtin_scenarios, load_scenario
+from pcsa_link.radio.profile import PRESETS, preset
+from services.security.tls import client_tls
 
 __all__ = [
     "LinkPresetName",
@@ -55,21 +60,17 @@ def zenoh_client_config(
     if listen:
         config["listen"] = {"endpoints": listen}
     if tls is not None:
-        from services.security.tls import client_tls
-
         config["transport"] = {"link": {"tls": client_tls(tls, identity)}}
     return json.dumps(config)
 
 
 def _scenario(name: str) -> str:
-    from pcsa_link.io import load_scenario
 
     load_scenario(name)  # an unknown name or a bad file: a ValueError naming what is wrong
     return name
 
 
 def _link_preset(name: str) -> str:
-    from pcsa_link.radio.profile import preset
 
     preset(name)
     return name
@@ -86,13 +87,11 @@ def _writable_directory(path: Path) -> Path:
 
 
 def _scenario_help() -> str:
-    from pcsa_link.io import builtin_scenarios
 
     return f"a built-in scenario ({', '.join(builtin_scenarios())}) or a scenario JSON file"
 
 
 def _preset_help() -> str:
-    from pcsa_link.radio.profile import PRESETS
 
     return f"a link preset: {', '.join(PRESETS)}"
 
@@ -163,7 +162,6 @@ class ZenohSettings(ServiceSettings):
         """A Zenoh session, retrying once a second while the hub is not up yet (containers
         start in any order); the last error after ``zenoh_wait`` seconds. ``identity``: the
         certificate to present, when not the service's (a simulator hosting many robots)."""
-        import time
 
         import zenoh
 

@@ -24,7 +24,9 @@ from fastapi import (
     Request,
     Response,
 )
+from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse
+from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry, generate_latest
 from pydantic import BaseModel, Field
 
@@ -382,8 +384,6 @@ STATIC = pathlib.Path(__file__).with_name("static")
 def add_live_page(app: FastAPI) -> None:
     """The live map at ``/`` (``static/``: HTML, script and style from this package, nothing
     from a CDN). The page is public; the data it reads needs the read token if one is set."""
-    from fastapi.responses import FileResponse
-    from fastapi.staticfiles import StaticFiles
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 

@@ -40,7 +40,9 @@ from services.common.http import (
     api_app,
     pose_with_age,
     require_bearer,
+    serve_http,
 )
+from services.common.shell import stop_event
 from services.front.settings import FrontSettings
 
 __all__ = ["PoseCache", "create_front_app", "main"]
@@ -236,8 +238,6 @@ def create_front_app(front: Front) -> FastAPI:
 
 
 def main(settings: FrontSettings) -> int:
-    from services.common.http import serve_http
-    from services.common.shell import stop_event
 
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
     with settings.open_session() as session:

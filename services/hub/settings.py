@@ -10,6 +10,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.common.settings import ServiceSettings
+from services.security.tls import router_config
 
 
 class HubSettings(ServiceSettings):
@@ -44,8 +45,6 @@ class HubSettings(ServiceSettings):
 
     def zenoh_config_json(self) -> str:
         if self.tls is not None:
-            from services.security.tls import router_config
-
             return json.dumps(router_config(self.listen, self.tls))
         return json.dumps(
             {

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, Field, ValidationError
+from starlette.middleware.cors import CORSMiddleware
 
 from pcsa_link.radio.emulator import LinkEmulator
 from pcsa_link.radio.profile import LinkProfile, preset
@@ -345,8 +346,6 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
     for router in (health, reading, changing, robot_reading, robot_changing):
         app.include_router(router)
     if settings.cors_origins:  # a page from these origins (the live map) may call the API
-        from starlette.middleware.cors import CORSMiddleware
-
         app.add_middleware(
             CORSMiddleware,
             allow_origins=settings.cors_origins,

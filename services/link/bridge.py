@@ -13,14 +13,17 @@ import time
 from typing import Any
 
 from pcsa_link.radio.profile import LinkProfile
+from protocols.codec import encode
 from protocols.keys import (
     DOWNLINK_KINDS,
     UPLINK_KINDS,
     ground_key,
+    link_stats_key,
     parse_side_key,
     robot_key,
     truth_key,
 )
+from protocols.messages import LinkStatsMessage
 from services.common.shell import Publishers
 from services.link.state import Direction, LinkState
 
@@ -150,7 +153,6 @@ class LinkBridge:
 def publish_stats(session: Any, state: LinkState, stop: threading.Event) -> None:
     """Each direction's counts on ``pcsa/_link/{direction}/stats`` once a second (the
     recorder records them, Foxglove shows them)."""
-    from protocols.keys import link_stats_key
 
     publishers = {d: session.declare_publisher(link_stats_key(d)) for d in state.emulators}
     while not stop.wait(1.0):
@@ -165,8 +167,6 @@ def publish_stats(session: Any, state: LinkState, stop: threading.Event) -> None
 
 
 def _stats_message(direction: str, data: dict[str, Any]) -> bytes:
-    from protocols.codec import encode
-    from protocols.messages import LinkStatsMessage
 
     latency = {  # no delivery yet: no percentile (None, not NaN, on the wire)
         k: v if v is not None and math.isfinite(v) else None for k, v in data["latency_ms"].items()

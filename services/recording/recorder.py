@@ -32,9 +32,11 @@ import platform
 import queue
 import time
 from datetime import UTC, datetime
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+import httpx2
 from pydantic import SecretStr
 
 from pcsa_link.io import McapRecorder
@@ -194,7 +196,6 @@ def _publish_time(message: Message) -> int | None:
 def _fetch(url: str | None, path: str, token: SecretStr | None = None) -> str | None:
     if url is None:
         return None
-    import httpx2
 
     headers = {} if token is None else {"authorization": f"Bearer {token.get_secret_value()}"}
     deadline = time.monotonic() + 10.0
@@ -212,7 +213,6 @@ def _fetch(url: str | None, path: str, token: SecretStr | None = None) -> str | 
 
 
 def run_metadata(settings: RecorderSettings) -> dict[str, dict[str, str]]:
-    from importlib.metadata import version
 
     metadata = {
         "pcsa-link": {

@@ -44,6 +44,8 @@ from protocols.messages import (
     PoseEstimate,
     RobotStatus,
 )
+from services.common.settings import zenoh_client_config
+from services.common.shell import Publishers, stop_event
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
 
@@ -189,9 +191,6 @@ def replay_recording(
 def publish_realtime(path: Path, connect: list[str], patterns: list[str], speed: float) -> int:
     """Publish the recording's messages onto Zenoh at their recorded pace."""
     import zenoh
-
-    from services.common.settings import zenoh_client_config
-    from services.common.shell import Publishers, stop_event
 
     stop = stop_event()
     sent = 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -166,7 +167,6 @@ class KeyboardDriver:
 
 def read_keys(driver: KeyboardDriver, stop: threading.Event) -> None:
     import select
-    import sys
     import termios
     import tty
 

@@ -18,6 +18,7 @@ is published on ``pcsa/{id}/teleop/status`` (never crosses the link).
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from typing import Any
@@ -217,7 +218,6 @@ def make_driver(
     settings: TeleopSettings, scenario: Scenario, stop: threading.Event
 ) -> Autopilot | ScriptedDriver | KeyboardDriver:
     """The driver the mode names; the keyboard's reads keys on a thread until ``stop``."""
-    import sys
 
     if settings.mode == "autopilot":
         return Autopilot(scenario, settings.loops)
