@@ -68,7 +68,6 @@ def _rmse_vs_n(result: PFBenchResult, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(fig, path, dpi=120)
-    return {"anees": path}
 
 
 def _ess_over_time(result: PFBenchResult, path: Path) -> None:

@@ -97,7 +97,7 @@ def child_settings(settings: type[S], **values: Any) -> S:
         name: TypeAdapter(_annotated(fields[name])).validate_python(value)
         for name, value in values.items()
     }
-    return settings.model_construct(_fields_set=set(values), **checked)
+    return typing.cast(S, settings.model_construct(_fields_set=set(values), **checked))
 
 
 def _annotated(info: Any) -> Any:
