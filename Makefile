@@ -52,8 +52,9 @@ results-nees: install
 results-link: install
 	$(BIN)/pcsa-link bench link --json docs/results/link.json --report docs/results-link.md
 
-# The live system's speed: command latency, estimator real-time factor, pose API latency
-# (three stacks one after another; run on an idle machine).
+# The live system's speed: command latency, estimator real-time factor, pose API latency,
+# paced and under wrk -t1 -c8 (Debian's wrk: apt-get install wrk) (stacks one after another;
+# run on an idle machine).
 results-live: install
 	$(BIN)/pcsa-link bench live --security both --repeats 6 --json docs/results/live.json --report docs/results-live.md
 	$(BIN)/pcsa-link bench live --algorithm isam2 --json docs/results/live-isam2.json --report docs/results-live-isam2.md
