@@ -19,6 +19,8 @@ from services.recording.settings import FoxgloveSettings
 from services.robot.settings import RobotSettings
 from services.teleop.settings import TeleopSettings
 
+__all__ = ["UpSettings"]
+
 
 class UpSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_UP_", extra="forbid")

@@ -10,6 +10,8 @@ from pydantic_settings import SettingsConfigDict
 from services.common.http import HTTPSettings
 from services.common.settings import TokenSettings, ZenohSettings
 
+__all__ = ["FrontSettings"]
+
 
 class FrontSettings(ZenohSettings, TokenSettings, HTTPSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_API_", extra="forbid")

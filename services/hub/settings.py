@@ -12,6 +12,8 @@ from pydantic_settings import SettingsConfigDict
 from services.common.settings import ServiceSettings
 from services.security.tls import router_config
 
+__all__ = ["HubSettings"]
+
 
 class HubSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_HUB_", extra="forbid")

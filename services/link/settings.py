@@ -10,6 +10,8 @@ from pydantic_settings import SettingsConfigDict
 from services.common.http import HTTPSettings
 from services.common.settings import LinkPresetName, TokenSettings, ZenohSettings
 
+__all__ = ["LinkSettings"]
+
 
 class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
     """The link service's configuration (see ``services.common.settings``): ``PCSA_LINK_*``."""

@@ -12,6 +12,8 @@ from pcsa_link.radio.emulator import LinkEmulator
 from pcsa_link.radio.profile import LinkProfile, preset
 from services.link.settings import LinkSettings
 
+__all__ = ["Direction", "LinkState"]
+
 
 class Direction(enum.StrEnum):
     UPLINK = "uplink"  # ground → robot: commands

@@ -10,6 +10,8 @@ from pydantic_settings import SettingsConfigDict
 
 from services.common.settings import ZenohSettings, read_secret
 
+__all__ = ["FoxgloveSettings", "RecorderSettings"]
+
 
 class RecorderSettings(ZenohSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_RECORDER_", extra="forbid")

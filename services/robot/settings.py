@@ -12,6 +12,8 @@ from protocols.messages import RobotId
 from services.common.settings import ScenarioName, SignedSettings
 from services.security.signing import robot_identity
 
+__all__ = ["RobotSettings"]
+
 
 class RobotSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ROBOT_", extra="forbid")

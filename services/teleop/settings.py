@@ -12,6 +12,8 @@ from pcsa_link.world.fleet import fleet_ids
 from protocols.messages import RobotId
 from services.common.settings import ScenarioName, SignedSettings
 
+__all__ = ["TeleopSettings"]
+
 
 class TeleopSettings(SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_TELEOP_", extra="forbid")
