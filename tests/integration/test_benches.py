@@ -2,6 +2,7 @@
 
 import json
 import math
+import shutil
 
 import pytest
 
@@ -59,6 +60,8 @@ def test_bench_live_measures_a_running_stack(tmp_path):
             "both",
             "--hub-commands",
             "30",
+            "--wrk-seconds",
+            "1",
             "--json",
             str(tmp_path / "l.json"),
             "--report",
@@ -76,6 +79,11 @@ def test_bench_live_measures_a_running_stack(tmp_path):
     assert repeat["failed_requests"] == 0 and 40 <= repeat["achieved_rate"] <= 55
     for key in ("transport_ms_p50", "applied_ms_p99", "pose_ms_p99", "estimator_rtf"):
         assert math.isfinite(repeat[key]) and repeat[key] > 0
+    if shutil.which("wrk"):  # the pose under load (Debian's wrk; without it, not measured)
+        assert repeat["load_requests_per_s"] > 100 and 0 < repeat["load_ms_p99"] < 1000
+        assert "under `wrk -t1 -c8`" in (tmp_path / "l.md").read_text()
+    else:
+        assert repeat["load_requests_per_s"] is None
 
 
 def test_bench_chaos_fuzzes_a_running_stack_and_finds_it_standing(tmp_path, capsys):
