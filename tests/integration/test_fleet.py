@@ -18,8 +18,8 @@ import pytest
 import zenoh
 
 from pcsa_link.world.fleet import fleet_ids, owner
-from protocols.keys import ground_key, teleop_key, truth_key
-from protocols.messages import GroundTruth, RobotStatus, TeleopStatus
+from protocols.keys import estimate_key, ground_key, teleop_key, truth_key
+from protocols.messages import GroundTruth, PoseEstimate, RobotStatus, TeleopStatus
 from services.common.processes import free_port
 from services.common.settings import zenoh_client_config
 from services.security.provisioning import init_keys
@@ -73,7 +73,8 @@ class Fleet:
             session,
             [(truth_key(r), GroundTruth) for r in self.robots]
             + [(ground_key(r, "status"), RobotStatus) for r in self.robots]
-            + [(teleop_key(r), TeleopStatus) for r in self.robots],
+            + [(teleop_key(r), TeleopStatus) for r in self.robots]
+            + [(estimate_key(r, "pose"), PoseEstimate) for r in self.robots],
         )
         self._start("link", "robot", ["link", "--port", str(self.ports["link"])], "/healthz")
         for shard in SHARDS:
@@ -108,6 +109,20 @@ class Fleet:
             if abs(truth.stamp - pose["stamp"]) < 1e-6:
                 return math.hypot(truth.x - pose["x"], truth.y - pose["y"])
         return None  # that truth not received (yet)
+
+    def estimate_errors(self, robot_id):
+        """Every estimate the shards published for the robot (what the front serves) against
+        the simulator's truth at the same stamp."""
+        truths = {round(m.stamp, 6): m for _, m in self.observer.get(truth_key(robot_id))}
+        return [
+            math.hypot(truth.x - pose.x, truth.y - pose.y)
+            for _, pose in self.observer.get(estimate_key(robot_id, "pose"))
+            if (truth := truths.get(round(pose.stamp, 6))) is not None
+        ]
+
+    def caught_up(self):
+        """Every shard has worked through its queue (once the robots stopped)."""
+        return all(self.get("/stats", service=s).json()["queue_depth"] == 0 for s in SHARDS)
 
     def alive(self):
         return {name: s.process.poll() is None for name, s in self.services.items()}
@@ -169,19 +184,28 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
     topology, fleet
 ):
     robot_side, ground_side, session, tls = topology
-    f = fleet(robot_side, ground_side, session, tls=tls)
-    errors = {r: [] for r in f.robots}
+    # at 1×: eight robots' filters on two shards keep up on a slow machine of 2 cores too
+    f = fleet(robot_side, ground_side, session, tls=tls, time_scale=1.0)
 
     def done():
         assert all(f.alive().values()), f.alive()
-        for robot_id in f.robots:
-            error = f.position_error(robot_id)
-            if error is not None:
-                errors[robot_id].append(error)
         statuses = [f.observer.last(teleop_key(r)) for r in f.robots]
         return all(s is not None and s.done for s in statuses)
 
-    wait_for(done, COURSE_WALL_SECONDS + 60, "every robot's course done", interval=0.2)
+    wait_for(done, 4 * COURSE_WALL_SECONDS + 60, "every robot's course done", interval=0.2)
+    for name in ("teleop", "robot"):  # the telemetry ends: a shard behind works through it
+        f.services[name].stop()
+    wait_for(f.caught_up, 180.0, "the shards to work through their queues", interval=0.5)
+    # every estimate published (what the front serves) against the truth at its stamp
+    errors = {r: f.estimate_errors(r) for r in f.robots}
+    for robot_id in f.robots:  # and the front serves one of the newest
+        before = f.observer.last(estimate_key(robot_id, "pose")).stamp
+        served = f.get(f"/robots/{robot_id}/pose").json()
+        published = {p.stamp: p.x for _, p in f.observer.get(estimate_key(robot_id, "pose"))}
+        assert published.get(served["stamp"]) == served["x"], robot_id
+        assert served["stamp"] >= before - 1.0, (robot_id, served["stamp"], before)
+        error = f.position_error(robot_id)
+        assert error is not None and error <= 1.5, (robot_id, error)
     # every robot drove its own course from its own start, and was estimated all along
     starts = {
         (round(m[1].x), round(m[1].y)) for r in f.robots for m in f.observer.get(truth_key(r))[:1]
