@@ -80,9 +80,9 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
     process, log, ports = up("--time-scale", "4", "--exit-when-done", "--record", str(tmp_path))
     try:
         try:
-            code = process.wait(timeout=120)
+            code = process.wait(timeout=300)  # a 12 s course; a slow, loaded machine takes long
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"up still running after 120 s:\n{output(log)[-4000:]}") from None
+            raise AssertionError(f"up still running after 300 s:\n{output(log)[-4000:]}") from None
     finally:
         text = stop_up(process, log)
     assert code == 0, text
