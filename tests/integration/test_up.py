@@ -77,10 +77,12 @@ def answers(process, log, url):
 
 
 def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
-    process, log, ports = up("--time-scale", "4", "--exit-when-done", "--record", str(tmp_path))
+    # at 2×: at 4× on a slow, loaded machine the robot's control loop fell behind and the
+    # autopilot did not finish the course in 120 s (a fresh-clone run here)
+    process, log, ports = up("--time-scale", "2", "--exit-when-done", "--record", str(tmp_path))
     try:
         try:
-            code = process.wait(timeout=300)  # a 12 s course; a slow, loaded machine takes long
+            code = process.wait(timeout=300)  # a 25 s course, and start-up
         except subprocess.TimeoutExpired:
             raise AssertionError(f"up still running after 300 s:\n{output(log)[-4000:]}") from None
     finally:
