@@ -1,6 +1,6 @@
-"""What the three HTTP APIs (the estimator's, the link's, the pose API front's) share: the
-settings of their server, the robot-id path parameter, the app with offline docs and clear
-422s, the bearer token check, and uvicorn."""
+"""What the three HTTP APIs (the estimator's, the link's, the pose API front's) share (their
+server's settings are ``common.settings.HTTPSettings``): the robot-id path parameter, the
+app with offline docs and clear 422s, the bearer token check, the pose fast path, uvicorn."""
 
 from __future__ import annotations
 
@@ -17,7 +17,6 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi_offline import FastAPIOffline
-from pydantic import BaseModel, Field
 from pydantic_core import to_json
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import Request
@@ -28,7 +27,6 @@ if TYPE_CHECKING:
     from fastapi import FastAPI
 
 __all__ = [
-    "HTTPSettings",
     "PoseFastPath",
     "RobotIdPath",
     "api_app",
@@ -40,16 +38,6 @@ __all__ = [
 NO_AGE = b'"age":null}'  # how an estimate's JSON ends as the estimator makes it
 
 RobotIdPath = Annotated[str, Path(pattern=ROBOT_ID_PATTERN)]  # protocols.messages.RobotId's
-
-
-class HTTPSettings(BaseModel):
-    """An HTTP API's server: where it listens and what uvicorn logs (a mixin of the
-    settings of each service with an API; the link's listens on 8001)."""
-
-    host: str = Field("127.0.0.1", description="address the API binds to")
-    port: int = Field(8000, ge=1, le=65535, description="port of the API")
-    log_level: str = Field("info", description="uvicorn's log level")
-    access_log: bool = Field(False, description="log every HTTP request")
 
 
 def api_app(**kwargs: Any) -> FastAPI:

@@ -31,6 +31,7 @@ from pcsa_link.radio.profile import PRESETS, preset
 from services.security.tls import client_tls
 
 __all__ = [
+    "HTTPSettings",
     "LinkPresetName",
     "ScenarioName",
     "ServiceSettings",
@@ -109,6 +110,16 @@ def field_like(settings: type[BaseModel], name: str, **changes: Any) -> Any:
     their bounds from another's, as ``up``'s from its children's, so they cannot disagree."""
     info = copy.copy(settings.model_fields[name])
     return FieldInfo.merge_field_infos(info, **changes)
+
+
+class HTTPSettings(BaseModel):
+    """An HTTP API's server: where it listens and what uvicorn logs (a mixin of the
+    settings of each service with an API; the link's listens on 8001)."""
+
+    host: str = Field("127.0.0.1", description="address the API binds to")
+    port: int = Field(8000, ge=1, le=65535, description="port of the API")
+    log_level: str = Field("info", description="uvicorn's log level")
+    access_log: bool = Field(False, description="log every HTTP request")
 
 
 class ServiceSettings(BaseSettings):

@@ -11,8 +11,13 @@ from pydantic_settings import SettingsConfigDict
 from pcsa_link.algorithms import SLAMAlgorithm
 from pcsa_link.slam.fastslam import Association
 from protocols.keys import ROBOT_ID_PATTERN
-from services.common.http import HTTPSettings
-from services.common.settings import ScenarioName, SignedSettings, TokenSettings, WritableDirectory
+from services.common.settings import (
+    HTTPSettings,
+    ScenarioName,
+    SignedSettings,
+    TokenSettings,
+    WritableDirectory,
+)
 
 __all__ = ["EstimatorSettings"]
 

@@ -7,8 +7,7 @@ from typing import ClassVar
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
-from services.common.http import HTTPSettings
-from services.common.settings import LinkPresetName, TokenSettings, ZenohSettings
+from services.common.settings import HTTPSettings, LinkPresetName, TokenSettings, ZenohSettings
 
 __all__ = ["LinkSettings"]
 
