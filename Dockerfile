@@ -37,7 +37,9 @@ RUN pip install --quiet --no-deps -e . && pcsa-link --help > /dev/null \
 
 USER pcsa
 # Each service sets PCSA_HEALTHCHECK (http://… or tcp://…); without it, alive is healthy.
-HEALTHCHECK --interval=5s --timeout=4s --start-period=20s --retries=3 \
-    CMD ["pcsa-link", "healthcheck"]
+# The probe is the standard library alone (services/bringup/healthcheck.py), not the CLI:
+# fast also while the services keep both cores busy.
+HEALTHCHECK --interval=5s --timeout=8s --start-period=20s --retries=4 \
+    CMD ["python", "-m", "services.bringup.healthcheck"]
 ENTRYPOINT ["pcsa-link"]
 CMD ["--help"]
