@@ -14,6 +14,7 @@ import logging
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -37,6 +38,7 @@ __all__ = [
     "ServiceSettings",
     "WritableDirectory",
     "ZenohSettings",
+    "open_zenoh",
     "read_secret",
     "zenoh_client_config",
 ]
@@ -63,6 +65,27 @@ def zenoh_client_config(
     if tls is not None:
         config["transport"] = {"link": {"tls": client_tls(tls, identity)}}
     return json.dumps(config)
+
+
+def open_zenoh(config: Callable[[], Any], field: str, endpoints: list[str], wait: float) -> Any:
+    """A Zenoh session from ``config()``, retried once a second for ``wait`` seconds while
+    ``endpoints`` do not answer; then a ValueError naming ``field`` and the endpoints."""
+    import zenoh
+
+    deadline = time.monotonic() + wait
+    warned = False
+    while True:
+        try:
+            return zenoh.open(config())
+        except zenoh.ZError as error:
+            if time.monotonic() >= deadline:
+                raise ValueError(
+                    f"{field}: cannot reach {', '.join(endpoints)} after {wait:g} s: {error}"
+                ) from None
+            if not warned:
+                _log.info("waiting for the Zenoh router at %s", ", ".join(endpoints))
+                warned = True
+            time.sleep(1.0)
 
 
 def _scenario(name: str) -> str:
@@ -176,21 +199,12 @@ class ZenohSettings(ServiceSettings):
 
         import zenoh
 
-        deadline = time.monotonic() + self.zenoh_wait
-        warned = False
-        while True:
-            try:
-                return zenoh.open(zenoh.Config.from_json5(self.zenoh_config_json(identity)))
-            except zenoh.ZError as error:
-                if time.monotonic() >= deadline:
-                    raise ValueError(
-                        f"zenoh_connect: cannot reach {', '.join(self.zenoh_connect)} "
-                        f"after {self.zenoh_wait:g} s: {error}"
-                    ) from None
-                if not warned:
-                    _log.info("waiting for the Zenoh hub at %s", ", ".join(self.zenoh_connect))
-                    warned = True
-                time.sleep(1.0)
+        return open_zenoh(
+            lambda: zenoh.Config.from_json5(self.zenoh_config_json(identity)),
+            "zenoh_connect",
+            self.zenoh_connect,
+            self.zenoh_wait,
+        )
 
     def zenoh_config_json(self, identity: str | None = None) -> str:
         return zenoh_client_config(

@@ -4,6 +4,7 @@ package's docstring."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
@@ -324,6 +325,70 @@ def _stats(state: LinkState, direction: Direction, robot: str | None) -> dict[st
         return stats
 
 
+class RouteView(BaseModel):
+    index: int
+    spec: str  # DIRECTION[:PROFILE]=KEYEXPR
+    direction: Direction
+    key_expr: str
+    simulation: bool  # never impaired
+    profile: LinkProfile | None  # the route's own profile (None: it meets its direction's)
+    counts: dict[str, int]
+
+
+routes = APIRouter(tags=["routes"])
+routes_changing = APIRouter(tags=["routes"], dependencies=[Depends(require_token)])
+
+
+@routes.get("/routes")
+def list_routes(state: State) -> list[RouteView]:
+    """What crosses between the two networks, with counts (empty on one hub)."""
+    with state.lock:
+        return [
+            RouteView(
+                index=i,
+                spec=route.spec,
+                direction=route.direction,
+                key_expr=route.key_expr,
+                simulation=route.simulation,
+                profile=own.profile if (own := state.route_emulators.get(i)) else None,
+                counts=dataclasses.asdict(state.route_counts[i]),
+            )
+            for i, route in enumerate(state.routes)
+        ]
+
+
+def _route_index(state: LinkState, index: int) -> int:
+    if not 0 <= index < len(state.routes):
+        raise HTTPException(404, f"no route {index}: GET /routes lists {len(state.routes)}")
+    if state.routes[index].simulation:
+        raise HTTPException(409, f"route {index} is simulation-only: it is never impaired")
+    return index
+
+
+@routes_changing.put(
+    "/routes/{index}/profile",
+    responses={404: {"description": "no such route"}, 409: {"description": "simulation"}},
+)
+def put_route_profile(index: int, profile: LinkProfile, state: State) -> LinkProfile:
+    """Give route ``index`` a profile of its own: only its messages meet it."""
+    with state.lock:
+        emulator = state.route_emulators.get(_route_index(state, index))
+        if emulator is None:
+            emulator = state.route_emulators[index] = LinkEmulator(profile)
+        else:
+            emulator.set_profile(profile)
+        return profile
+
+
+@routes_changing.delete("/routes/{index}/profile", responses={404: {"description": "none"}})
+def delete_route_profile(index: int, state: State) -> LinkProfile:
+    """Route ``index`` back on its direction's profile (404 if it had none of its own)."""
+    with state.lock:
+        if state.route_emulators.pop(_route_index(state, index), None) is None:
+            raise HTTPException(404, f"route {index} has no profile of its own")
+        return state.emulators[state.routes[index].direction].profile
+
+
 @changing.post("/reset")
 def reset(state: State) -> dict[Direction, LinkProfile]:
     """Both directions back to "perfect", every robot back on them, stats cleared."""
@@ -333,6 +398,7 @@ def reset(state: State) -> dict[Direction, LinkProfile]:
             emulator.reset()
         state.robot_emulators.clear()
         state.kind_emulators.clear()
+        state.route_emulators.clear()
         state.generation += 1  # messages in flight are flushed
         return {d: e.profile for d, e in state.emulators.items()}
 
@@ -343,7 +409,15 @@ def create_link_app(state: LinkState, settings: LinkSettings) -> FastAPI:
         description="Impairment profiles of the simulated wireless link, per direction.",
     )
     app.state.link, app.state.settings, app.state.token = state, settings, settings.token
-    for router in (health, reading, changing, robot_reading, robot_changing):
+    for router in (
+        health,
+        reading,
+        changing,
+        robot_reading,
+        robot_changing,
+        routes,
+        routes_changing,
+    ):
         app.include_router(router)
     if settings.cors_origins:  # a page from these origins (the live map) may call the API
         app.add_middleware(

@@ -4,12 +4,11 @@ counted; and the per-direction stats published once a second."""
 
 from __future__ import annotations
 
-import heapq
 import json
 import logging
 import math
 import threading
-import time
+from functools import partial
 from typing import Any
 
 from pcsa_link.radio.profile import LinkProfile
@@ -25,22 +24,24 @@ from protocols.keys import (
 )
 from protocols.messages import LinkStatsMessage
 from services.common.shell import Publishers
+from services.link.scheduler import Scheduler
 from services.link.state import Direction, LinkState
 
 log = logging.getLogger("pcsa_link.link")
 
-__all__ = ["LinkBridge", "publish_stats"]
+__all__ = ["LinkBridge", "publish_stats", "radio_distance", "truth_position"]
 
 
 class LinkBridge:
-    """Carries messages across the emulated link over Zenoh.
+    """Carries messages across the emulated link on one hub, renaming them on the way.
 
     Uplink: ``pcsa/*/ground/cmd`` → ``pcsa/{id}/robot/cmd``; downlink:
     ``pcsa/*/robot/{odom,scan,status}`` → ``pcsa/{id}/ground/…``. Each arriving message goes
-    through its direction's emulator at the service clock's time; its deliveries wait in a
-    heap and a scheduler thread publishes each at its due time. The robot's distance from the
+    through its direction's emulator at the service clock's time; the scheduler
+    (``scheduler.py``) publishes each delivery at its due time. The robot's distance from the
     base station, for the radio model, comes from ``pcsa/{id}/truth/pose`` (a JSON object
-    with numeric ``x`` and ``y``; anything else there is counted and ignored).
+    with numeric ``x`` and ``y``; anything else there is counted and ignored). Between two
+    Zenoh networks, keys unchanged, the link is ``radio.RadioBridge``.
     """
 
     def __init__(self, session: Any, state: LinkState) -> None:
@@ -49,10 +50,7 @@ class LinkBridge:
         self.malformed_truth = 0
         self._positions: dict[str, tuple[float, float]] = {}
         self._publishers = Publishers(session)
-        self._heap: list[tuple[float, int, int, str, bytes]] = []  # due, order, generation, …
-        self._counter = 0
-        self._wake = threading.Condition()
-        self._closing = False
+        self.scheduler = Scheduler(state)
         self._subscribers = (
             [
                 session.declare_subscriber(ground_key("*", kind), self._on_message)
@@ -64,23 +62,13 @@ class LinkBridge:
             ]
             + [session.declare_subscriber(truth_key("*"), self._on_truth)]
         )
-        self.delivery_restarts = 0
-        self._thread = threading.Thread(target=self._run, name="link-scheduler", daemon=True)
-        self._thread.start()
-        state.workers["delivery"] = self._thread.is_alive
-        state.restarts["delivery"] = lambda: self.delivery_restarts
 
     def _on_truth(self, sample: Any) -> None:
-        parsed = str(sample.key_expr).split("/")
-        try:
-            data = json.loads(sample.payload.to_bytes())
-            x, y = float(data["x"]), float(data["y"])
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise ValueError("not finite")
-        except (ValueError, KeyError, TypeError, RecursionError):  # deep nesting included
+        position = truth_position(sample.payload.to_bytes())
+        if position is None:
             self.malformed_truth += 1
             return
-        self._positions[parsed[1]] = (x, y)
+        self._positions[str(sample.key_expr).split("/")[1]] = position
 
     def _on_message(self, sample: Any) -> None:
         parsed = parse_side_key(str(sample.key_expr))
@@ -93,61 +81,41 @@ class LinkBridge:
         with self.state.lock:
             now = self.state.now()
             emulator = self.state.emulator_for(direction, kind, robot_id)
-            distance = self._distance(robot_id, emulator.profile)
+            distance = radio_distance(self._positions.get(robot_id), emulator.profile)
             deliveries = emulator.submit(now, payload, distance)
             generation = self.state.generation
-        if not deliveries:
-            return
-        with self._wake:
-            for delivery in deliveries:
-                self._counter += 1
-                entry = (delivery.time, self._counter, generation, target, delivery.payload)
-                heapq.heappush(self._heap, entry)
-            self._wake.notify()
-
-    def _distance(self, robot_id: str, profile: LinkProfile) -> float | None:
-        if profile.radio is None or robot_id not in self._positions:
-            return None
-        x, y = self._positions[robot_id]
-        bx, by = profile.radio.base_station
-        return math.hypot(x - bx, y - by)
-
-    def _run(self) -> None:
-        """The delivery loop, supervised: an error in it is logged and the loop restarted
-        (after a tenth of a second, so a persistent fault cannot spin), never silent."""
-        while True:
-            try:
-                self._deliver()
-                return
-            except Exception:
-                self.delivery_restarts += 1
-                log.exception("the link's delivery loop failed: restarting it")
-                time.sleep(0.1)
-
-    def _deliver(self) -> None:
-        while True:
-            with self._wake:
-                while not self._closing and (not self._heap or self._heap[0][0] > self.state.now()):
-                    timeout = self._heap[0][0] - self.state.now() if self._heap else None
-                    self._wake.wait(timeout)
-                if self._closing:
-                    return
-                _, _, generation, key, payload = heapq.heappop(self._heap)
-            if generation != self.state.generation:
-                continue  # scheduled before a /reset: flushed
-            self._publishers.put(key, payload)
+        for delivery in deliveries:
+            self.scheduler.schedule(
+                delivery.time, partial(self._publishers.put, target), delivery.payload, generation
+            )
 
     def pending(self) -> int:
-        with self._wake:
-            return len(self._heap)
+        return self.scheduler.pending()
 
     def close(self) -> None:
-        with self._wake:
-            self._closing = True
-            self._wake.notify()
-        self._thread.join(timeout=5)
+        self.scheduler.close()
         for subscriber in self._subscribers:
             subscriber.undeclare()
+
+
+def truth_position(payload: bytes) -> tuple[float, float] | None:
+    """(x, y) of a ``pcsa/{id}/truth/pose`` payload, or None if it is not a JSON object with
+    finite numeric ``x`` and ``y``."""
+    try:
+        data = json.loads(payload)
+        x, y = float(data["x"]), float(data["y"])
+    except (ValueError, KeyError, TypeError, RecursionError):  # deep nesting included
+        return None
+    return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+
+
+def radio_distance(position: tuple[float, float] | None, profile: LinkProfile) -> float | None:
+    """The robot's distance from the profile's base station, when the profile has a radio
+    model and the robot's position is known."""
+    if profile.radio is None or position is None:
+        return None
+    bx, by = profile.radio.base_station
+    return math.hypot(position[0] - bx, position[1] - by)
 
 
 def publish_stats(session: Any, state: LinkState, stop: threading.Event) -> None:

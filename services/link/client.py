@@ -121,6 +121,18 @@ class LinkControl:
         result: dict[str, Any] = self._call("GET", f"{_path(direction, robot)}/stats")
         return result
 
+    def routes(self) -> list[dict[str, Any]]:
+        """The routes between the two networks, with their counts (``GET /routes``)."""
+        result: list[dict[str, Any]] = self._call("GET", "/routes")
+        return result
+
+    def set_route(self, index: int, profile: ProfileLike | None) -> None:
+        """Give route ``index`` a profile of its own (None: back on its direction's)."""
+        if profile is None:
+            self._call("DELETE", f"/routes/{index}/profile")
+        else:
+            self._call("PUT", f"/routes/{index}/profile", _as_json(profile))
+
     def reset(self) -> None:
         self._call("POST", "/reset")
 

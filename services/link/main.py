@@ -6,11 +6,13 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from contextlib import ExitStack
 
 from services.common.http import serve_http
 from services.common.shell import stop_event
 from services.link.api import create_link_app
 from services.link.bridge import LinkBridge, publish_stats
+from services.link.radio import open_bridge
 from services.link.settings import LinkSettings
 from services.link.state import LinkState
 
@@ -23,8 +25,16 @@ def main(settings: LinkSettings) -> int:
     """Run the bridge and the control API until SIGINT or SIGTERM."""
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
     state = LinkState.from_settings(settings, time.monotonic)
-    with settings.open_session() as session:
-        bridge = LinkBridge(session, state)
+    with ExitStack() as stack:
+        if settings.two_networks:  # a radio between two networks, keys unchanged
+            bridge, close = open_bridge(settings, state)
+            stack.callback(close)
+            session = bridge.sessions["ground"]
+            for route in state.routes:
+                log.info("link: route %s", route.spec)
+        else:  # our stack on one hub, keys renamed on the way
+            session = stack.enter_context(settings.open_session())
+            stack.callback(LinkBridge(session, state).close)
         stats_stop = threading.Event()
         stats = threading.Thread(
             target=publish_stats, args=(session, state, stats_stop), name="link-stats", daemon=True
@@ -48,6 +58,5 @@ def main(settings: LinkSettings) -> int:
         finally:
             stats_stop.set()
             stats.join(timeout=5)
-            bridge.close()
-            log.info("link: stopped")
+    log.info("link: stopped")
     return 0

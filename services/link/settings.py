@@ -2,18 +2,43 @@
 
 from __future__ import annotations
 
-from typing import ClassVar
+import json
+from pathlib import Path
+from typing import Annotated, Any, ClassVar
 
-from pydantic import Field
+from pydantic import AfterValidator, Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.common.settings import HTTPSettings, LinkPresetName, TokenSettings, ZenohSettings
+from services.common.settings import (
+    HTTPSettings,
+    LinkPresetName,
+    TokenSettings,
+    ZenohSettings,
+    open_zenoh,
+    zenoh_client_config,
+)
+from services.link.routes import DEFAULT_ROUTES, parse_route
 
-__all__ = ["LinkSettings"]
+__all__ = ["SIDES", "LinkSettings"]
+
+SIDES = ("ground", "robot")
+
+
+def _route(spec: str) -> str:
+    parse_route(spec)  # a ValueError naming what is wrong
+    return spec
+
+
+RouteSpec = Annotated[str, AfterValidator(_route)]
 
 
 class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
-    """The link service's configuration (see ``services.common.settings``): ``PCSA_LINK_*``."""
+    """The link service's configuration (see ``services.common.settings``): ``PCSA_LINK_*``.
+
+    On one hub (``--zenoh-connect``) it carries our stack's keys and renames them on the way.
+    With ``--ground-connect`` and ``--robot-connect`` it is a radio between two Zenoh
+    networks: the only path between them, for any application, every key unchanged, along
+    the ``--route`` key expressions (``routes.py``)."""
 
     model_config = SettingsConfigDict(env_prefix="PCSA_LINK_", extra="forbid")
     section: ClassVar[str] = "link"
@@ -28,3 +53,95 @@ class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
         default_factory=list,
         description="web origins whose pages may call this API (the estimator's live map)",
     )
+    ground_connect: list[str] = Field(
+        default_factory=list,
+        description="the ground network's Zenoh endpoints (with --robot-connect: two networks)",
+    )
+    robot_connect: list[str] = Field(
+        default_factory=list,
+        description="the robot network's Zenoh endpoints (with --ground-connect: two networks)",
+    )
+    ground_tls: Path | None = Field(
+        None, description="certificates (DIR/tls of keys init) for the ground network's router"
+    )
+    robot_tls: Path | None = Field(
+        None, description="certificates (DIR/tls of keys init) for the robot network's router"
+    )
+    ground_config: Path | None = Field(
+        None,
+        description="a Zenoh client config file for the ground side (your own certificates); "
+        "--ground-connect replaces its endpoints",
+    )
+    robot_config: Path | None = Field(
+        None,
+        description="a Zenoh client config file for the robot side; --robot-connect replaces "
+        "its endpoints",
+    )
+    route: list[RouteSpec] = Field(
+        default_factory=lambda: list(DEFAULT_ROUTES),
+        description="DIRECTION[:PROFILE]=KEYEXPR: what crosses between the two networks "
+        "(uplink: ground → robot, downlink: robot → ground; PROFILE a preset of the route's "
+        "own, or simulation: never impaired)",
+    )
+    liveliness_lease: float = Field(
+        10.0,
+        gt=0.0,
+        le=3600.0,
+        description="s a mirrored liveliness token outlives the radio's silence",
+    )
+    query_timeout: float = Field(
+        10.0, gt=0.0, le=600.0, description="s a query forwarded across waits for replies"
+    )
+
+    @model_validator(mode="after")
+    def _two_networks(self) -> LinkSettings:
+        for side in SIDES:
+            config = getattr(self, f"{side}_config")
+            if config is not None:
+                if not config.is_file():
+                    raise ValueError(f"{side}_config: {str(config)!r} is not a file")
+                if getattr(self, f"{side}_tls") is not None:
+                    raise ValueError(f"{side}_config: give a config file or --{side}-tls")
+        given = [side for side in SIDES if self._side_given(side)]
+        if len(given) == 1:
+            other = "robot" if given == ["ground"] else "ground"
+            raise ValueError(f"{other}_connect: the link joins two networks; give both sides")
+        if not given and "route" in self.model_fields_set:
+            raise ValueError(
+                "route: routes join two networks: give --ground-connect and --robot-connect"
+            )
+        return self
+
+    def _side_given(self, side: str) -> bool:
+        return bool(getattr(self, f"{side}_connect")) or getattr(self, f"{side}_config") is not None
+
+    @property
+    def two_networks(self) -> bool:
+        return all(self._side_given(side) for side in SIDES)
+
+    def side_config(self, side: str) -> Any:
+        """The Zenoh config of the link's session on ``side`` (``ground`` or ``robot``)."""
+        import zenoh
+
+        endpoints = getattr(self, f"{side}_connect")
+        path = getattr(self, f"{side}_config")
+        if path is None:
+            return zenoh.Config.from_json5(
+                zenoh_client_config(
+                    "client", endpoints, tls=getattr(self, f"{side}_tls"), identity="link"
+                )
+            )
+        config = zenoh.Config.from_file(str(path))
+        if endpoints:
+            config.insert_json5("connect/endpoints", json.dumps(endpoints))
+        return config
+
+    def open_side(self, side: str) -> Any:
+        """The link's session on ``side``, retried for ``zenoh_wait`` s; then the error names
+        ``{side}_connect`` and its endpoints."""
+        endpoints = getattr(self, f"{side}_connect") or [
+            f"those of {getattr(self, f'{side}_config')}"
+        ]
+        return open_zenoh(
+            lambda: self.side_config(side), f"{side}_connect", endpoints, self.zenoh_wait
+        )

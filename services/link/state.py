@@ -4,20 +4,29 @@ message; the control API (``api.py``) changes it."""
 
 from __future__ import annotations
 
-import enum
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from pcsa_link.radio.emulator import LinkEmulator
 from pcsa_link.radio.profile import LinkProfile, preset
+from services.link.routes import Direction, Route, parse_route
 from services.link.settings import LinkSettings
 
-__all__ = ["Direction", "LinkState"]
+__all__ = ["Direction", "LinkState", "RouteCounts"]
 
 
-class Direction(enum.StrEnum):
-    UPLINK = "uplink"  # ground → robot: commands
-    DOWNLINK = "downlink"  # robot → ground: telemetry
+@dataclass
+class RouteCounts:
+    """What one route carried (``GET /routes``)."""
+
+    samples: int = 0  # arrived on the near side
+    delivered: int = 0  # published on the far side (a duplicate counts twice)
+    dropped: int = 0  # lost on the way (outage, radio, loss, a full rate-limit queue)
+    queries: int = 0  # queries that arrived on the near side
+    replies: int = 0  # replies delivered back to them
+    tokens: int = 0  # liveliness tokens mirrored on the far side now
+    tokens_expired: int = 0  # mirrored tokens undeclared because the radio missed the lease
 
 
 class LinkState:
@@ -28,7 +37,11 @@ class LinkState:
     they meet the robot's own emulator, and no other robot is affected."""
 
     def __init__(
-        self, uplink: LinkProfile, downlink: LinkProfile, clock: Callable[[], float]
+        self,
+        uplink: LinkProfile,
+        downlink: LinkProfile,
+        clock: Callable[[], float],
+        routes: tuple[Route, ...] = (),
     ) -> None:
         self.emulators = {
             Direction.UPLINK: LinkEmulator(uplink),
@@ -37,6 +50,12 @@ class LinkState:
         self.robot_emulators: dict[tuple[str, Direction], LinkEmulator] = {}
         # (robot or "" for the shared one, direction, kind) → a kind's own emulator
         self.kind_emulators: dict[tuple[str, Direction, str], LinkEmulator] = {}
+        # between two networks: the routes, their counts, the profiles some have of their own
+        self.routes = routes
+        self.route_counts = [RouteCounts() for _ in routes]
+        self.route_emulators: dict[int, LinkEmulator] = {
+            i: LinkEmulator(preset(r.profile)) for i, r in enumerate(routes) if r.profile
+        }
         self.lock = threading.Lock()
         # bumped by /reset: deliveries scheduled before it are dropped, not delivered late
         self.generation = 0
@@ -77,9 +96,17 @@ class LinkState:
             emulator.set_profile(profile)
         return emulator
 
+    def route_emulator(self, index: int, kind: str, robot: str) -> LinkEmulator:
+        """The emulator a message on route ``index`` meets: the route's own profile if it
+        has one, else as ``emulator_for``. Call with the lock held."""
+        own = self.route_emulators.get(index)
+        return own or self.emulator_for(self.routes[index].direction, kind, robot)
+
     def now(self) -> float:
         return self._clock() - self._start
 
     @classmethod
     def from_settings(cls, settings: LinkSettings, clock: Callable[[], float]) -> LinkState:
-        return cls(preset(settings.uplink), preset(settings.downlink), clock)
+        two_networks = settings.two_networks
+        routes = tuple(parse_route(spec) for spec in settings.route) if two_networks else ()
+        return cls(preset(settings.uplink), preset(settings.downlink), clock, routes)

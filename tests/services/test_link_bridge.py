@@ -1,5 +1,5 @@
-"""The link's Zenoh bridge with an in-memory session: its delivery loop is supervised (an
-error is logged and the loop restarted) and /healthz tells whether it runs."""
+"""The link's Zenoh bridge with an in-memory session: a failed delivery is logged and the
+next one goes through; /healthz tells whether the delivery loop runs."""
 
 from fastapi.testclient import TestClient
 
@@ -64,14 +64,13 @@ def test_a_failing_delivery_is_logged_and_the_loop_goes_on(caplog):
     client = TestClient(create_link_app(state, settings))
     try:
         session.send("pcsa/r1/ground/cmd", b"first")  # its publish fails
-        wait_for(lambda: bridge.delivery_restarts == 1, 5.0, "the loop to restart")
+        wait_for(lambda: "a delivery failed" in caplog.text, 5.0, "the failure logged")
         session.send("pcsa/r1/ground/cmd", b"second")
         wait_for(lambda: session.delivered == [("pcsa/r1/robot/cmd", b"second")], 5.0, "delivery")
-        assert "delivery loop failed: restarting it" in caplog.text
         assert client.get("/healthz").json() == {
             "status": "ok",
             "workers": [],
-            "restarts": {"delivery": 1},
+            "restarts": {"delivery": 0},
         }
     finally:
         bridge.close()
@@ -80,5 +79,5 @@ def test_a_failing_delivery_is_logged_and_the_loop_goes_on(caplog):
     assert response.json() == {
         "status": "worker stopped",
         "workers": ["delivery"],
-        "restarts": {"delivery": 1},
+        "restarts": {"delivery": 0},
     }

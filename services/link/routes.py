@@ -1,0 +1,96 @@
+"""What crosses the link between two Zenoh networks: routes, each a direction and a key
+expression, written ``DIRECTION[:PROFILE]=KEYEXPR`` (``--route``, repeatable, or
+``route = [...]`` under ``[link]``).
+
+``uplink`` carries from the ground network to the robot network, ``downlink`` the other way.
+``PROFILE``, when given, is a link preset the route meets on its own (``uplink:wifi-edge=…``), or
+``simulation``: a route the emulator never impairs, for what only a simulator has (its ground
+truth). A key crosses unchanged: what is published on ``KEYEXPR`` on one side is published on
+the same key on the other."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from pcsa_link.radio.profile import preset
+
+__all__ = [
+    "DEFAULT_ROUTES",
+    "SIMULATION",
+    "Direction",
+    "Route",
+    "check_key_expr",
+    "parse_route",
+]
+
+SIMULATION = "simulation"
+
+
+class Direction(enum.StrEnum):
+    UPLINK = "uplink"  # ground → robot: commands
+    DOWNLINK = "downlink"  # robot → ground: telemetry
+
+
+# our own stack's keys, one key on both sides
+DEFAULT_ROUTES = (
+    "uplink=pcsa/*/robot/cmd",
+    "downlink=pcsa/*/robot/odom",
+    "downlink=pcsa/*/robot/scan",
+    "downlink=pcsa/*/robot/status",
+    f"downlink:{SIMULATION}=pcsa/*/truth/pose",
+)
+
+
+@dataclass(frozen=True)
+class Route:
+    direction: Direction
+    key_expr: str
+    profile: str | None = None  # a preset the route meets on its own, from the start
+    simulation: bool = False  # never impaired (a simulator's ground truth)
+
+    @property
+    def spec(self) -> str:
+        tag = SIMULATION if self.simulation else self.profile
+        return f"{self.direction}{':' + tag if tag else ''}={self.key_expr}"
+
+
+def check_key_expr(key_expr: str) -> str:
+    """``key_expr`` if Zenoh accepts it as a key expression, else a ValueError with Zenoh's
+    reason (what it does not accept: empty chunks, a leading or trailing ``/``, ``#``, ``?``…)."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(key_expr)
+    except zenoh.ZError as error:
+        reason = str(error).split(" at ", 1)[0]
+        raise ValueError(f"{key_expr!r} is not a Zenoh key expression: {reason}") from None
+    return key_expr
+
+
+def parse_route(spec: str) -> Route:
+    """A route from ``DIRECTION[:PROFILE]=KEYEXPR``; a ValueError naming what is wrong."""
+    head, sep, key_expr = spec.partition("=")
+    if not sep or not key_expr:
+        raise ValueError(f"route {spec!r}: write DIRECTION[:PROFILE]=KEYEXPR")
+    name, _, tag = head.partition(":")
+    try:
+        direction = Direction(name.strip())
+    except ValueError:
+        raise ValueError(
+            f"route {spec!r}: unknown direction {name!r} (uplink: ground → robot, "
+            "downlink: robot → ground)"
+        ) from None
+    try:
+        key_expr = check_key_expr(key_expr.strip())
+    except ValueError as error:
+        raise ValueError(f"route {spec!r}: {error}") from None
+    if not tag:
+        return Route(direction, key_expr)
+    if tag == SIMULATION:
+        return Route(direction, key_expr, simulation=True)
+    try:
+        preset(tag)
+    except ValueError as error:
+        raise ValueError(f"route {spec!r}: {error}") from None
+    return Route(direction, key_expr, profile=tag)
