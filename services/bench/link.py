@@ -1,11 +1,16 @@
 """``pcsa-link bench link``: the latency the link emulator adds, and its highest sustained rate.
 
-A Zenoh router runs in this process; the link service runs as its own process with a
-``perfect`` profile (no configured delay), exactly as it runs in the stack. A publisher here
-sends stamped messages on ``pcsa/bench/ground/cmd`` at a fixed rate and a subscriber here
-receives them on ``pcsa/bench/robot/cmd``; the same messages are also sent on a key the link
-does not bridge, straight to the subscriber, as the baseline. The latency the emulator adds is
-the through-link percentile minus the direct one. Both ends read the same monotonic clock.
+The Zenoh routers run in this process; the link service runs as its own process with a
+``perfect`` profile (no configured delay), exactly as it runs in the stack.
+
+``--networks two`` (the default): two routers, a ground and a robot network, and the link the
+only path between them, one route per key (``--routes N``: N routes, the messages spread over
+them). A client of one router publishes stamped messages at a fixed rate, a client of the other
+receives them, keys unchanged, uplink and then downlink; the baseline is the same messages sent
+by a second client of the receiver's router (one router hop, no link). ``--networks one``:
+today's stack, one hub, ``pcsa/bench{i}/ground/cmd`` renamed to ``…/robot/cmd`` on the way,
+the baseline a key the link does not bridge. The latency the link adds is the through-link
+percentile minus the baseline's. Both ends read the same monotonic clock.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +32,7 @@ import numpy as np
 
 from services.bench.page import write_outputs
 from services.common.processes import free_port, stop_processes, wait_until_answers
+from services.common.settings import zenoh_client_config
 
 __all__ = ["add_link_bench_parser", "run_bench_link"]
 
@@ -86,18 +93,32 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99))}
 
 
-def _run_rate(session: Any, rate: float, seconds: float, payload_size: int) -> RateResult:
+@dataclass
+class Paths:
+    """Where the bench sends and receives: through the link (``keys`` round-robin, one per
+    route) and, as the baseline, on a direct path of one router hop."""
+
+    sender: Any  # the session publishing through the link
+    receiver: Any  # the session receiving on the far side
+    keys: list[tuple[str, str]]  # (published, received) key of each route
+    direct: tuple[Any, str]  # (a session on the receiver's router, a key the link ignores)
+
+
+def _run_rate(paths: Paths, rate: float, seconds: float, payload_size: int) -> RateResult:
     collector = _Collector()
+    direct_session, direct_key = paths.direct
     subscribers = [
-        session.declare_subscriber("pcsa/bench/robot/cmd", collector.callback("link")),
-        session.declare_subscriber("pcsa/bench/direct/cmd", collector.callback("direct")),
-    ]
-    through = session.declare_publisher("pcsa/bench/ground/cmd")
-    direct = session.declare_publisher("pcsa/bench/direct/cmd")
-    deadline = time.monotonic() + 10.0
-    while not (through.matching_status.matching and direct.matching_status.matching):
+        paths.receiver.declare_subscriber(received, collector.callback("link"))
+        for _, received in paths.keys
+    ] + [paths.receiver.declare_subscriber(direct_key, collector.callback("direct"))]
+    throughs = [paths.sender.declare_publisher(published) for published, _ in paths.keys]
+    direct = direct_session.declare_publisher(direct_key)
+    deadline = time.monotonic() + 30.0
+    while not (
+        all(t.matching_status.matching for t in throughs) and direct.matching_status.matching
+    ):
         if time.monotonic() > deadline:
-            raise RuntimeError("the link service never subscribed to pcsa/*/ground/cmd")
+            raise RuntimeError("the link service never subscribed to the bench's keys")
         time.sleep(0.01)
     padding = bytes(max(0, payload_size - _STAMP.size))
     period = 1.0 / rate
@@ -111,7 +132,7 @@ def _run_rate(session: Any, rate: float, seconds: float, payload_size: int) -> R
             # receive callbacks of this same process, which would then measure itself
             time.sleep(wait)
         stamp = _STAMP.pack(seq, time.monotonic_ns())
-        through.put(stamp + padding)
+        throughs[seq % len(throughs)].put(stamp + padding)
         direct.put(stamp + padding)
     elapsed = time.monotonic() - start
     drain = time.monotonic() + 2.0
@@ -122,6 +143,8 @@ def _run_rate(session: Any, rate: float, seconds: float, payload_size: int) -> R
         time.sleep(0.01)
     for subscriber in subscribers:
         subscriber.undeclare()
+    for publisher in [*throughs, direct]:
+        publisher.undeclare()
     with collector.lock:
         link, direct_lat = list(collector.latencies["link"]), list(collector.latencies["direct"])
     return RateResult(
@@ -139,9 +162,9 @@ def add_link_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     parser = kinds.add_parser(
         "link",
         help="latency the link emulator adds (p50, p99) and its highest sustained rate",
-        description="Runs a Zenoh router here and the link service as its own process, then "
-        "sends stamped messages through the link and, as the baseline, straight to the "
-        "receiver, at each rate. Run it on an otherwise idle machine.",
+        description="Runs the Zenoh routers here and the link service as its own process, "
+        "then sends stamped messages through the link and, as the baseline, over one router "
+        "hop that does not cross the link, at each rate. Run it on an otherwise idle machine.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--rates", default="100,1000,5000", help="messages per second")
@@ -152,6 +175,16 @@ def add_link_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     )
     parser.add_argument("--seconds", type=float, default=3.0, help="duration of each rate")
     parser.add_argument("--payload", type=int, default=64, help="message size in bytes")
+    parser.add_argument(
+        "--networks",
+        choices=["one", "two"],
+        default="two",
+        help="two: two routers, the link the only path between them, keys unchanged (both "
+        "directions); one: today's stack, one hub, keys renamed (uplink)",
+    )
+    parser.add_argument(
+        "--routes", type=int, default=1, help="routes (messages spread round-robin over them)"
+    )
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--report", type=Path, metavar="FILE")
     parser.set_defaults(handler=run_bench_link)
@@ -164,66 +197,113 @@ def _rates(text: str) -> list[float]:
         raise ValueError(f"rates must be comma-separated numbers, got {text!r}") from None
 
 
-def run_bench_link(args: argparse.Namespace) -> int:
-    import zenoh
-
-    rates, ramp = _rates(args.rates), _rates(args.ramp)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    api_port = free_port()
-    router = json.dumps(
+def _router(endpoint: str) -> str:
+    return json.dumps(
         {
             "mode": "router",
             "listen": {"endpoints": [endpoint]},
             "scouting": {"multicast": {"enabled": False}},
         }
     )
-    with zenoh.open(zenoh.Config.from_json5(router)) as session:
-        service = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "services.common.cli",
-                "link",
-                "--port",
-                str(api_port),
-                "--connect",
-                endpoint,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
+
+
+def _client(endpoint: str) -> str:
+    return zenoh_client_config("client", [endpoint])
+
+
+def _start_link(stack: ExitStack, args: list[str]) -> None:
+    api_port = free_port()
+    service = subprocess.Popen(
+        [sys.executable, "-m", "services.common.cli", "link", "--port", str(api_port), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    stack.callback(stop_processes, [service], 15.0)
+    wait_until_answers(f"http://127.0.0.1:{api_port}/healthz", service, 60.0, "the link service")
+
+
+def _one_hub(stack: ExitStack, routes: int) -> dict[str, Paths]:
+    """Today's link on one hub, keys renamed: ``pcsa/bench{i}/ground/cmd`` → ``…/robot/cmd``."""
+    import zenoh
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = stack.enter_context(zenoh.open(zenoh.Config.from_json5(_router(endpoint))))
+    _start_link(stack, ["--connect", endpoint])
+    keys = [(f"pcsa/bench{i}/ground/cmd", f"pcsa/bench{i}/robot/cmd") for i in range(routes)]
+    return {"uplink": Paths(session, session, keys, (session, "pcsa/bench/direct/cmd"))}
+
+
+def _two_networks(stack: ExitStack, routes: int) -> dict[str, Paths]:
+    """Two routers, the link between them, one route per key both ways; the baseline is a
+    second client of the receiver's router (one router hop, no link)."""
+    import zenoh
+
+    def open_session(config: str) -> Any:
+        return stack.enter_context(zenoh.open(zenoh.Config.from_json5(config)))
+
+    ends = {side: f"tcp/127.0.0.1:{free_port()}" for side in ("ground", "robot")}
+    for endpoint in ends.values():
+        open_session(_router(endpoint))
+    specs = [f"uplink=bench/{i}/cmd" for i in range(routes)]
+    specs += [f"downlink=bench/{i}/odom" for i in range(routes)]
+    link_args = ["--ground-connect", ends["ground"], "--robot-connect", ends["robot"]]
+    _start_link(stack, [*link_args, *(a for spec in specs for a in ("--route", spec))])
+    ground, robot = open_session(_client(ends["ground"])), open_session(_client(ends["robot"]))
+    ground_2, robot_2 = open_session(_client(ends["ground"])), open_session(_client(ends["robot"]))
+    up = [(f"bench/{i}/cmd",) * 2 for i in range(routes)]
+    down = [(f"bench/{i}/odom",) * 2 for i in range(routes)]
+    return {
+        "uplink": Paths(ground, robot, up, (robot_2, "bench/direct/up")),
+        "downlink": Paths(robot, ground, down, (ground_2, "bench/direct/down")),
+    }
+
+
+def _measure(paths: Paths, args: argparse.Namespace) -> dict[str, Any]:
+    measured = [_run_rate(paths, rate, args.seconds, args.payload) for rate in _rates(args.rates)]
+    for result in measured:
+        _print_rate(result)
+    sustained = 0.0
+    ramp_results = []
+    for rate in _rates(args.ramp):
+        result = _run_rate(paths, rate, args.seconds, args.payload)
+        ramp_results.append(result)
+        _print_rate(result)
+        ok = (
+            result.delivered_fraction >= 0.99
+            and result.achieved_rate >= 0.95 * rate
+            and result.link_ms["p99"] < 50.0
         )
-        try:
-            wait_until_answers(
-                f"http://127.0.0.1:{api_port}/healthz", service, 30.0, "the link service"
-            )
-            measured = []
-            for rate in rates:
-                measured.append(_run_rate(session, rate, args.seconds, args.payload))
-                _print_rate(measured[-1])
-            sustained = 0.0
-            ramp_results = []
-            for rate in ramp:
-                result = _run_rate(session, rate, args.seconds, args.payload)
-                ramp_results.append(result)
-                _print_rate(result)
-                ok = (
-                    result.delivered_fraction >= 0.99
-                    and result.achieved_rate >= 0.95 * rate
-                    and result.link_ms["p99"] < 50.0
-                )
-                if not ok:
-                    break
-                sustained = rate
-        finally:
-            stop_processes([service], 15.0)
+        if not ok:
+            break
+        sustained = rate
     print(
         f"highest sustained rate tried: {sustained:.0f} messages/s "
         "(≥ 99% delivered, sender on pace, p99 < 50 ms)"
     )
-    data = {
+    return {
         "rates": [r.to_dict() for r in measured],
         "ramp": [r.to_dict() for r in ramp_results],
         "highest_sustained_rate": sustained,
+    }
+
+
+def run_bench_link(args: argparse.Namespace) -> int:
+    _rates(args.rates), _rates(args.ramp)  # a bad list stops here, before anything starts
+    with ExitStack() as stack:
+        if args.networks == "one":
+            paths = _one_hub(stack, args.routes)
+        else:
+            paths = _two_networks(stack, args.routes)
+        directions = {}
+        for direction, path in paths.items():
+            print(f"== {direction}: {args.networks} network(s), {args.routes} route(s)")
+            directions[direction] = _measure(path, args)
+    first = next(iter(directions.values()))
+    data = {
+        **first,  # the first direction's figures at the top, as the page has always shown
+        "directions": directions,
+        "networks": args.networks,
+        "routes": args.routes,
         "payload_bytes": args.payload,
         "seconds_per_rate": args.seconds,
     }

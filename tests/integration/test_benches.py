@@ -111,3 +111,19 @@ def test_bench_chaos_fuzzes_a_running_stack_and_finds_it_standing(tmp_path, caps
     assert data["died"] == 0 and phases["zenoh"]["lost"] == 0
     assert "robot driving on the real teleop" in capsys.readouterr().out
     assert "| processes that died | 0 |" in (tmp_path / "c.md").read_text()
+
+
+@pytest.mark.parametrize("networks", ["two", "one"])
+def test_bench_link_measures_each_direction_through_the_routers(tmp_path, networks):
+    args = ["bench", "link", "--networks", networks, "--routes", "3", "--rates", "200"]
+    args += ["--ramp", "400", "--seconds", "0.5", "--json", str(tmp_path / "l.json")]
+    assert main([*args, "--report", str(tmp_path / "l.md")]) == 0
+    data = json.loads((tmp_path / "l.json").read_text())
+    expected = ["uplink", "downlink"] if networks == "two" else ["uplink"]
+    assert list(data["directions"]) == expected and data["routes"] == 3
+    for figures in data["directions"].values():
+        (rate,) = figures["rates"]
+        assert rate["sent"] == 100 and rate["link_received"] >= 90  # a perfect link
+        assert rate["link_ms"]["p50"] > 0 and rate["direct_received"] >= 90
+    page = (tmp_path / "l.md").read_text()
+    assert all(f"## {d}" in page for d in expected)
