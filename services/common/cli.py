@@ -334,7 +334,11 @@ def _field_errors(error: ValidationError) -> str:
     lines = [f"invalid settings for {error.title}:"]
     for item in error.errors(include_url=False):
         where = ".".join(str(p) for p in item["loc"])
-        lines.append(f"  {where}: {item['msg']} (got {item.get('input')!r})")
+        message = item["msg"].removeprefix("Value error, ")
+        if where:
+            lines.append(f"  {where}: {message} (got {item.get('input')!r})")
+        else:  # a check across fields: its message names the field
+            lines.append(f"  {message}")
     return "\n".join(lines)
 
 

@@ -10,6 +10,8 @@ and its control API (Toxiproxy-shaped), by default on 127.0.0.1:8001:
     DELETE /links/{direction}/outage       end running outages now
     GET  /links/{direction}/stats          sent, delivered, dropped by cause, latency …
     POST /reset                            both directions back to "perfect", stats cleared
+    GET  /routes                           between two networks: the routes and their counts
+    PUT  /routes/{index}/profile           a route's own profile (DELETE: its direction's)
 
 Each robot's messages meet the direction's (shared) emulator unless the robot has a profile
 of its own; ``/robots/{robot}/links/{direction}`` (GET, PUT, PATCH, DELETE to share again),
@@ -22,11 +24,16 @@ gets a 401.
 
 The package, one responsibility per module:
 
-    settings.py       LinkSettings (PCSA_LINK_*, [link])
+    settings.py       LinkSettings (PCSA_LINK_*, [link]): one hub, or two networks
+    routes.py         Direction, Route: DIRECTION[:PROFILE]=KEYEXPR, the default routes
     state.py          LinkState: the emulators in force, their lock, the service clock
-    bridge.py         LinkBridge: each message through its emulator, delivered when due
+    scheduler.py      Scheduler: each delivery run at its due time, in order
+    bridge.py         LinkBridge: our keys on one hub, renamed on the way
+    radio.py          RadioBridge: between two networks, any key unchanged (samples,
+                      queries, liveliness tokens), no echo
     api.py            the control API over the state (``create_link_app``)
     main.py           ``main(settings)``: session, bridge, stats publisher, API
     client.py         ``LinkControl``: the API from tests and scripts
-    pytest_plugin.py  the ``link_control`` fixture for users' suites
+    testing.py        ``two_networks()``: two routers and the link, for users' own tests
+    pytest_plugin.py  the ``link_control`` and ``two_networks`` fixtures for users' suites
 """

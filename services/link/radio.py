@@ -7,7 +7,8 @@ through the emulator in force (``LinkState.route_emulator``) and, when its deliv
 (``scheduler.py``), is published by the link's session on the far side:
 
 - a sample with its payload bytes, encoding, attachment, kind (put or delete), congestion
-  control, priority and express flag, on the same key;
+  control, priority, express flag and timestamp (when the source stamps its samples), on the
+  same key;
 - a query with its selector, payload, encoding and attachment, asked on the far side; each
   reply comes back through the opposite direction's emulator;
 - a liveliness token declared on the far side while it is alive on the near one. The radio
@@ -167,6 +168,7 @@ class RadioBridge:
             "priority": sample.priority,
             "express": sample.express,
             "attachment": attachment,
+            "timestamp": sample.timestamp,  # the source's, when its session stamps samples
         }
         if sample.kind == self._zenoh.SampleKind.DELETE:
             self._send(route.direction, index, key, payload, lambda _: far.delete(key, **qos), True)

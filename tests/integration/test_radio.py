@@ -5,7 +5,6 @@ by ``zenoh.ext.z_serialize``, and the ``zenoh`` command-line client from PyPI.""
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 import threading
@@ -309,27 +308,6 @@ def test_the_two_networks_fixture_serves_a_users_suite(pytester):
     result.assert_outcomes(passed=1)
 
 
-@pytest.mark.parametrize(
-    ("option", "named"),
-    [
-        (["--route", "uplink=a//b"], "empty chunks are forbidden"),
-        (["--route", "sideways=a/b"], "unknown direction 'sideways'"),
-        (["--ground-connect", "tcp/127.0.0.1:9"], "robot_connect: the link joins two networks"),
-    ],
-)
-def test_bad_routes_and_sides_stop_the_link_at_start_up_with_the_field_named(option, named):
-    sides = ["--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/127.0.0.1:9"]
-    args = option if option[0] == "--ground-connect" else [*sides, *option]
-    result = subprocess.run(
-        [sys.executable, "-m", "services.common.cli", "link", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "PCSA_CONFIG": ""},
-    )
-    assert result.returncode != 0 and named in result.stderr
-
-
 def test_an_endpoint_that_does_not_answer_is_named_at_start_up():
     from services.common.processes import free_port
 
@@ -356,3 +334,14 @@ def test_an_endpoint_that_does_not_answer_is_named_at_start_up():
         )
     assert result.returncode != 0
     assert f"robot_connect: cannot reach {dead}" in result.stderr
+
+
+def test_the_worked_example_in_docs_link_md_runs_as_written(pytester):
+    docs = (Path(__file__).parents[2] / "docs" / "link.md").read_text()
+    start = docs.index("```python\n# test_watchdog.py") + len("```python\n")
+    example = docs[start : docs.index("```\n", start)]
+    pytester.makepyfile(test_watchdog=example)
+    result = pytester.runpytest_subprocess(
+        "-p", "services.link.pytest_plugin", "-p", "no:cacheprovider"
+    )
+    result.assert_outcomes(passed=1)

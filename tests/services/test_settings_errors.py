@@ -6,6 +6,8 @@ import pytest
 
 from services.common.cli import main
 
+TWO = ["link", "--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/127.0.0.1:9"]
+
 
 @pytest.mark.parametrize(
     ("argv", "env", "field", "reason"),
@@ -15,6 +17,13 @@ from services.common.cli import main
         (["estimator"], {"PCSA_ESTIMATOR_STATE_DIR": "/proc/nowhere"}, "state_dir", "cannot write"),
         (["up", "--scenario", "narnia"], {}, "scenario", "bailey-webmap, paper-table4"),
         (["link", "--downlink", "wifi-bad"], {}, "downlink", "perfect, wifi-good"),
+        ([*TWO, "--route", "sideways=a/b"], {}, "route.0", "unknown direction 'sideways'"),
+        ([*TWO, "--route", "uplink=a//b"], {}, "route.0", "empty chunks are forbidden"),
+        ([*TWO, "--route", "uplink=a/#"], {}, "route.0", "forbidden characters"),
+        ([*TWO, "--route", "uplink:wifi-bad=a"], {}, "route.0", "unknown link preset"),
+        ([*TWO, "--route", "uplink"], {}, "route.0", "DIRECTION[:PROFILE]=KEYEXPR"),
+        (["link", "--ground-connect", "tcp/127.0.0.1:9"], {}, "robot_connect", "two networks"),
+        (["link", "--route", "uplink=a"], {}, "route", "give --ground-connect"),
     ],
 )
 def test_a_bad_setting_exits_2_naming_the_field(argv, env, field, reason, monkeypatch, capsys):

@@ -1,0 +1,80 @@
+"""Routes between the two networks: their grammar, their settings, ``GET /routes`` and a
+profile of a route's own, over a ``LinkState`` (no Zenoh session)."""
+
+import pytest
+from fastapi.testclient import TestClient
+
+from pcsa_link.radio.profile import preset
+from services.link.api import create_link_app
+from services.link.routes import DEFAULT_ROUTES, Direction, Route, parse_route
+from services.link.settings import LinkSettings
+from services.link.state import LinkState
+
+SIDES = {"ground_connect": ["tcp/127.0.0.1:9"], "robot_connect": ["tcp/127.0.0.1:10"]}
+
+
+@pytest.mark.parametrize(
+    ("spec", "route"),
+    [
+        ("uplink=0/r1/cmd_vel/**", Route(Direction.UPLINK, "0/r1/cmd_vel/**")),
+        ("downlink:lte=a/*/b", Route(Direction.DOWNLINK, "a/*/b", profile="lte")),
+        ("downlink:simulation=x/$*y", Route(Direction.DOWNLINK, "x/$*y", simulation=True)),
+        ("uplink=@ros2_lv/0/**", Route(Direction.UPLINK, "@ros2_lv/0/**")),
+    ],
+)
+def test_a_route_reads_and_writes_back_as_it_was_given(spec, route):
+    assert parse_route(spec) == route
+    assert route.spec == spec
+
+
+def test_the_default_routes_are_our_stacks_keys_the_same_on_both_sides():
+    routes = [parse_route(spec) for spec in DEFAULT_ROUTES]
+    assert [r.key_expr for r in routes if r.direction == Direction.UPLINK] == ["pcsa/*/robot/cmd"]
+    assert [r.key_expr for r in routes if r.simulation] == ["pcsa/*/truth/pose"]
+    assert LinkSettings(**SIDES).route == list(DEFAULT_ROUTES)
+
+
+def test_one_hub_has_no_routes_and_two_networks_have_the_configured_ones():
+    assert LinkState.from_settings(LinkSettings(), lambda: 0.0).routes == ()
+    settings = LinkSettings(**SIDES, route=["uplink=a/**", "downlink:lte=b/**"])
+    state = LinkState.from_settings(settings, lambda: 0.0)
+    assert [r.spec for r in state.routes] == ["uplink=a/**", "downlink:lte=b/**"]
+    assert state.route_emulators[1].profile == preset("lte")  # its own from the start
+
+
+def test_a_route_meets_its_own_profile_else_its_directions():
+    settings = LinkSettings(**SIDES, route=["uplink=a/**", "uplink=b/**"])
+    state = LinkState.from_settings(settings, lambda: 0.0)
+    client = TestClient(create_link_app(state, settings))
+    assert state.route_emulator(0, "x", "") is state.emulators[Direction.UPLINK]
+    lossy = {"loss": {"kind": "random", "probability": 1.0}}
+    assert client.put("/routes/0/profile", json=lossy).status_code == 200
+    assert state.route_emulator(0, "x", "").submit(0.0, b"m") == []  # all lost
+    assert state.route_emulator(1, "x", "").submit(0.0, b"m")  # the other route untouched
+    listed = client.get("/routes").json()
+    assert [r["spec"] for r in listed] == ["uplink=a/**", "uplink=b/**"]
+    assert listed[0]["profile"]["loss"]["probability"] == 1.0 and listed[1]["profile"] is None
+    assert set(listed[0]["counts"]) >= {"samples", "delivered", "dropped", "queries", "tokens"}
+    assert client.delete("/routes/0/profile").status_code == 200
+    assert client.delete("/routes/0/profile").status_code == 404
+    assert client.put("/routes/7/profile", json=lossy).status_code == 404
+    client.put("/routes/1/profile", json=lossy)
+    client.post("/reset")
+    assert client.get("/routes").json()[1]["profile"] is None
+
+
+def test_a_simulation_route_cannot_be_given_a_profile():
+    settings = LinkSettings(**SIDES)
+    state = LinkState.from_settings(settings, lambda: 0.0)
+    client = TestClient(create_link_app(state, settings))
+    truth = next(r["index"] for r in client.get("/routes").json() if r["simulation"])
+    response = client.put(f"/routes/{truth}/profile", json={"down": True})
+    assert response.status_code == 409 and "never impaired" in response.json()["detail"]
+
+
+def test_a_token_guards_route_changes():
+    settings = LinkSettings(**SIDES, token="s3cret")
+    state = LinkState.from_settings(settings, lambda: 0.0)
+    client = TestClient(create_link_app(state, settings))
+    assert client.get("/routes").status_code == 200
+    assert client.put("/routes/0/profile", json={"down": True}).status_code == 401
