@@ -1,14 +1,15 @@
-# Two sites, two Zenoh routers meshed, a fleet: laid over docker-compose.yml.
+# Two ground sites, their two Zenoh routers meshed, a fleet: laid over docker-compose.yml.
 #
 #   docker compose -f docker-compose.yml -f docker-compose.two-sites.yml up -d --build
 #   curl -s 127.0.0.1:8000/robots              # the pose API front: every robot of the fleet
 #   curl -s 127.0.0.1:8000/robots/r3/pose
 #
-# The robots' site (the simulator hosting PCSA_ROBOTS robots, the link) stays on the `zenoh`
-# router; the ground station (two estimator shards, the pose API front, the teleop, the
-# recorder, Foxglove) joins `zenoh-ground`, a second router that connects to `zenoh` over
-# mutual TLS with the hub's certificate. No ground service talks to the robots' router: every
-# message crosses the router-to-router hop, as between a robot's network and a ground station.
+# The robots (the simulator hosting PCSA_ROBOTS robots) stay on their own network's router,
+# `zenoh-robot`; the link joins it and the ground network's `zenoh`. The ground station (two
+# estimator shards, the pose API front, the teleop, the recorder, Foxglove) joins
+# `zenoh-ground`, a second ground router that connects to `zenoh` over mutual TLS with the
+# hub's certificate. No ground service talks to `zenoh`: every message crosses the link and
+# then the router-to-router hop, as between a robot, its base station and a ground station.
 # Each router checks its own clients against the access rules (docs/security.md).
 
 x-ground: &ground

@@ -21,15 +21,20 @@ x-pcsa: &pcsa
     zenoh:
       condition: service_started
 
-# Every service joins the hub over mutual TLS with its own certificate from the keys volume;
-# the hub lets each identity publish and subscribe only its own keys (docs/security.md).
+# Two Zenoh networks, as across a real radio: the robot's (`zenoh-robot`: the robot simulator
+# alone) and the ground's (`zenoh`: every other service); the link joins both and is the only
+# path between them, every key unchanged. Every service joins its hub over mutual TLS with its
+# own certificate from the keys volume; each hub lets each identity publish and subscribe
+# only its own keys (docs/security.md), and the ground's admits no robot.
 x-zenoh-client: &zenoh-client
-  PCSA_LINK_ZENOH_CONNECT: '["tls/zenoh:7447"]'
-  PCSA_ROBOT_ZENOH_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_LINK_GROUND_CONNECT: '["tls/zenoh:7447"]'
+  PCSA_LINK_ROBOT_CONNECT: '["tls/zenoh-robot:7447"]'
+  PCSA_ROBOT_ZENOH_CONNECT: '["tls/zenoh-robot:7447"]'
   PCSA_TELEOP_ZENOH_CONNECT: '["tls/zenoh:7447"]'
   PCSA_ESTIMATOR_ZENOH_CONNECT: '["tls/zenoh:7447"]'
   PCSA_RECORDER_ZENOH_CONNECT: '["tls/zenoh:7447"]'
-  PCSA_LINK_ZENOH_TLS: /keys/tls
+  PCSA_LINK_GROUND_TLS: /keys/tls
+  PCSA_LINK_ROBOT_TLS: /keys/tls
   PCSA_ROBOT_ZENOH_TLS: /keys/tls
   PCSA_TELEOP_ZENOH_TLS: /keys/tls
   PCSA_ESTIMATOR_ZENOH_TLS: /keys/tls
@@ -39,11 +44,22 @@ x-zenoh-client: &zenoh-client
 
 services:
   zenoh:
-    # the official router (zenohd) with the config `keys init` wrote into the keys volume:
-    # mutual TLS on 7447 and access control; our clients are eclipse-zenoh 1.10, so pin
-    # ZENOH_IMAGE to a 1.x release when you deploy
+    # the ground network's router: the official zenohd with the config `keys init` wrote
+    # into the keys volume: mutual TLS on 7447 and access control; our clients are
+    # eclipse-zenoh 1.10, so pin ZENOH_IMAGE to a 1.x release when you deploy
     image: ${ZENOH_IMAGE:-docker.io/eclipse/zenoh:latest}
     command: ["-c", "/keys/zenohd.json5"]
+    init: true
+    restart: unless-stopped
+    volumes: ["keys:/keys:ro"]
+    depends_on:
+      keys:
+        condition: service_completed_successfully
+
+  zenoh-robot:
+    # the robot network's router: the robots and the link only (zenohd-robot.json5)
+    image: ${ZENOH_IMAGE:-docker.io/eclipse/zenoh:latest}
+    command: ["-c", "/keys/zenohd-robot.json5"]
     init: true
     restart: unless-stopped
     volumes: ["keys:/keys:ro"]
@@ -76,6 +92,11 @@ services:
       PCSA_HEALTHCHECK: http://127.0.0.1:8001/healthz
     ports: ["127.0.0.1:${PCSA_LINK_PORT:-8001}:8001"]
     volumes: ["keys:/keys:ro"]
+    depends_on:
+      zenoh:
+        condition: service_started
+      zenoh-robot:
+        condition: service_started
 
   estimator:
     <<: *pcsa
@@ -135,6 +156,8 @@ services:
       PCSA_ROBOT_KEYS: /keys  # obeys only the operator's signed commands
     volumes: ["keys:/keys:ro"]
     depends_on:
+      zenoh-robot:
+        condition: service_started
       estimator:
         condition: service_healthy
 

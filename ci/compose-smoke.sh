@@ -10,15 +10,15 @@
 #             on that base, then every health check passing in service_healthy order, our
 #             hub standing in for eclipse/zenoh (no registry is reachable here)
 #   health    `docker compose ps`: every service running and healthy
-#   tls       the hub refuses plain TCP and TLS without a certificate, takes a service's one
+#   tls       each hub refuses plain TCP and TLS without a certificate, takes a service's one
 #   pose      GET /robots/r1/pose twice: the robot moved
 #   restart   the estimator, restarted, resumes its filter from its volume
 #   link      a lossy downlink set through the link API shows up in its stats
 #   down      `docker compose down`: every container gone, in seconds (init: true)
 #   recording the recorder's file in its volume is complete and holds the run
-#   two-sites docker-compose.two-sites.yml: a fleet of 4, the ground side on a second router
-#             meshed with the robots' one (mutual TLS); the front serves every robot, two
-#             shards split them, no ground service is configured to reach the robots' router
+#   two-sites docker-compose.two-sites.yml: a fleet of 4 on the robot network, the ground side
+#             on a second ground router meshed with the link's (mutual TLS); the front serves
+#             every robot, two shards split them, no ground service reaches the robots' router
 # Environment: PCSA_SMOKE_CACHE (default ~/.cache/pcsa-link) keeps the base image tarball;
 # PCSA_SMOKE_KEEP=1 leaves the stack (and a daemon started here) up for a look.
 set -euo pipefail
@@ -156,7 +156,7 @@ step health
 import json, sys
 text = sys.stdin.read().strip()
 rows = json.loads(text) if text.startswith("[") else [json.loads(l) for l in text.splitlines()]
-want = {"zenoh", "link", "estimator", "recorder", "foxglove", "robot", "teleop"}
+want = {"zenoh", "zenoh-robot", "link", "estimator", "recorder", "foxglove", "robot", "teleop"}
 seen = {r["Service"]: (r["State"], r.get("Health", "")) for r in rows}
 bad = {s: seen.get(s) for s in want if seen.get(s) != ("running", "healthy")}
 sys.exit(f"not running and healthy: {bad}" if bad else 0)
@@ -177,8 +177,10 @@ PY
 
 step tls
 # mutual TLS from the keys volume: a client needs a certificate of the project's CA
-"${COMPOSE[@]}" exec -T link python - zenoh:7447 /keys < ci/hub-tls-check.py \
-  || fail "the hub's mutual TLS (ci/hub-tls-check.py)"
+for hub in zenoh zenoh-robot; do  # each network's hub
+  "${COMPOSE[@]}" exec -T link python - "$hub:7447" /keys < ci/hub-tls-check.py \
+    || fail "the $hub hub's mutual TLS (ci/hub-tls-check.py)"
+done
 
 step pose
 first=$(http_json GET "$API/robots/r1/pose")
@@ -261,8 +263,8 @@ for service in estimator estimator-2 api teleop; do  # the ground side knows onl
   "${TWO_SITES[@]}" exec -T "$service" env | grep -q '_ZENOH_CONNECT=\["tls/zenoh-ground:7447"\]' \
     || fail "$service is not on the ground site's router"
 done
-"${TWO_SITES[@]}" exec -T robot env | grep -q 'PCSA_ROBOT_ZENOH_CONNECT=\["tls/zenoh:7447"\]' \
-  || fail "the robots are not on their own site's router"
+"${TWO_SITES[@]}" exec -T robot env | grep -q 'PCSA_ROBOT_ZENOH_CONNECT=\["tls/zenoh-robot:7447"\]' \
+  || fail "the robots are not on their own network's router"
 $PY - "$API" <<'PY' || fail "the front did not serve the fleet across the two routers"
 import json, sys, time, urllib.request
 api = sys.argv[1]

@@ -9,3 +9,11 @@ services:
     command: ["hub", "--zenoh-config", "/keys/zenohd.json5"]  # the file zenohd would take
     environment:
       PCSA_HEALTHCHECK: tcp://127.0.0.1:7447
+
+  zenoh-robot:
+    image: ${PCSA_IMAGE:-localhost/pcsa-link:latest}
+    pull_policy: never
+    init: true
+    command: ["hub", "--zenoh-config", "/keys/zenohd-robot.json5"]
+    environment:
+      PCSA_HEALTHCHECK: tcp://127.0.0.1:7447

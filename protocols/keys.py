@@ -1,13 +1,14 @@
 """Zenoh key expressions, all under ``pcsa/{robot_id}/``.
 
+Two Zenoh networks, the ground's and the robot's; the link is the only path between them and
+a key is one key on both (``services/link/routes.py``'s default routes).
+
 | key | published by | crosses the link |
 |---|---|---|
-| ``pcsa/{id}/ground/cmd`` | teleop | uplink → ``pcsa/{id}/robot/cmd`` |
-| ``pcsa/{id}/robot/cmd`` | link | (the robot's side) |
-| ``pcsa/{id}/robot/{odom,scan,status}`` | robot | downlink → ``pcsa/{id}/ground/…`` |
-| ``pcsa/{id}/ground/{odom,scan,status}`` | link | (the ground's side) |
-| ``pcsa/{id}/truth/pose`` | robot simulator | never |
-| ``pcsa/{id}/teleop/status`` | teleop | never |
+| ``pcsa/{id}/robot/cmd`` | teleop (ground) | uplink, to the robot |
+| ``pcsa/{id}/robot/{odom,scan,status}`` | robot | downlink, to the ground |
+| ``pcsa/{id}/truth/pose`` | robot simulator | downlink, simulation-only: never impaired |
+| ``pcsa/{id}/teleop/status`` | teleop | never (ground only, as every key below) |
 | ``pcsa/{id}/estimate/{pose,map}`` | estimator | never |
 | ``pcsa/{id}/estimate/api/{what}`` | an estimator shard answers queries | never |
 | ``pcsa/_link/{uplink,downlink}/stats`` | link, once a second | never |
@@ -27,9 +28,8 @@ __all__ = [
     "UPLINK_KINDS",
     "estimate_key",
     "estimate_query_key",
-    "ground_key",
     "link_stats_key",
-    "parse_side_key",
+    "parse_robot_key",
     "robot_id_of",
     "robot_key",
     "shard_key",
@@ -44,7 +44,9 @@ DOWNLINK_KINDS = ("odom", "scan", "status")
 KEY_CHUNK = r"[A-Za-z0-9_-]{1,64}"  # a robot id or a shard name: one chunk of a key expression
 ROBOT_ID_PATTERN = rf"^{KEY_CHUNK}$"
 _ROBOT_ID = re.compile(ROBOT_ID_PATTERN)
-_SIDE_KEY = re.compile(rf"^pcsa/({KEY_CHUNK})/(ground|robot)/([a-z]+)$")
+# recordings made before the two networks (issue 24) hold the ground side's copy of each
+# robot key as pcsa/{id}/ground/{kind}: read as the same key
+_ROBOT_KEY = re.compile(rf"^pcsa/({KEY_CHUNK})/(?:robot|ground)/([a-z]+)$")
 
 
 def _check(robot_id: str) -> str:
@@ -54,11 +56,9 @@ def _check(robot_id: str) -> str:
     return robot_id
 
 
-def ground_key(robot_id: str, kind: str) -> str:
-    return f"pcsa/{_check(robot_id)}/ground/{kind}"
-
-
 def robot_key(robot_id: str, kind: str) -> str:
+    """A robot's commands (``cmd``) and telemetry (``odom``, ``scan``, ``status``): the same
+    key on the ground network and on the robot network."""
     return f"pcsa/{_check(robot_id)}/robot/{kind}"
 
 
@@ -96,10 +96,11 @@ def robot_id_of(key: str) -> str | None:
     return None
 
 
-def parse_side_key(key: str) -> tuple[str, str, str] | None:
-    """(robot_id, side, kind) of a ``pcsa/{id}/{ground|robot}/{kind}`` key, else None."""
-    match = _SIDE_KEY.match(key)
-    return (match.group(1), match.group(2), match.group(3)) if match else None
+def parse_robot_key(key: str) -> tuple[str, str] | None:
+    """(robot_id, kind) of a ``pcsa/{id}/robot/{kind}`` key (or of an older recording's
+    ``pcsa/{id}/ground/{kind}``), else None."""
+    match = _ROBOT_KEY.match(key)
+    return (match.group(1), match.group(2)) if match else None
 
 
 def link_stats_key(direction: str) -> str:

@@ -20,7 +20,7 @@ SCHEMA = {"type": "object", "properties": {"seq": {"type": "integer"}}}
 def write(path, n, flush_every=100, chunk_size=4096):
     recorder = McapRecorder(path, chunk_size=chunk_size, metadata={"run": {"seed": "3"}})
     for i in range(n):
-        topic = "pcsa/r1/ground/odom" if i % 3 else "pcsa/r1/ground/scan"
+        topic = "pcsa/r1/robot/odom" if i % 3 else "pcsa/r1/robot/scan"
         recorder.write(topic, "pcsa.Test", SCHEMA, json.dumps({"seq": i}).encode(), 1000 + i, 5 + i)
         if flush_every and (i + 1) % flush_every == 0:
             recorder.flush()
@@ -37,7 +37,7 @@ def test_messages_come_back_in_write_order_with_times_schemas_and_metadata(tmp_p
     assert recording_metadata(path)["run"] == {"seed": "3"}
     summary = recording_summary(path)
     assert summary["messages"] == 1000
-    assert summary["topics"] == {"pcsa/r1/ground/odom": 666, "pcsa/r1/ground/scan": 334}
+    assert summary["topics"] == {"pcsa/r1/robot/odom": 666, "pcsa/r1/robot/scan": 334}
     odom = [m.sequence for m in messages if m.topic.endswith("odom")]
     assert odom == list(range(666))  # MCAP sequence counts per channel
 

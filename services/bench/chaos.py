@@ -32,7 +32,7 @@ from typing import Any
 import httpx2
 
 from protocols.codec import DecodeError, decode
-from protocols.keys import ground_key, truth_key
+from protocols.keys import robot_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus
 from services.bench.chaos_cases import zenoh_cases
 from services.bench.page import write_outputs
@@ -186,22 +186,33 @@ def _phases(args: argparse.Namespace, stack: RunningStack) -> dict[str, Any]:
     up, base, link_url = stack.process, stack.base, stack.link_url
     assert up is not None
     # a certificate allowed to publish anywhere: the insider only the signatures stop
-    config = zenoh.Config.from_json5(stack.zenoh_config("fuzzer"))
+    ground = zenoh.Config.from_json5(stack.zenoh_config("fuzzer"))
+    robot = zenoh.Config.from_json5(stack.zenoh_config("fuzzer", "robot"))
     phases: dict[str, dict[str, Any]] = {}
-    with zenoh.open(config) as session, _Monitor(base, 2.0) as monitor:
+    with (
+        zenoh.open(ground) as session,
+        zenoh.open(robot) as robot_session,
+        _Monitor(base, 2.0) as monitor,
+    ):
         subscribers = [
             session.declare_subscriber(truth_key("r1"), last.on_truth),
-            session.declare_subscriber(ground_key("r1", "status"), last.on_status),
+            session.declare_subscriber(robot_key("r1", "status"), last.on_status),
         ]
         lost = _odom_lost(base)
         cases = zenoh_cases("r1", time.time())
-        publishers = {key: session.declare_publisher(key) for _, key, _ in cases}
+        # each key on both networks: the robot's side and the ground's
+        publishers = {
+            (network, key): s.declare_publisher(key)
+            for _, key, _ in cases
+            for network, s in (("ground", session), ("robot", robot_session))
+        }
         time.sleep(1.0)  # the publishers' routes reach the services
         per_key: dict[str, int] = {}
         for _ in range(args.rounds):
             for _, key, payload in cases:
-                publishers[key].put(payload)
-                per_key[key] = per_key.get(key, 0) + 1
+                for network in ("ground", "robot"):
+                    publishers[(network, key)].put(payload)
+                    per_key[key] = per_key.get(key, 0) + 1
         time.sleep(args.settle)
         phases["zenoh"] = {
             "tried": sum(per_key.values()),

@@ -14,7 +14,7 @@ from __future__ import annotations
 import random
 
 from protocols.codec import encode
-from protocols.keys import estimate_key, ground_key, robot_key, teleop_key, truth_key
+from protocols.keys import estimate_key, robot_key, teleop_key, truth_key
 from protocols.messages import (
     GroundTruth,
     LandmarkScan,
@@ -32,16 +32,13 @@ BIG_SEQ = 2**63 - 1
 
 
 def fuzz_keys(robot_id: str) -> list[str]:
-    """Every key a service of the stack subscribes to."""
+    """Every key a service of the stack subscribes to (``bench chaos`` publishes on each on
+    both networks)."""
     return [
-        ground_key(robot_id, "cmd"),
         robot_key(robot_id, "cmd"),
         robot_key(robot_id, "odom"),
         robot_key(robot_id, "scan"),
         robot_key(robot_id, "status"),
-        ground_key(robot_id, "odom"),
-        ground_key(robot_id, "scan"),
-        ground_key(robot_id, "status"),
         truth_key(robot_id),
         teleop_key(robot_id),
         estimate_key(robot_id, "pose"),
@@ -133,11 +130,9 @@ def hostile_messages(robot_id: str, now: float) -> list[tuple[str, str, bytes]]:
     sides = {"cmd": commands, "odom": odometry, "scan": scans}
     for kind, messages in sides.items():
         for name, message in messages:
-            for key in (ground_key(robot_id, kind), robot_key(robot_id, kind)):
-                out.append((name, key, encode(message)))
+            out.append((name, robot_key(robot_id, kind), encode(message)))
     out.append(("truth at the edge of the world", truth_key(robot_id), encode(truth)))
-    for key in (robot_key(robot_id, "status"), ground_key(robot_id, "status")):
-        out.append(("status forged comms lost", key, encode(status)))
+    out.append(("status forged comms lost", robot_key(robot_id, "status"), encode(status)))
     return out
 
 

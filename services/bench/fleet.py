@@ -216,7 +216,7 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
     stream, simulated = message_stream(args.scenario, seconds, args.algorithm, args.particles)
 
     period = load_scenario(args.scenario).control_period
-    ground = [(k, p) for k, p in stream if "/ground/" in k and not k.endswith("/cmd")]
+    ground = [(k, p) for k, p in stream if "/robot/" in k and not k.endswith("/cmd")]
     core = EstimatorCore(
         EstimatorSettings(
             scenario=args.scenario,

@@ -3,14 +3,12 @@
 The Zenoh routers run in this process; the link service runs as its own process with a
 ``perfect`` profile (no configured delay), exactly as it runs in the stack.
 
-``--networks two`` (the default): two routers, a ground and a robot network, and the link the
-only path between them, one route per key (``--routes N``: N routes, the messages spread over
-them). A client of one router publishes stamped messages at a fixed rate, a client of the other
-receives them, keys unchanged, uplink and then downlink; the baseline is the same messages sent
-by a second client of the receiver's router (one router hop, no link). ``--networks one``:
-today's stack, one hub, ``pcsa/bench{i}/ground/cmd`` renamed to ``…/robot/cmd`` on the way,
-the baseline a key the link does not bridge. The latency the link adds is the through-link
-percentile minus the baseline's. Both ends read the same monotonic clock.
+Two routers, a ground and a robot network, and the link the only path between them, one
+route per key (``--routes N``: N routes, the messages spread over them). A client of one
+router publishes stamped messages at a fixed rate, a client of the other receives them, keys
+unchanged, uplink and then downlink; the baseline is the same messages sent by a second client
+of the receiver's router (one router hop, no link). The latency the link adds is the
+through-link percentile minus the baseline's. Both ends read the same monotonic clock.
 """
 
 from __future__ import annotations
@@ -176,13 +174,6 @@ def add_link_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     parser.add_argument("--seconds", type=float, default=3.0, help="duration of each rate")
     parser.add_argument("--payload", type=int, default=64, help="message size in bytes")
     parser.add_argument(
-        "--networks",
-        choices=["one", "two"],
-        default="two",
-        help="two: two routers, the link the only path between them, keys unchanged (both "
-        "directions); one: today's stack, one hub, keys renamed (uplink)",
-    )
-    parser.add_argument(
         "--routes", type=int, default=1, help="routes (messages spread round-robin over them)"
     )
     parser.add_argument("--json", type=Path, metavar="FILE")
@@ -220,17 +211,6 @@ def _start_link(stack: ExitStack, args: list[str]) -> None:
     )
     stack.callback(stop_processes, [service], 15.0)
     wait_until_answers(f"http://127.0.0.1:{api_port}/healthz", service, 60.0, "the link service")
-
-
-def _one_hub(stack: ExitStack, routes: int) -> dict[str, Paths]:
-    """Today's link on one hub, keys renamed: ``pcsa/bench{i}/ground/cmd`` → ``…/robot/cmd``."""
-    import zenoh
-
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = stack.enter_context(zenoh.open(zenoh.Config.from_json5(_router(endpoint))))
-    _start_link(stack, ["--connect", endpoint])
-    keys = [(f"pcsa/bench{i}/ground/cmd", f"pcsa/bench{i}/robot/cmd") for i in range(routes)]
-    return {"uplink": Paths(session, session, keys, (session, "pcsa/bench/direct/cmd"))}
 
 
 def _two_networks(stack: ExitStack, routes: int) -> dict[str, Paths]:
@@ -290,19 +270,16 @@ def _measure(paths: Paths, args: argparse.Namespace) -> dict[str, Any]:
 def run_bench_link(args: argparse.Namespace) -> int:
     _rates(args.rates), _rates(args.ramp)  # a bad list stops here, before anything starts
     with ExitStack() as stack:
-        if args.networks == "one":
-            paths = _one_hub(stack, args.routes)
-        else:
-            paths = _two_networks(stack, args.routes)
+        paths = _two_networks(stack, args.routes)
         directions = {}
         for direction, path in paths.items():
-            print(f"== {direction}: {args.networks} network(s), {args.routes} route(s)")
+            print(f"== {direction}: {args.routes} route(s) between two routers")
             directions[direction] = _measure(path, args)
     first = next(iter(directions.values()))
     data = {
         **first,  # the first direction's figures at the top, as the page has always shown
         "directions": directions,
-        "networks": args.networks,
+        "networks": "two",
         "routes": args.routes,
         "payload_bytes": args.payload,
         "seconds_per_rate": args.seconds,

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from protocols.codec import encode
-from protocols.keys import ground_key, robot_key
+from protocols.keys import robot_key
 from protocols.messages import MotionCommand
 from services.bench.page import write_outputs
 from services.estimator.core import EstimatorCore
@@ -67,17 +67,15 @@ def message_stream(
                 robot_id="r1", session=1, seq=k, stamp=now, speed=drive.speed, steer=drive.steer
             )
         )
-        stream += [(ground_key("r1", "cmd"), command), (robot_key("r1", "cmd"), command)]
+        # what a recorder on the ground network records, the link perfect (one key on both)
+        stream.append((robot_key("r1", "cmd"), command))
         node.on_command(command, now)
         for key, payload in node.step(now):
             stream.append((key, payload))
-            if "/robot/" in key:  # across the (perfect) link
-                ground = key.replace("/robot/", "/ground/")
-                stream.append((ground, payload))
-                core.process(ground, payload)
+            if "/robot/" in key:
+                core.process(key, payload)
         if k % 8 == 0:
-            status = node.status(now)
-            stream += [(robot_key("r1", "status"), status), (ground_key("r1", "status"), status)]
+            stream.append((robot_key("r1", "status"), node.status(now)))
         now += node.period
     return stream, steps * node.scenario.control_period
 

@@ -35,6 +35,7 @@ class RunningStack:
     api: int
     link: int
     keys: Path | None
+    robot_hub: int = 0  # the robot network's hub (the other is the ground's)
     process: subprocess.Popen[bytes] | None = None
     log: str = ""
     returncode: int | None = None
@@ -48,13 +49,14 @@ class RunningStack:
     def link_url(self) -> str:
         return f"http://127.0.0.1:{self.link}"
 
-    def zenoh_config(self, identity: str = "observer") -> str:
-        """A client config that joins this stack's hub as ``identity`` (mutual TLS when
-        secure)."""
+    def zenoh_config(self, identity: str = "observer", network: str = "ground") -> str:
+        """A client config that joins this stack's hub of ``network`` (``ground`` or
+        ``robot``) as ``identity`` (mutual TLS when secure)."""
         scheme = "tcp" if self.keys is None else "tls"
         tls = None if self.keys is None else self.keys / "tls"
+        port = self.hub if network == "ground" else self.robot_hub
         return zenoh_client_config(
-            "client", [f"{scheme}/127.0.0.1:{self.hub}"], tls=tls, identity=identity
+            "client", [f"{scheme}/127.0.0.1:{port}"], tls=tls, identity=identity
         )
 
 
@@ -65,7 +67,7 @@ def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterato
     if secure:
         keys = Path(tempfile.mkdtemp(prefix="pcsa-bench-keys-"))  # ours: we may join the hub
         init_keys(keys, fleet_ids(robots) if robots > 1 else ["r1"])
-    stack = RunningStack(free_port(), free_port(), free_port(), keys)
+    stack = RunningStack(free_port(), free_port(), free_port(), keys, free_port())
     command = [
         sys.executable,
         "-m",
@@ -73,6 +75,8 @@ def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterato
         "up",
         "--hub-port",
         str(stack.hub),
+        "--robot-hub-port",
+        str(stack.robot_hub),
         "--api-port",
         str(stack.api),
         "--link-port",

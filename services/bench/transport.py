@@ -1,10 +1,11 @@
 """What the hub's security costs a command, apart from everything else the stack runs.
 
-``transport_latency`` starts our hub (``pcsa-link hub``, its own process) once on plain TCP
-and once with mutual TLS and access control, alternately in ``blocks``, and sends commands
-along the path a real one takes: the operator's session publishes on ``ground/cmd``, the
-link's session re-publishes each on ``robot/cmd``, the robot's session receives it; each
-session presents its own certificate. One command in flight at a time, ``rate`` a second
+``transport_latency`` starts our two hubs (``pcsa-link hub``, the ground network's and the
+robot network's, each its own process) once on plain TCP and once with mutual TLS and access
+control, alternately in ``blocks``, and sends commands along the path a real one takes: the
+operator's session publishes ``robot/cmd`` on the ground hub, the link's session there
+re-publishes each through its session on the robot hub, the robot's session receives it;
+each session presents its own certificate. One command in flight at a time, ``rate`` a second
 (50 by default: faster than the teleop's 20, still one at a time), 300-byte payloads (a
 signed command's size). The figure is the time from the operator's put to the robot's
 callback: two hub traversals and one re-publish, all that ``bench live`` measures as
@@ -29,14 +30,16 @@ from services.security.provisioning import init_keys
 
 __all__ = ["transport_latency"]
 
-_CMD_IN, _CMD_OUT = "pcsa/r1/ground/cmd", "pcsa/r1/robot/cmd"
+_CMD = "pcsa/r1/robot/cmd"  # one key on both networks
 
 
-def _hub(keys: Path, secure: bool) -> tuple[subprocess.Popen[bytes], str, Path | None]:
+def _hub(
+    keys: Path, secure: bool, network: str
+) -> tuple[subprocess.Popen[bytes], str, Path | None]:
     port = free_port()
     endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
     tls = keys / "tls" if secure else None
-    source = ["--listen", endpoint, *(["--tls", str(tls)] if tls else [])]
+    source = ["--listen", endpoint, "--network", network, *(["--tls", str(tls)] if tls else [])]
     process = subprocess.Popen(
         [sys.executable, "-m", "services.common.cli", "hub", *source],
         stdout=subprocess.DEVNULL,
@@ -60,18 +63,22 @@ def _session(endpoint: str, tls: Path | None, identity: str, deadline: float) ->
 
 
 def _block(keys: Path, secure: bool, messages: int, rate: float) -> list[float]:
-    """Latencies (ms) of ``messages`` commands through a hub started for this block."""
-    hub, endpoint, tls = _hub(keys, secure)
+    """Latencies (ms) of ``messages`` commands through the hubs started for this block."""
+    (ground, ground_end, tls), (robot_hub, robot_end, _) = (
+        _hub(keys, secure, network) for network in ("ground", "robot")
+    )
     sessions: list[Any] = []
     try:
         deadline = time.monotonic() + 20.0
-        operator, link, robot = (
-            _session(endpoint, tls, identity, deadline)
-            for identity in ("operator", "link", "robot-r1")
+        operator, link_ground = (
+            _session(ground_end, tls, identity, deadline) for identity in ("operator", "link")
         )
-        sessions += [operator, link, robot]
-        forward = link.declare_publisher(_CMD_OUT)
-        link.declare_subscriber(_CMD_IN, lambda sample: forward.put(sample.payload.to_bytes()))
+        link_robot, robot = (
+            _session(robot_end, tls, identity, deadline) for identity in ("link", "robot-r1")
+        )
+        sessions += [operator, link_ground, link_robot, robot]
+        forward = link_robot.declare_publisher(_CMD)
+        link_ground.declare_subscriber(_CMD, lambda sample: forward.put(sample.payload.to_bytes()))
         latencies: list[float] = []
         arrived = threading.Event()
 
@@ -80,8 +87,8 @@ def _block(keys: Path, secure: bool, messages: int, rate: float) -> list[float]:
             latencies.append((time.perf_counter() - sent) * 1e3)
             arrived.set()
 
-        robot.declare_subscriber(_CMD_OUT, on_command)
-        publisher = operator.declare_publisher(_CMD_IN)
+        robot.declare_subscriber(_CMD, on_command)
+        publisher = operator.declare_publisher(_CMD)
         while not (publisher.matching_status.matching and forward.matching_status.matching):
             if time.monotonic() > deadline:
                 raise RuntimeError("the transport bench's sessions never matched on the hub")
@@ -96,7 +103,7 @@ def _block(keys: Path, secure: bool, messages: int, rate: float) -> list[float]:
     finally:
         for session in sessions:
             session.close()
-        stop_processes([hub], 10.0)
+        stop_processes([ground, robot_hub], 10.0)
 
 
 def transport_latency(messages: int = 600, rate: float = 50.0, blocks: int = 3) -> dict[str, Any]:

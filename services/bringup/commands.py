@@ -1,7 +1,9 @@
 """What ``pcsa-link up`` runs: each service's ``pcsa-link`` arguments, in start order.
 
-One robot: hub, link, estimator (its API and live map on ``api_port``), the optional recorder
-and Foxglove server, robot, teleop. A fleet (``--robots N``) runs in the same processes: one
+One robot: the two networks' hubs (the ground's, ``hub``, and the robot's, ``robot-hub``), the
+link (the only path between them), estimator (its API and live map on ``api_port``), the
+optional recorder and Foxglove server, robot, teleop. The robot simulator joins the robot hub
+alone, every other service the ground hub. A fleet (``--robots N``) runs in the same processes: one
 simulator hosts every robot, one teleop drives them all, one link carries them. With
 ``--shards K`` (K > 1) the fleet is split among K estimator shards (``estimator-1`` …, their
 own APIs and live maps on ``api_port + 10 + i``) sharing one state directory, and the pose
@@ -60,10 +62,13 @@ def children(
     key_dir = keys or settings.keys
     secure = not settings.insecure and key_dir is not None
     security: dict[str, Any] = {"keys": key_dir} if secure else {"insecure": True}
-    # secure: mutual TLS to the hub, which lets each certificate use only its own keys
-    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{settings.hub_port}"
+    # secure: mutual TLS to each hub, which lets each certificate use only its own keys
+    scheme = "tls" if secure else "tcp"
+    hub = f"{scheme}/127.0.0.1:{settings.hub_port}"
+    robot_hub = f"{scheme}/127.0.0.1:{settings.robot_hub_port}"
     tls = Path(str(key_dir)) / "tls" if secure else None
-    connect: dict[str, Any] = {"zenoh_connect": [hub], **({"zenoh_tls": tls} if tls else {})}
+    with_tls: dict[str, Any] = {"zenoh_tls": tls} if tls else {}
+    connect: dict[str, Any] = {"zenoh_connect": [hub], **with_tls}
     fleet = {"robots": settings.robots} if settings.robots > 1 else {}
     common = {"robot_id": settings.robot_id, "scenario": settings.scenario, **fleet}
     teleop = child_settings(
@@ -82,14 +87,24 @@ def children(
         time_scale=settings.time_scale,
         seed=settings.seed,
         **security,
-        **connect,
+        zenoh_connect=[robot_hub],
+        **with_tls,
     )
     state = state_dir or settings.state_dir
     checkpoints = {"state_dir": state} if state is not None else {}
-    hub_settings = child_settings(HubSettings, listen=[hub], **({"tls": tls} if tls else {}))
+    hubs = {
+        network: child_settings(
+            HubSettings, listen=[endpoint], network=network, **({"tls": tls} if tls else {})
+        )
+        for network, endpoint in (("ground", hub), ("robot", robot_hub))
+    }
+    sides: dict[str, Any] = {"ground_connect": [hub], "robot_connect": [robot_hub]}
+    if tls:
+        sides.update(ground_tls=tls, robot_tls=tls)
     return [
-        ("hub", "hub", hub_settings),
-        ("link", "link", _link(settings, connect)),
+        ("hub", "hub", hubs["ground"]),
+        ("robot-hub", "hub", hubs["robot"]),
+        ("link", "link", _link(settings, sides)),
         *_estimators(settings, {**checkpoints, **security, **connect}),
         *_fronts(settings, connect),
         *_recorders(settings, connect),
@@ -121,7 +136,7 @@ def _recorders(
     return made
 
 
-def _link(settings: UpSettings, connect: dict[str, Any]) -> BaseSettings:
+def _link(settings: UpSettings, sides: dict[str, Any]) -> BaseSettings:
     # the estimator's live map may call the link API from the browser, by either name
     local = settings.host in ("127.0.0.1", "localhost")
     hosts = ["127.0.0.1", "localhost"] if local else [settings.host]
@@ -132,7 +147,7 @@ def _link(settings: UpSettings, connect: dict[str, Any]) -> BaseSettings:
         uplink=settings.uplink,
         downlink=settings.downlink,
         cors_origins=[f"http://{h}:{settings.api_port}" for h in hosts],
-        **connect,
+        **sides,
     )
 
 

@@ -51,7 +51,12 @@ class UpSettings(ServiceSettings):
     host: str = Field("127.0.0.1", description="address the HTTP APIs bind to")
     api_port: int = field_like(EstimatorSettings, "port", description="estimator API")
     link_port: int = field_like(LinkSettings, "port", description="link control API")
-    hub_port: int = Field(7447, ge=1, le=65535, description="Zenoh hub on 127.0.0.1")
+    hub_port: int = Field(
+        7447, ge=1, le=65535, description="the ground network's Zenoh hub on 127.0.0.1"
+    )
+    robot_hub_port: int = Field(
+        7448, ge=1, le=65535, description="the robot network's Zenoh hub on 127.0.0.1"
+    )
     foxglove_port: int = Field(
         field_like(FoxgloveSettings, "port").default,
         ge=0,  # 0: no Foxglove server

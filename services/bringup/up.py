@@ -1,18 +1,19 @@
 """``pcsa-link up``: the whole stack on this machine, in the foreground, one readable log.
 
-Starts a Zenoh hub on loopback, then the link emulator, the estimator (and its live map at
-``/``), the Foxglove server (``--foxglove-port``, 0 for none), the robot simulator and the
-teleop autopilot, each as its own process running the same ``pcsa-link <service>`` code
-that docker compose runs. Their logs are merged, each line prefixed with the service's name.
-Ctrl-C (or SIGTERM) stops them all, the operator's side first (teleop, then the robot, then
-the rest together, the hub last).
+Starts two Zenoh hubs on loopback, the ground network's (``--hub-port``) and the robot
+network's (``--robot-hub-port``), then the link emulator (the only path between them), the
+estimator (and its live map at ``/``), the Foxglove server (``--foxglove-port``, 0 for none),
+the robot simulator (on the robot hub alone) and the teleop autopilot, each as its own process
+running the same ``pcsa-link <service>`` code that docker compose runs. Their logs are merged,
+each line prefixed with the service's name. Ctrl-C (or SIGTERM) stops them all, the operator's
+side first (teleop, then the robot, then the rest together, the hubs last).
 
 A fleet: ``--robots N`` (ids ``r1`` … ``rN``, each from its own start on the course, all in
 one simulator, one teleop and one link process); ``--shards K`` splits it among K estimator
 shards behind the pose API front on ``--api-port`` (``services.bringup.commands``).
 
 Secure by default: unless given ``--keys DIR`` (or ``--insecure``), ``up`` makes fresh keys in
-its private run directory (0700, deleted at exit): the hub listens on mutual TLS and lets each
+its private run directory (0700, deleted at exit): the hubs listen on mutual TLS and let each
 service's certificate publish and subscribe only its own keys; the teleop signs its commands,
 the robot its telemetry, and the robot and the estimator refuse what does not verify.
 
@@ -109,8 +110,9 @@ def _stop(children: list[_Child]) -> None:
     the estimator, recorder and link together, the hub last."""
     order = ["teleop", "robot"]
     stages = [[c for c in children if c.name == name] for name in order]
-    stages.append([c for c in children if c.name not in (*order, "hub")])
-    stages.append([c for c in children if c.name == "hub"])
+    hubs = ("hub", "robot-hub")
+    stages.append([c for c in children if c.name not in (*order, *hubs)])
+    stages.append([c for c in children if c.name in hubs])
     for stage in stages:
         for i in stop_processes([c.process for c in stage], 10.0):
             log.warning("%s did not stop in 10 s: killed", stage[i].name)
@@ -123,7 +125,8 @@ def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
     already listens on. Checked before anything starts, so that ``up`` never joins a foreign
     hub or mistakes another program's port for its own service being ready."""
     wanted = [
-        (settings.hub_port, "127.0.0.1", "the Zenoh hub", "--hub-port"),
+        (settings.hub_port, "127.0.0.1", "the ground network's Zenoh hub", "--hub-port"),
+        (settings.robot_hub_port, "127.0.0.1", "the robot network's Zenoh hub", "--robot-hub-port"),
         (settings.link_port, settings.host, "the link control API", "--link-port"),
         (settings.api_port, settings.host, "the estimator API", "--api-port"),
     ]
@@ -189,6 +192,7 @@ class _Stack:
         s, launched = self.settings, time.time()
         ports = {
             "hub": s.hub_port,
+            "robot-hub": s.robot_hub_port,
             "link": s.link_port,
             "estimator": s.api_port,
             "api": s.api_port,
@@ -262,7 +266,8 @@ class _Stack:
                 f"  API docs   {base}/docs\n"
                 f"  link       curl http://{s.host}:{s.link_port}/links\n"
                 + (f"  Foxglove   ws://{s.host}:{s.foxglove_port}\n" if s.foxglove_port else "")
-                + f"  Zenoh hub  {self.commands['hub'][2]}"
+                + f"  Zenoh hubs ground {self.commands['hub'][2]}, robot "
+                f"{self.commands['robot-hub'][2]}"
                 f"{' (mutual TLS: certificates in the run directory)' if self.secure else ''}\n"
                 "Ctrl-C stops everything.\n",
                 flush=True,

@@ -214,10 +214,13 @@ _COMMANDS = (
     ),
     _service_command(
         "link",
-        "the wireless link emulator: Zenoh bridge and control API (default :8001)",
-        "Bridges pcsa/{id}/ground/cmd to pcsa/{id}/robot/cmd (uplink) and "
-        "pcsa/{id}/robot/{odom,scan,status} to pcsa/{id}/ground/... (downlink) through the "
-        "impairment profiles, and serves the control API.",
+        "the wireless link emulator: a radio between two Zenoh networks (API :8001)",
+        "Joins the ground network (--ground-connect) and the robot network (--robot-connect) "
+        "and is the only path between them: every sample, query and liveliness token on a "
+        "--route key expression crosses through the impairment profiles with its key, "
+        "payload, attachment and QoS unchanged (uplink: ground to robot, downlink: robot to "
+        "ground; by default our stack's pcsa/*/robot/* and pcsa/*/truth/pose). Serves the "
+        "control API.",
         "services.link",
         "LinkSettings",
     ),
@@ -233,7 +236,7 @@ _COMMANDS = (
     ),
     _service_command(
         "teleop",
-        "the operator: autopilot, scripted or keyboard commands to pcsa/{id}/ground/cmd",
+        "the operator: autopilot, scripted or keyboard commands to pcsa/{id}/robot/cmd",
         "Sends motion commands at the control rate with sequence numbers and stamps; the "
         "autopilot drives the scenario's waypoint course. Logs the robot's state and the link "
         "quality it reports.",
@@ -243,7 +246,7 @@ _COMMANDS = (
     _service_command(
         "estimator",
         "the SLAM estimator and its HTTP API (default 127.0.0.1:8000)",
-        "Runs one filter per robot on pcsa/*/ground/{odom,scan} and serves pose, map, "
+        "Runs one filter per robot on pcsa/*/robot/{odom,scan} and serves pose, map, "
         "trajectory, stats, Prometheus metrics and a pose stream over HTTP.",
         "services.estimator",
         "EstimatorSettings",

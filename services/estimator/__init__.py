@@ -1,6 +1,7 @@
 """``pcsa-link estimator``: the SLAM estimator service and its HTTP API (default 127.0.0.1:8000).
 
-Consumes the ground side of the downlink (``pcsa/*/ground/odom`` and ``…/scan``), runs one
+Consumes the telemetry the downlink delivers to the ground network (``pcsa/*/robot/odom``
+and ``…/scan``), runs one
 filter per robot id seen (FastSLAM 2.0, PCSA, GFA … as configured; ``pcsa_link.live`` tracks
 sequence numbers: lost, late and duplicate telemetry is counted and a gap in odometry is
 bridged) and serves:

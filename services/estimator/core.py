@@ -1,7 +1,8 @@
 """The decode-and-filter loop: telemetry in, one filter per robot, snapshots out.
 
-``EstimatorCore.process(key, payload)`` decodes one message from ``pcsa/{id}/ground/{odom,
-scan}`` (malformed ones are counted and dropped), feeds the robot's ``RobotEstimator``
+``EstimatorCore.process(key, payload)`` decodes one message from
+``pcsa/{id}/robot/{odom,scan,status}`` as the link delivered it to the ground network
+(malformed ones are counted and dropped), feeds the robot's ``RobotEstimator``
 (``pcsa_link.live``: sequence numbers, gaps, sessions) and publishes the robot's new
 ``RobotSnapshot``. Single-threaded: the live service runs it on one worker thread, replay and
 ``bench record`` call it directly. ``clock`` times the filter (latency, real-time factor),
@@ -28,7 +29,7 @@ from pcsa_link.slam.interface import SLAMFilter
 from pcsa_link.world.fleet import robot_scenario
 from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
-from protocols.keys import estimate_key, parse_side_key, robot_id_of, truth_key
+from protocols.keys import estimate_key, parse_robot_key, robot_id_of, truth_key
 from protocols.messages import (
     GroundTruth,
     Landmark,
@@ -181,17 +182,17 @@ class EstimatorCore:
 
     # -- the loop ---------------------------------------------------------------------------
     def process(self, key: str, payload: bytes, backlog: bool = False) -> None:
-        """One message from ``pcsa/{id}/ground/{odom,scan}``; malformed ones are counted.
+        """One message from ``pcsa/{id}/robot/{odom,scan,status}``; malformed ones are counted.
         ``backlog``: a message kept by a shard for a robot it did not serve; skipped if the
         filter has applied it or a later one (its checkpoint came after)."""
-        parsed = parse_side_key(key)
+        parsed = parse_robot_key(key)
         truth_of = robot_id_of(key) if parsed is None else None
         if truth_of is not None and key == truth_key(truth_of):
             self._truth(truth_of, payload)
             return
-        if parsed is None or parsed[1] != "ground" or parsed[2] not in ("odom", "scan", "status"):
+        if parsed is None or parsed[1] not in ("odom", "scan", "status"):
             return
-        robot_id, _, kind = parsed
+        robot_id, kind = parsed
         if self.robot_keys is not None:
             try:
                 key_id, payload = self.robot_keys.open(payload)

@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 from pcsa_link.motion import warmup
-from protocols.keys import ground_key, truth_key
+from protocols.keys import robot_key, truth_key
 from services.common.http import serve_http
 from services.common.shell import Publishers, stop_event
 from services.estimator.api import create_app
@@ -43,14 +43,18 @@ def main(settings: EstimatorSettings) -> int:
             None if router is None else FleetMembership(session, router, settings.shard_warmup)
         )
         queryable = serve_queries(session, lambda: service.core.snapshots)
+
         # one subscriber for both kinds keeps the order in which they arrive (a recorder
         # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
+        def telemetry(sample: Any) -> None:
+            key = str(sample.key_expr)
+            if not key.endswith("/cmd"):  # the operator's commands share pcsa/*/robot/*
+                service.submit(key, sample.payload.to_bytes())
+
         subscribers: list[Any] = [
-            session.declare_subscriber(
-                pattern, lambda s: service.submit(str(s.key_expr), s.payload.to_bytes())
-            )
+            session.declare_subscriber(pattern, telemetry)
             for pattern in [
-                ground_key("*", "*"),
+                robot_key("*", "*"),
                 *([truth_key("*")] if settings.show_truth else []),
             ]
         ]

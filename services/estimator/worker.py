@@ -14,7 +14,7 @@ import queue
 import threading
 import time
 
-from protocols.keys import parse_side_key
+from protocols.keys import parse_robot_key
 from services.estimator.core import EstimatorCore
 from services.estimator.shard import ShardRouter
 
@@ -116,7 +116,7 @@ class EstimatorService:
         then the backlog kept while another shard served it."""
         if self.router is None:
             return
-        parsed = parse_side_key(key)
+        parsed = parse_robot_key(key)
         if parsed is None or parsed[0] in self.core.robots:
             return
         robot_id = parsed[0]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
@@ -20,6 +20,11 @@ class HubSettings(ServiceSettings):
     section: ClassVar[str] = "hub"
 
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    network: Literal["ground", "robot"] = Field(
+        "ground",
+        description="whose hub (with --tls): the ground network's admits every identity but "
+        "the robots', the robot network's the robots and the link",
+    )
     tls: Path | None = Field(
         None, description="certificates (DIR/tls of keys init): mutual TLS and access control"
     )
@@ -47,7 +52,7 @@ class HubSettings(ServiceSettings):
 
     def zenoh_config_json(self) -> str:
         if self.tls is not None:
-            return json.dumps(router_config(self.listen, self.tls))
+            return json.dumps(router_config(self.listen, self.tls, network=self.network))
         return json.dumps(
             {
                 "mode": "router",

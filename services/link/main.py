@@ -1,5 +1,5 @@
-"""``pcsa-link link``'s ``main``: the Zenoh session, the bridge, the stats publisher and the
-control API in one process."""
+"""``pcsa-link link``'s ``main``: a session on each network, the radio between them, the
+stats publisher and the control API in one process."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from contextlib import ExitStack
 from services.common.http import serve_http
 from services.common.shell import stop_event
 from services.link.api import create_link_app
-from services.link.bridge import LinkBridge, publish_stats
 from services.link.radio import open_bridge
 from services.link.settings import LinkSettings
 from services.link.state import LinkState
+from services.link.stats import publish_stats
 
 __all__ = ["main"]
 
@@ -26,22 +26,20 @@ def main(settings: LinkSettings) -> int:
     stop_event()  # uvicorn stops on the signal; these handlers keep the process for cleanup
     state = LinkState.from_settings(settings, time.monotonic)
     with ExitStack() as stack:
-        if settings.two_networks:  # a radio between two networks, keys unchanged
-            bridge, close = open_bridge(settings, state)
-            stack.callback(close)
-            session = bridge.sessions["ground"]
-            for route in state.routes:
-                log.info("link: route %s", route.spec)
-        else:  # our stack on one hub, keys renamed on the way
-            session = stack.enter_context(settings.open_session())
-            stack.callback(LinkBridge(session, state).close)
+        bridge, close = open_bridge(settings, state)  # a radio between two networks
+        stack.callback(close)
+        session = bridge.sessions["ground"]
+        for route in state.routes:
+            log.info("link: route %s", route.spec)
         stats_stop = threading.Event()
         stats = threading.Thread(
             target=publish_stats, args=(session, state, stats_stop), name="link-stats", daemon=True
         )
         stats.start()
         log.info(
-            "link: uplink %s, downlink %s; control API on http://%s:%d",
+            "link: ground %s, robot %s; uplink %s, downlink %s; control API on http://%s:%d",
+            ", ".join(settings.ground_connect),
+            ", ".join(settings.robot_connect),
             settings.uplink,
             settings.downlink,
             settings.host,

@@ -24,24 +24,47 @@ route that covers a key carries it (once).
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+from pcsa_link.radio.profile import LinkProfile
 from protocols.keys import robot_id_of
-from services.link.bridge import radio_distance, truth_position
 from services.link.routes import Direction, Route
 from services.link.scheduler import Action, Scheduler
+from services.link.settings import SIDES, LinkSettings
 from services.link.state import LinkState
 
 log = logging.getLogger("pcsa_link.link")
 
-__all__ = ["NEAR_FAR", "RadioBridge"]
+__all__ = ["NEAR_FAR", "RadioBridge", "open_bridge", "radio_distance", "truth_position"]
 
 NEAR_FAR = {Direction.UPLINK: ("ground", "robot"), Direction.DOWNLINK: ("robot", "ground")}
 KEEPALIVE = b"\0" * 16  # the size of a liveliness keep-alive on the radio
+
+
+def truth_position(payload: bytes) -> tuple[float, float] | None:
+    """(x, y) of a ``pcsa/{id}/truth/pose`` payload, or None if it is not a JSON object with
+    finite numeric ``x`` and ``y``."""
+    try:
+        data = json.loads(payload)
+        x, y = float(data["x"]), float(data["y"])
+    except (ValueError, KeyError, TypeError, RecursionError):  # deep nesting included
+        return None
+    return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+
+
+def radio_distance(position: tuple[float, float] | None, profile: LinkProfile) -> float | None:
+    """The robot's distance from the profile's base station, when the profile has a radio
+    model and the robot's position is known."""
+    if profile.radio is None or position is None:
+        return None
+    bx, by = profile.radio.base_station
+    return math.hypot(position[0] - bx, position[1] - by)
 
 
 class RadioBridge:
@@ -351,11 +374,11 @@ class RadioBridge:
                 self._undeclare(side, key)
 
 
-def open_bridge(settings: Any, state: LinkState) -> tuple[RadioBridge, Callable[[], None]]:
+def open_bridge(settings: LinkSettings, state: LinkState) -> tuple[RadioBridge, Callable[[], None]]:
     """Both sides' sessions and the radio between them; the callable closes it all."""
     sessions = {}
     try:
-        for side in ("ground", "robot"):
+        for side in SIDES:
             sessions[side] = settings.open_side(side)
     except BaseException:
         for session in sessions.values():

@@ -12,8 +12,8 @@ from pydantic_settings import SettingsConfigDict
 from services.common.settings import (
     HTTPSettings,
     LinkPresetName,
+    ServiceSettings,
     TokenSettings,
-    ZenohSettings,
     open_zenoh,
     zenoh_client_config,
 )
@@ -32,19 +32,15 @@ def _route(spec: str) -> str:
 RouteSpec = Annotated[str, AfterValidator(_route)]
 
 
-class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
+class LinkSettings(ServiceSettings, TokenSettings, HTTPSettings):
     """The link service's configuration (see ``services.common.settings``): ``PCSA_LINK_*``.
 
-    On one hub (``--zenoh-connect``) it carries our stack's keys and renames them on the way.
-    With ``--ground-connect`` and ``--robot-connect`` it is a radio between two Zenoh
-    networks: the only path between them, for any application, every key unchanged, along
-    the ``--route`` key expressions (``routes.py``)."""
+    The link is a radio between two Zenoh networks, the ground's (``--ground-connect``) and
+    the robot's (``--robot-connect``): the only path between them, for any application,
+    every key unchanged, along the ``--route`` key expressions (``routes.py``)."""
 
     model_config = SettingsConfigDict(env_prefix="PCSA_LINK_", extra="forbid")
     section: ClassVar[str] = "link"
-
-    def tls_identity(self) -> str:
-        return "link"
 
     port: int = Field(8001, ge=1, le=65535, description="port of the control API")
     uplink: LinkPresetName = "perfect"
@@ -54,12 +50,12 @@ class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
         description="web origins whose pages may call this API (the estimator's live map)",
     )
     ground_connect: list[str] = Field(
-        default_factory=list,
-        description="the ground network's Zenoh endpoints (with --robot-connect: two networks)",
+        default_factory=lambda: ["tcp/127.0.0.1:7447"],
+        description="the ground network's Zenoh endpoints (its router: up's hub)",
     )
     robot_connect: list[str] = Field(
-        default_factory=list,
-        description="the robot network's Zenoh endpoints (with --ground-connect: two networks)",
+        default_factory=lambda: ["tcp/127.0.0.1:7448"],
+        description="the robot network's Zenoh endpoints (its router: up's robot hub)",
     )
     ground_tls: Path | None = Field(
         None, description="certificates (DIR/tls of keys init) for the ground network's router"
@@ -70,7 +66,7 @@ class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
     ground_config: Path | None = Field(
         None,
         description="a Zenoh client config file for the ground side (your own certificates); "
-        "--ground-connect replaces its endpoints",
+        "--ground-connect, when given, replaces its endpoints",
     )
     robot_config: Path | None = Field(
         None,
@@ -92,9 +88,12 @@ class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
     query_timeout: float = Field(
         10.0, gt=0.0, le=600.0, description="s a query forwarded across waits for replies"
     )
+    zenoh_wait: float = Field(
+        60.0, ge=0.0, description="s to keep trying to reach each router at start-up"
+    )
 
     @model_validator(mode="after")
-    def _two_networks(self) -> LinkSettings:
+    def _sides(self) -> LinkSettings:
         for side in SIDES:
             config = getattr(self, f"{side}_config")
             if config is not None:
@@ -102,22 +101,9 @@ class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
                     raise ValueError(f"{side}_config: {str(config)!r} is not a file")
                 if getattr(self, f"{side}_tls") is not None:
                     raise ValueError(f"{side}_config: give a config file or --{side}-tls")
-        given = [side for side in SIDES if self._side_given(side)]
-        if len(given) == 1:
-            other = "robot" if given == ["ground"] else "ground"
-            raise ValueError(f"{other}_connect: the link joins two networks; give both sides")
-        if not given and "route" in self.model_fields_set:
-            raise ValueError(
-                "route: routes join two networks: give --ground-connect and --robot-connect"
-            )
+            elif not getattr(self, f"{side}_connect"):
+                raise ValueError(f"{side}_connect: give the {side} network's endpoints")
         return self
-
-    def _side_given(self, side: str) -> bool:
-        return bool(getattr(self, f"{side}_connect")) or getattr(self, f"{side}_config") is not None
-
-    @property
-    def two_networks(self) -> bool:
-        return all(self._side_given(side) for side in SIDES)
 
     def side_config(self, side: str) -> Any:
         """The Zenoh config of the link's session on ``side`` (``ground`` or ``robot``)."""
@@ -132,7 +118,7 @@ class LinkSettings(ZenohSettings, TokenSettings, HTTPSettings):
                 )
             )
         config = zenoh.Config.from_file(str(path))
-        if endpoints:
+        if f"{side}_connect" in self.model_fields_set:  # given: the file's give way
             config.insert_json5("connect/endpoints", json.dumps(endpoints))
         return config
 

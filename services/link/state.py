@@ -107,6 +107,5 @@ class LinkState:
 
     @classmethod
     def from_settings(cls, settings: LinkSettings, clock: Callable[[], float]) -> LinkState:
-        two_networks = settings.two_networks
-        routes = tuple(parse_route(spec) for spec in settings.route) if two_networks else ()
+        routes = tuple(parse_route(spec) for spec in settings.route)
         return cls(preset(settings.uplink), preset(settings.downlink), clock, routes)

@@ -65,7 +65,7 @@ class FoxgloveDerivation:
                         out.append((f"{base}/{kind}_trajectory", trajectory))
         elif isinstance(message, LandmarkMap):
             out.append((f"{base}/landmarks", foxglove.landmark_scene(message, log_time)))
-        elif isinstance(message, RobotStatus) and key.split("/")[2] == "ground":
+        elif isinstance(message, RobotStatus):
             previous = self._states.get(robot_id)
             if previous != message.state:
                 self._states[robot_id] = message.state

@@ -1,7 +1,8 @@
 """``pcsa-link replay``, ``recover`` and ``export``: working with recordings offline.
 
-``replay FILE.mcap`` feeds the recorded ground-side telemetry (``pcsa/*/ground/odom`` and
-``…/scan``, in the order the recorder received them) into the estimator's own code
+``replay FILE.mcap`` feeds the telemetry recorded on the ground network (``pcsa/*/robot/odom``
+and ``…/scan``, ``pcsa/*/ground/…`` in files recorded before the two networks; in the order
+the recorder received them) into the estimator's own code
 (``services.estimator.EstimatorCore``) as fast as it can, and prints the accuracy against the
 recorded ground truth. The algorithm, particle count and seed default to the live estimator's
 (from the recording's metadata) and can be changed, so one recording compares algorithms. With
@@ -35,7 +36,7 @@ from pcsa_link.io import (
     write_tum,
 )
 from protocols.codec import DecodeError, decode
-from protocols.keys import parse_side_key, robot_id_of
+from protocols.keys import parse_robot_key, robot_id_of
 from protocols.messages import (
     GroundTruth,
     LandmarkScan,
@@ -130,6 +131,18 @@ def live_settings(path: Path) -> dict[str, str]:
     return recording_metadata(path).get("estimator", {})
 
 
+def ground_side(path: Path) -> str:
+    """The key chunk of the ground network's copy of each robot key in the recording:
+    ``robot`` (one key on both networks), or ``ground`` in a file recorded before the two
+    networks (issue 24), which also holds the robot side's copy under ``robot``."""
+    topics = recording_summary(path)["topics"]
+    return "ground" if any(t.split("/")[2:3] == ["ground"] for t in topics) else "robot"
+
+
+def _on_ground(topic: str, side: str) -> bool:
+    return topic.split("/")[2:3] == [side]
+
+
 def replay_recording(
     path: Path,
     settings: EstimatorSettings,
@@ -138,6 +151,7 @@ def replay_recording(
     progress: bool = False,
 ) -> ReplayResult:
     total = recording_summary(path)["messages"]
+    side = ground_side(path)
     log_time = [0]
     core = EstimatorCore(settings, clock=clock, wall=lambda: log_time[0] / 1e9)
     robots: dict[str, RobotReplay] = {}
@@ -151,8 +165,8 @@ def replay_recording(
         replay = robots.get(robot_id)
         if replay is None:
             replay = robots[robot_id] = RobotReplay(robot_id)
-        parsed = parse_side_key(message.topic)
-        if parsed is not None and parsed[1] == "ground" and parsed[2] in ("odom", "scan"):
+        parsed = parse_robot_key(message.topic)
+        if parsed is not None and parsed[1] in ("odom", "scan") and _on_ground(message.topic, side):
             log_time[0] = message.log_time
             before = clock()
             core.process(message.topic, message.data)
@@ -163,7 +177,7 @@ def replay_recording(
                 continue
             pose = track.pose
             replay.snapshots.setdefault(_key(pose.stamp), []).append((pose.x, pose.y, pose.heading))
-            if parsed[2] == "odom":
+            if parsed[1] == "odom":
                 replay.estimates.append((pose.stamp, pose.x, pose.y, pose.heading))
         elif message.topic.endswith("/truth/pose"):
             try:
@@ -227,8 +241,11 @@ def export_recording(path: Path, out: Path) -> dict[str, int]:
                    "dropped_out_of_order", "dropped_stale", "link_quality"],
         "commands": ["log_time", "seq", "stamp", "speed", "steer", "estop", "rearm"],
     }  # fmt: skip
+    side = ground_side(path)
     for message in read_recording(path):
         robot_id = robot_id_of(message.topic) or "unknown"
+        if parse_robot_key(message.topic) is not None and not _on_ground(message.topic, side):
+            continue  # an older file's robot-side copy
         topic, t = message.topic, message.log_time
         row: list[Any]
         try:
@@ -242,21 +259,21 @@ def export_recording(path: Path, out: Path) -> dict[str, int]:
                 row = [t, e.stamp, e.x, e.y, e.heading, c[0][0], c[1][1], c[2][2],
                        e.effective_sample_size]  # fmt: skip
                 rows.setdefault(f"estimate_{robot_id}", []).append(row)
-            elif topic.endswith("/ground/odom"):
+            elif topic.endswith("/odom"):
                 o = decode(message.data, Odometry)
                 row = [t, o.seq, o.stamp, o.speed, o.steer, o.dt]
                 rows.setdefault(f"odom_{robot_id}", []).append(row)
-            elif topic.endswith("/ground/scan"):
+            elif topic.endswith("/scan"):
                 s = decode(message.data, LandmarkScan)
                 for ob in s.observations:
                     row = [t, s.seq, s.stamp, ob.landmark_id, ob.range, ob.bearing]
                     rows.setdefault(f"scan_{robot_id}", []).append(row)
-            elif topic.endswith("/ground/status"):
+            elif topic.endswith("/status") and parse_robot_key(topic) is not None:
                 st = decode(message.data, RobotStatus)
                 row = [t, st.stamp, str(st.state), st.commands_applied, st.dropped_duplicate,
                        st.dropped_out_of_order, st.dropped_stale, st.link_quality]  # fmt: skip
                 rows.setdefault(f"status_{robot_id}", []).append(row)
-            elif topic.endswith("/ground/cmd"):
+            elif topic.endswith("/cmd"):
                 cmd = decode(message.data, MotionCommand)
                 row = [t, cmd.seq, cmd.stamp, cmd.speed, cmd.steer, cmd.estop, cmd.rearm]
                 rows.setdefault(f"commands_{robot_id}", []).append(row)

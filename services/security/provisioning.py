@@ -5,8 +5,10 @@ A key directory holds one key pair per identity:
     operator.key / operator.pub      signs motion commands (the teleop)
     robot-{id}.key / robot-{id}.pub  signs the robot's telemetry (odometry, scans)
     tls/                             the CA and a certificate per service (``tls.py``)
-    zenohd.json5                     a Zenoh router config using them (mutual TLS, access
-                                     control): ``zenohd -c`` or ``pcsa-link hub --zenoh-config``
+    zenohd.json5                     the ground network's Zenoh router config using them
+                                     (mutual TLS, access control): ``zenohd -c`` or
+                                     ``pcsa-link hub --zenoh-config``
+    zenohd-robot.json5               the robot network's (the robots, the link)
 
 Private keys are PKCS#8 PEM files readable by their owner only (0600), the directory 0700;
 public keys are raw 32-byte Ed25519 keys in PEM. A key id is the file's stem; rotating a key
@@ -39,7 +41,7 @@ def init_keys(
     ground_hub_connect: str | None = None,
 ) -> list[Path]:
     """An operator key pair and one per robot in ``directory`` (made 0700), the certificates,
-    and the hub's Zenoh config listening on ``hub_listen``; with ``ground_hub_connect``, also
+    and both networks' hub configs listening on ``hub_listen``; with ``ground_hub_connect``, also
     ``zenohd-ground.json5``: a second site's hub, listening likewise and meshed with the hub
     at that endpoint. The files made."""
     directory.mkdir(parents=True, exist_ok=True)
@@ -69,6 +71,7 @@ def init_keys(
         made += [private, public]
     made += make_tls(directory, robots)
     made += write_router_config(directory, hub_listen)
+    made += write_router_config(directory, hub_listen, name="zenohd-robot.json5", network="robot")
     if ground_hub_connect is not None:
         made += write_router_config(
             directory, hub_listen, ground_hub_connect, name="zenohd-ground.json5"
@@ -112,7 +115,8 @@ def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPars
             args.directory, robots, args.overwrite, args.hub_listen, args.ground_hub_connect
         )
         print(
-            f"{len(made)} files written in {args.directory} (keys, certificates, zenohd.json5)"
+            f"{len(made)} files written in {args.directory} (keys, certificates, the hubs' "
+            "zenohd.json5 and zenohd-robot.json5)"
             if made
             else f"every key already in {args.directory}: nothing written"
         )

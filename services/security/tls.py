@@ -4,12 +4,16 @@ and access control on the hub so that each identity publishes and subscribes onl
 ``make_tls(DIR)`` (run by ``pcsa-link keys init``) writes ``DIR/tls/ca.pem`` and, per
 identity, ``{identity}.pem`` / ``{identity}.key`` (ECDSA P-256, the key 0600), each valid for
 ``localhost``, ``127.0.0.1`` and the compose service names. The certificate's common name is
-the identity the hub's access control matches. Who may do what (default deny):
+the identity the hub's access control matches. There are two networks, each with its hub:
+the robot network's admits the robots, the link and the test identities (observer, fuzzer);
+the ground network's admits every identity but the robots'. A robot key is one key on both
+(the link carries it across). Who may do what (default deny):
 
-    link            crosses the link: reads the ground side of the uplink and the robot side
-                    of the downlink, publishes the other sides
-    robot-{id}      publishes pcsa/{id}/robot/* and its truth, reads pcsa/{id}/robot/cmd
-    operator        publishes pcsa/*/ground/cmd and its progress, reads status, truth, estimate
+    link            crosses the link: reads, publishes, asks, answers and mirrors the tokens
+                    of the routed keys (pcsa/*/robot/*, pcsa/*/truth/pose) on each network
+    robot-{id}      publishes pcsa/{id}/robot/{odom,scan,status} and its truth, reads
+                    pcsa/{id}/robot/cmd
+    operator        publishes pcsa/*/robot/cmd and its progress, reads status, truth, estimate
     estimator       reads the ground-side telemetry (and a simulated robot's truth, for its live
                     map), publishes pcsa/*/estimate/*, answers pcsa/*/estimate/api/* for the
                     front, declares and watches shard tokens on pcsa/_estimators/*
@@ -53,6 +57,7 @@ SERVICE_NAMES = (
     "localhost",
     "zenoh",
     "zenoh-ground",  # the ground site's router in the two-site compose profile
+    "zenoh-robot",  # the robot network's router
     "link",
     "robot",
     "teleop",
@@ -66,36 +71,30 @@ RECORDER_STATS = "pcsa/_recorder/stats"
 # robot's id. Liveliness: may declare tokens on, and watch, these keys.
 SHARD_TOKENS = "pcsa/_estimators/*"
 ESTIMATE_QUERIES = "pcsa/*/estimate/api/*"
+ROUTED = ["pcsa/*/robot/*", "pcsa/*/truth/pose"]  # what the link carries (its default routes)
 ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] = {
     "link": (
-        [
-            "pcsa/*/robot/cmd",
-            "pcsa/*/ground/odom",
-            "pcsa/*/ground/scan",
-            "pcsa/*/ground/status",
-            "pcsa/_link/*/stats",  # its counts, once a second
-        ],
-        [
-            "pcsa/*/ground/cmd",
-            "pcsa/*/robot/odom",
-            "pcsa/*/robot/scan",
-            "pcsa/*/robot/status",
-            "pcsa/*/truth/pose",
-        ],
-        [],
-        [],
-        [],
+        [*ROUTED, "pcsa/_link/*/stats"],  # and its counts, once a second
+        ROUTED,
+        ROUTED,  # queries on a routed key cross: it answers them on the near side …
+        ROUTED,  # … and asks them on the far side
+        ROUTED,  # liveliness tokens mirrored
     ),
     "robot-{id}": (
-        ["pcsa/{id}/robot/*", "pcsa/{id}/truth/pose"],
+        [
+            "pcsa/{id}/robot/odom",
+            "pcsa/{id}/robot/scan",
+            "pcsa/{id}/robot/status",
+            "pcsa/{id}/truth/pose",
+        ],
         ["pcsa/{id}/robot/cmd"],
         [],
         [],
         [],
     ),
     "operator": (
-        ["pcsa/*/ground/cmd", "pcsa/*/teleop/status"],
-        ["pcsa/*/ground/status", "pcsa/*/truth/pose", "pcsa/*/estimate/pose"],
+        ["pcsa/*/robot/cmd", "pcsa/*/teleop/status"],
+        ["pcsa/*/robot/status", "pcsa/*/truth/pose", "pcsa/*/estimate/pose"],
         [],
         [],
         [],
@@ -104,7 +103,7 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
     # a shard's token, the others' watched; its robots' answers for the pose API front
     "estimator": (
         ["pcsa/*/estimate/*"],
-        ["pcsa/*/ground/*", "pcsa/*/truth/pose"],
+        ["pcsa/*/robot/*", "pcsa/*/truth/pose"],
         [ESTIMATE_QUERIES],
         [],
         [SHARD_TOKENS],
@@ -116,6 +115,13 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
     # another router of ours (two sites meshed): it carries its own clients' messages, whose
     # rights it has checked against its own rules
     "hub": (["pcsa/**"], ["pcsa/**"], ["pcsa/**"], ["pcsa/**"], ["pcsa/**"]),
+}
+
+
+# the identities each network's hub admits
+NETWORKS = {
+    "ground": [p for p in ACCESS if p != "robot-{id}"],
+    "robot": ["robot-{id}", "link", "observer", "fuzzer", "hub"],
 }
 
 
@@ -223,14 +229,19 @@ def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]
     return out
 
 
-def router_config(listen: list[str], tls: Path, connect: list[str] | None = None) -> dict[str, Any]:
+def router_config(
+    listen: list[str], tls: Path, connect: list[str] | None = None, network: str = "ground"
+) -> dict[str, Any]:
     """The hub's Zenoh config: mutual TLS with the hub's certificate, access control by
-    certificate name, default deny. Robot identities are those with a certificate in ``tls``.
-    ``connect``: other hubs to mesh with (a second site's router), presenting the hub's
-    certificate to them."""
+    certificate name, default deny, for the identities ``network`` admits (``NETWORKS``).
+    Robot identities are those with a certificate in ``tls``. ``connect``: other hubs to mesh
+    with (a second site's ground router), presenting the hub's certificate to them."""
+    if network not in NETWORKS:
+        raise ValueError(f"network must be one of {', '.join(NETWORKS)}, got {network!r}")
     robots = sorted(p.stem[len("robot-") :] for p in tls.glob("robot-*.pem"))
     rules, subjects, policies = [], [], []
-    for pattern, access in ACCESS.items():
+    for pattern in NETWORKS[network]:
+        access = ACCESS[pattern]
         for robot in robots if "{id}" in pattern else [""]:
             identity = pattern.replace("{id}", robot)
             concrete = tuple([k.replace("{id}", robot) for k in keys] for keys in access)
@@ -264,7 +275,11 @@ def router_config(listen: list[str], tls: Path, connect: list[str] | None = None
 
 
 def write_router_config(
-    directory: Path, listen: str, connect: str | None = None, name: str = "zenohd.json5"
+    directory: Path,
+    listen: str,
+    connect: str | None = None,
+    name: str = "zenohd.json5",
+    network: str = "ground",
 ) -> list[Path]:
     """``directory/{name}``: the hub's config for these certificates, their paths as given (a
     container mounting ``directory`` at the same path reads it as it is: compose's ``/keys``);
@@ -274,7 +289,8 @@ def write_router_config(
         if not endpoint_is_tls(endpoint):
             raise ValueError(f"{field}: {endpoint!r} is not a tls/ endpoint (mutual TLS only)")
     path = directory / name
-    config = router_config([listen], directory.absolute() / "tls", [connect] if connect else None)
+    tls = directory.absolute() / "tls"
+    config = router_config([listen], tls, [connect] if connect else None, network)
     text = json.dumps(config, indent=2) + "\n"
     if path.is_file() and path.read_text() == text:
         return []

@@ -10,8 +10,9 @@ Modes:
 - ``keyboard``: w/s speed ±0.5 m/s, a/d steering ±5°, space stop, e e-stop, r re-arm, q quit.
 
 Every command carries this run's session id, a sequence number and the wall-clock stamp.
-Commands go to ``pcsa/{id}/ground/cmd`` (the ground side of the uplink); the robot's status
-comes back on ``pcsa/{id}/ground/status`` and the link quality it reports is logged. Progress
+Commands go to ``pcsa/{id}/robot/cmd`` on the ground network (the link carries them to the
+robot's); the robot's status comes back on ``pcsa/{id}/robot/status`` and the link quality it
+reports is logged. Progress
 is published on ``pcsa/{id}/teleop/status`` (never crosses the link).
 """
 
@@ -27,7 +28,7 @@ from pcsa_link.io import load_scenario
 from pcsa_link.world.fleet import robot_scenario
 from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
-from protocols.keys import estimate_key, ground_key, teleop_key, truth_key
+from protocols.keys import estimate_key, robot_key, teleop_key, truth_key
 from protocols.messages import (
     GroundTruth,
     MotionCommand,
@@ -67,7 +68,7 @@ class TeleopNode:
     """The teleop's logic, apart from Zenoh and the clock: feed it the robot's status and the
     pose with ``on_status`` / ``on_pose`` (payload bytes; malformed ones counted), and call
     ``tick(now, wall)`` at the control rate for the messages to publish, as (key, bytes):
-    the command on ``pcsa/{id}/ground/cmd`` when the driver has one, and the teleop's
+    the command on ``pcsa/{id}/robot/cmd`` when the driver has one, and the teleop's
     progress on ``pcsa/{id}/teleop/status`` at ``status_rate``. ``now`` is monotonic seconds,
     ``wall`` Unix seconds (the commands' stamp)."""
 
@@ -149,7 +150,7 @@ class TeleopNode:
             payload = encode(command)
             if self.signer is not None:  # signed end to end: the link forwards it untouched
                 payload = self.signer.seal(payload)
-            out.append((ground_key(self.robot_id, "cmd"), payload))
+            out.append((robot_key(self.robot_id, "cmd"), payload))
             self.seq += 1
         if now >= self._next_status:
             out.append((teleop_key(self.robot_id), encode(self._progress(status, wall))))
@@ -253,7 +254,7 @@ def main(settings: TeleopSettings) -> int:
                     pose, lambda s, node=node: node.on_pose(s.payload.to_bytes())
                 ),
                 session.declare_subscriber(
-                    ground_key(rid, "status"),
+                    robot_key(rid, "status"),
                     lambda s, node=node: node.on_status(s.payload.to_bytes()),
                 ),
             ]

@@ -8,6 +8,7 @@ import sys
 import tempfile
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx2
@@ -15,7 +16,7 @@ import pytest
 import zenoh
 
 from protocols.codec import DecodeError, decode
-from protocols.keys import ground_key, robot_key, teleop_key, truth_key
+from protocols.keys import robot_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, MotionCommand, RobotStatus, TeleopStatus
 from services.common.processes import free_port, stop_processes
 from services.common.processes import wait_until as wait_for
@@ -29,9 +30,8 @@ def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(KEYS, ignore_errors=True)  # the run's keys go with it
 
 
-@pytest.fixture
-def zenoh_hub():
-    """A Zenoh router on a free loopback port; yields its endpoint."""
+@contextmanager
+def _router():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = json.dumps(
         {
@@ -44,16 +44,44 @@ def zenoh_hub():
         yield endpoint
 
 
-@pytest.fixture
-def zenoh_client(zenoh_hub):
+@contextmanager
+def _client(endpoint):
     config = json.dumps(
         {
             "mode": "client",
-            "connect": {"endpoints": [zenoh_hub]},
+            "connect": {"endpoints": [endpoint]},
             "scouting": {"multicast": {"enabled": False}},
         }
     )
     with zenoh.open(zenoh.Config.from_json5(config)) as session:
+        yield session
+
+
+@pytest.fixture
+def zenoh_hub():
+    """The ground network's Zenoh router on a free loopback port; yields its endpoint."""
+    with _router() as endpoint:
+        yield endpoint
+
+
+@pytest.fixture
+def robot_hub():
+    """The robot network's Zenoh router (not meshed with the ground's: the link joins them)."""
+    with _router() as endpoint:
+        yield endpoint
+
+
+@pytest.fixture
+def zenoh_client(zenoh_hub):
+    """A session on the ground network."""
+    with _client(zenoh_hub) as session:
+        yield session
+
+
+@pytest.fixture
+def robot_client(robot_hub):
+    """A session on the robot network."""
+    with _client(robot_hub) as session:
         yield session
 
 
@@ -99,11 +127,16 @@ class Service:
             self.log.close()
 
 
+def link_args(ground, robot):
+    return ["--ground-connect", ground, "--robot-connect", robot]
+
+
 @pytest.fixture
-def link_service(zenoh_hub):
+def link_service(zenoh_hub, robot_hub):
     port = free_port()
     service = Service(
-        ["link", "--port", str(port), "--connect", zenoh_hub], f"http://127.0.0.1:{port}/healthz"
+        ["link", "--port", str(port), *link_args(zenoh_hub, robot_hub)],
+        f"http://127.0.0.1:{port}/healthz",
     )
     service.url = f"http://127.0.0.1:{port}"
     yield service
@@ -111,14 +144,17 @@ def link_service(zenoh_hub):
 
 
 class Observer:
-    """Decodes and keeps every message on some keys, with the monotonic time it arrived."""
+    """Decodes and keeps every message on some keys, with the monotonic time it arrived.
+    ``elsewhere``: more keys, on another session (the robot network's)."""
 
-    def __init__(self, session, keys_and_models):
+    def __init__(self, session, keys_and_models, elsewhere=None, elsewhere_keys=()):
         self.lock = threading.Lock()
-        self.messages = {key: [] for key, _ in keys_and_models}
+        watched = [(session, k, m) for k, m in keys_and_models]
+        watched += [(elsewhere, k, m) for k, m in elsewhere_keys]
+        self.messages = {key: [] for _, key, _ in watched}
         self.subscribers = [
-            session.declare_subscriber(key, self._handler(key, model))
-            for key, model in keys_and_models
+            where.declare_subscriber(key, self._handler(key, model))
+            for where, key, model in watched
         ]
 
     def _handler(self, key, model):
@@ -142,12 +178,15 @@ class Observer:
 
 
 class Stack:
-    """link, estimator, robot and teleop as processes on the test's Zenoh hub, free ports."""
+    """link, estimator, robot and teleop as processes, free ports: the robot on the robot
+    network's hub, the estimator and the teleop on the ground network's, the link between."""
 
     def __init__(
         self,
         hub,
         session,
+        robot_hub,
+        robot_session,
         scenario="yard-loop",
         time_scale=4.0,
         teleop_args=(),
@@ -155,7 +194,7 @@ class Stack:
         estimator_args=(),
         keys=None,
     ):
-        self.hub = hub
+        self.hub, self.robot_hub = hub, robot_hub
         # signed commands and telemetry, as a deployment runs them (--insecure: keys=False)
         self.security = ["--insecure"] if keys is False else ["--keys", str(keys or KEYS)]
         self.scenario = scenario
@@ -169,18 +208,20 @@ class Stack:
             session,
             [
                 (truth_key("r1"), GroundTruth),
-                (ground_key("r1", "status"), RobotStatus),
+                (robot_key("r1", "status"), RobotStatus),
                 (teleop_key("r1"), TeleopStatus),
-                (robot_key("r1", "cmd"), MotionCommand),  # what the link delivered
             ],
+            robot_session,
+            [(robot_key("r1", "cmd"), MotionCommand)],  # what the link delivered to the robot
         )
-        self._start("link", ["link", "--port", self.link_url.rsplit(":", 1)[1]])
+        link = ["link", "--port", self.link_url.rsplit(":", 1)[1], *link_args(hub, robot_hub)]
+        self.services["link"] = Service(link, None)
         self.start_estimator()
         self._wait_healthy("link", self.link_url)
         self._wait_healthy("estimator", self.api_url)
 
-    def _start(self, name, args):
-        self.services[name] = Service([*args, "--zenoh-connect", self.hub], None)
+    def _start(self, name, args, hub=None):
+        self.services[name] = Service([*args, "--zenoh-connect", hub or self.hub], None)
 
     def _wait_healthy(self, name, url):
         process = self.services[name].process
@@ -218,7 +259,8 @@ class Stack:
     def drive(self):
         """Start the robot and the teleop autopilot; return once the robot is moving."""
         scale = ["--time-scale", str(self.time_scale), "--scenario", self.scenario]
-        self._start("robot", ["robot", *scale, *self.security, *self.robot_args])
+        robot = ["robot", *scale, *self.security, *self.robot_args]
+        self._start("robot", robot, hub=self.robot_hub)
         self._start("teleop", ["teleop", *scale, *self.security, *self.teleop_args])
         wait_for(lambda: self.speed() > 0.5, 30.0, "the robot to drive")
 
@@ -250,11 +292,11 @@ class Stack:
 
 
 @pytest.fixture
-def stack(zenoh_hub, zenoh_client):
+def stack(zenoh_hub, zenoh_client, robot_hub, robot_client):
     stacks = []
 
     def make(**options):
-        stacks.append(Stack(zenoh_hub, zenoh_client, **options))
+        stacks.append(Stack(zenoh_hub, zenoh_client, robot_hub, robot_client, **options))
         return stacks[-1]
 
     yield make

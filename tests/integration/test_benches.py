@@ -32,7 +32,8 @@ def test_bench_record_measures_throughput_and_replay(tmp_path, capsys):
     )
     assert code == 0
     data = json.loads((tmp_path / "r.json").read_text())
-    assert data["messages"] > 800 and len(data["record_seconds"]) == 2
+    # 4 s at 40 Hz: a command, an odometry and a true pose each step, besides scans and estimates
+    assert data["messages"] > 480 and len(data["record_seconds"]) == 2
     assert data["record_messages_per_second"] > 0 and data["replay_real_time_factor"] > 0
     assert "msg/s" in capsys.readouterr().out
     page = (tmp_path / "r.md").read_text()
@@ -113,13 +114,12 @@ def test_bench_chaos_fuzzes_a_running_stack_and_finds_it_standing(tmp_path, caps
     assert "| processes that died | 0 |" in (tmp_path / "c.md").read_text()
 
 
-@pytest.mark.parametrize("networks", ["two", "one"])
-def test_bench_link_measures_each_direction_through_the_routers(tmp_path, networks):
-    args = ["bench", "link", "--networks", networks, "--routes", "3", "--rates", "200"]
+def test_bench_link_measures_each_direction_through_the_routers(tmp_path):
+    args = ["bench", "link", "--routes", "3", "--rates", "200"]
     args += ["--ramp", "400", "--seconds", "0.5", "--json", str(tmp_path / "l.json")]
     assert main([*args, "--report", str(tmp_path / "l.md")]) == 0
     data = json.loads((tmp_path / "l.json").read_text())
-    expected = ["uplink", "downlink"] if networks == "two" else ["uplink"]
+    expected = ["uplink", "downlink"]
     assert list(data["directions"]) == expected and data["routes"] == 3
     for figures in data["directions"].values():
         (rate,) = figures["rates"]

@@ -6,7 +6,7 @@ import time
 import httpx2
 import pytest
 
-from protocols.keys import ground_key, truth_key
+from protocols.keys import robot_key, truth_key
 from services.bench.chaos_cases import fuzz_keys, zenoh_cases
 from tests.integration.conftest import wait_for
 
@@ -23,22 +23,30 @@ def pose_error(stack):
 
 
 def test_every_key_fuzzed_leaves_every_service_alive_truthful_and_obeying_the_real_teleop(
-    stack, zenoh_client
+    stack, zenoh_client, robot_client
 ):
     s = stack()
     s.drive()
     wait_for(lambda: s.get("/readyz").status_code == 200, 20.0, "the estimator ready")
-    publishers = {k: zenoh_client.declare_publisher(k) for k in fuzz_keys("r1")}
+    # every key on both networks: the ground's and the robot's
+    sessions = {"ground": zenoh_client, "robot": robot_client}
+    publishers = {
+        (n, k): session.declare_publisher(k)
+        for n, session in sessions.items()
+        for k in fuzz_keys("r1")
+    }
+    subscribed = [("ground", k) for k in fuzz_keys("r1")[:5]] + [("robot", fuzz_keys("r1")[0])]
     wait_for(
-        lambda: all(p.matching_status.matching for p in list(publishers.values())[:8]),
+        lambda: all(publishers[p].matching_status.matching for p in subscribed),
         10.0,
         "subscribers",
     )
     cases = zenoh_cases("r1", time.time())
     for _ in range(2):
         for _, key, payload in cases:
-            publishers[key].put(payload)
-    status_before = s.observer.last(ground_key("r1", "status"))
+            for network in sessions:
+                publishers[(network, key)].put(payload)
+    status_before = s.observer.last(robot_key("r1", "status"))
     truths = len(s.observer.get(truth_key("r1")))
     wait_for(lambda: len(s.observer.get(truth_key("r1"))) > truths + 120, 15.0, "3 s of driving")
     # every process alive, every health check green and true
@@ -47,7 +55,7 @@ def test_every_key_fuzzed_leaves_every_service_alive_truthful_and_obeying_the_re
     assert s.get("/readyz").status_code == 200
     assert httpx2.get(f"{s.link_url}/healthz").json()["status"] == "ok"
     # the robot obeys the real teleop: it drives, applying its commands, the forged ones held
-    status = s.observer.last(ground_key("r1", "status"))
+    status = s.observer.last(robot_key("r1", "status"))
     assert status.state == "driving", status
     assert status.commands_applied > status_before.commands_applied + 40
     assert status.dropped_unauthenticated > 0 and status.malformed > 0  # unsigned: refused

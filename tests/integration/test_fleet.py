@@ -1,8 +1,9 @@
 """A fleet over Zenoh, real processes: one simulator hosting N robots, one teleop, one link, two
-estimator shards sharing a state directory, and the pose API front; on one hub, or across two
-meshed hubs (robots and link on one site's, the ground side on the other's: every message
-crosses the router-to-router hop), those two with mutual TLS and access control as deployed
-(the configs ``keys init`` writes)."""
+estimator shards sharing a state directory, and the pose API front; the robots on the robot
+network's hub, the ground side on the ground network's, the link the only path between them;
+or with the ground network on two meshed sites (the link on one's hub, the ground services on
+the other's: every message also crosses the router-to-router hop), with mutual TLS and access
+control as deployed (the configs ``keys init`` writes)."""
 
 import json
 import math
@@ -11,6 +12,7 @@ import shutil
 import signal
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx2
@@ -18,7 +20,7 @@ import pytest
 import zenoh
 
 from pcsa_link.world.fleet import fleet_ids, owner
-from protocols.keys import estimate_key, ground_key, teleop_key, truth_key
+from protocols.keys import estimate_key, robot_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, PoseEstimate, RobotStatus, TeleopStatus
 from services.common.processes import free_port
 from services.common.settings import zenoh_client_config
@@ -55,16 +57,36 @@ def _client(endpoint, tls=None):
     return zenoh.open(zenoh.Config.from_json5(zenoh_client_config("client", [endpoint], tls=tls)))
 
 
+@contextmanager
+def _two_networks():
+    """(robot network's hub, ground network's hub, a session on the ground's): plain TCP."""
+    robot_side, ground_side = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    with _router(robot_side), _router(ground_side), _client(ground_side) as session:
+        yield robot_side, ground_side, session
+
+
 class Fleet:
-    """The fleet's processes; ``robot_side`` and ``ground_side`` are the hubs each side joins
-    (the same one, or two meshed routers)."""
+    """The fleet's processes; ``robot_side`` and ``ground_side`` are the hubs each side joins;
+    the link joins ``robot_side`` and ``link_ground`` (the ground side's hub, or another hub
+    of the ground network)."""
 
     def __init__(
-        self, robot_side, ground_side, session, robots, state_dir, time_scale=2.0, tls=None
+        self,
+        robot_side,
+        ground_side,
+        session,
+        robots,
+        state_dir,
+        time_scale=2.0,
+        tls=None,
+        link_ground=None,
     ):
         self.robots = fleet_ids(robots)
         self.sides = {"robot": robot_side, "ground": ground_side}
         self.tls = ["--zenoh-tls", str(tls)] if tls else []
+        link = ["--ground-connect", link_ground or ground_side, "--robot-connect", robot_side]
+        if tls:
+            link += ["--ground-tls", str(tls), "--robot-tls", str(tls)]
         self.state_dir = state_dir
         self.services = {}
         self.ports = {name: free_port() for name in ["link", "api", *SHARDS]}
@@ -72,11 +94,12 @@ class Fleet:
         self.observer = Observer(
             session,
             [(truth_key(r), GroundTruth) for r in self.robots]
-            + [(ground_key(r, "status"), RobotStatus) for r in self.robots]
+            + [(robot_key(r, "status"), RobotStatus) for r in self.robots]
             + [(teleop_key(r), TeleopStatus) for r in self.robots]
             + [(estimate_key(r, "pose"), PoseEstimate) for r in self.robots],
         )
-        self._start("link", "robot", ["link", "--port", str(self.ports["link"])], "/healthz")
+        url = f"http://127.0.0.1:{self.ports['link']}/healthz"
+        self.services["link"] = Service(["link", "--port", str(self.ports["link"]), *link], url)
         for shard in SHARDS:
             self.start_shard(shard, common)
         self._start("api", "ground", ["api", "--port", str(self.ports["api"])], "/healthz")
@@ -135,20 +158,21 @@ class Fleet:
             subscriber.undeclare()
 
 
-@pytest.fixture(params=["one hub", "two hubs meshed, mutual TLS"])
+@pytest.fixture(params=["two networks", "two networks, the ground's on two meshed sites, mTLS"])
 def topology(request):
-    """(robot side, ground side, an observer's session on the ground side, TLS directory)."""
-    if request.param == "one hub":
-        robot_side = f"tcp/127.0.0.1:{free_port()}"
-        with _router(robot_side), _client(robot_side) as session:
-            yield robot_side, robot_side, session, None
+    """(robot side, ground side, an observer's session on the ground side, TLS directory,
+    the ground hub the link joins)."""
+    if request.param == "two networks":
+        with _two_networks() as (robot_side, ground_side, session):
+            yield robot_side, ground_side, session, None, ground_side
         return
-    robot_side, ground_side = (f"tls/127.0.0.1:{free_port()}" for _ in range(2))
+    robot_side, link_ground, ground_side = (f"tls/127.0.0.1:{free_port()}" for _ in range(3))
     port = robot_side.rsplit(":", 1)[1]
-    configs = [KEYS / f"robot-site-{port}.json5", KEYS / f"ground-site-{port}.json5"]
-    write_router_config(KEYS, robot_side, name=configs[0].name)
-    write_router_config(KEYS, ground_side, connect=robot_side, name=configs[1].name)
-    hubs = [Service(["hub", "--zenoh-config", str(config)], None) for config in configs]
+    names = [f"{site}-{port}.json5" for site in ("robot", "link-ground", "ground-site")]
+    write_router_config(KEYS, robot_side, name=names[0], network="robot")
+    write_router_config(KEYS, link_ground, name=names[1])
+    write_router_config(KEYS, ground_side, connect=link_ground, name=names[2])
+    hubs = [Service(["hub", "--zenoh-config", str(KEYS / name)], None) for name in names]
     try:
         session = None
         deadline = time.monotonic() + 20
@@ -159,7 +183,7 @@ def topology(request):
                 assert time.monotonic() < deadline, [h.output() for h in hubs]
                 time.sleep(0.2)
         with session:
-            yield robot_side, ground_side, session, KEYS / "tls"
+            yield robot_side, ground_side, session, KEYS / "tls", link_ground
     finally:
         for hub in hubs:
             hub.stop()
@@ -183,9 +207,9 @@ def fleet(tmp_path):
 def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_error(
     topology, fleet
 ):
-    robot_side, ground_side, session, tls = topology
+    robot_side, ground_side, session, tls, link_ground = topology
     # at 1×: eight robots' filters on two shards keep up on a slow machine of 2 cores too
-    f = fleet(robot_side, ground_side, session, tls=tls, time_scale=1.0)
+    f = fleet(robot_side, ground_side, session, tls=tls, time_scale=1.0, link_ground=link_ground)
 
     def done():
         assert all(f.alive().values()), f.alive()
@@ -226,9 +250,8 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
 
 
 def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet, tmp_path):
-    robot_side = f"tcp/127.0.0.1:{free_port()}"
-    with _router(robot_side), _client(robot_side) as session:
-        f = fleet(robot_side, robot_side, session, robots=4)
+    with _two_networks() as (robot_side, ground_side, session):
+        f = fleet(robot_side, ground_side, session, robots=4)
         victims = {r for r in f.robots if owner(r, SHARDS) == "estimator-2"}
         assert victims and victims != set(f.robots)  # both shards serve some robots
         settled = lambda: (  # noqa: E731
@@ -274,9 +297,8 @@ def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet,
 
 
 def test_a_robots_own_link_profile_affects_that_robot_only(fleet):
-    robot_side = f"tcp/127.0.0.1:{free_port()}"
-    with _router(robot_side), _client(robot_side) as session:
-        f = fleet(robot_side, robot_side, session, robots=3)
+    with _two_networks() as (robot_side, ground_side, session):
+        f = fleet(robot_side, ground_side, session, robots=3)
         link = f"http://127.0.0.1:{f.ports['link']}"
         cut = {"loss": {"kind": "random", "probability": 1.0}}
         assert httpx2.put(f"{link}/robots/r2/links/uplink", json=cut).status_code == 200

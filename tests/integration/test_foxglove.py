@@ -16,9 +16,9 @@ from tests.integration.test_up import answers, stop_up, up
 pytestmark = pytest.mark.integration
 
 CHANNELS = {
-    "pcsa/r1/ground/odom",
-    "pcsa/r1/ground/scan",
-    "pcsa/r1/ground/status",
+    "pcsa/r1/robot/odom",
+    "pcsa/r1/robot/scan",
+    "pcsa/r1/robot/status",
     "pcsa/r1/estimate/pose",
     "pcsa/r1/foxglove/estimate_pose",
     "pcsa/r1/foxglove/truth_pose",
@@ -60,7 +60,7 @@ def test_a_foxglove_client_receives_every_channel_of_a_recording_live():
                             schemas[channel["topic"]] = (channel["encoding"], channel["schemaName"])
             assert set(channels) >= CHANNELS, sorted(set(CHANNELS) - set(channels))
             assert schemas["pcsa/r1/foxglove/estimate_pose"] == ("json", "foxglove.PoseInFrame")
-            assert schemas["pcsa/r1/ground/odom"] == ("json", "pcsa.Odometry")
+            assert schemas["pcsa/r1/robot/odom"] == ("json", "pcsa.Odometry")
             assert schemas["pcsa/_link/uplink/stats"] == ("json", "pcsa.LinkStatsMessage")
             wanted = {i: topic for i, topic in enumerate(sorted(CHANNELS), start=1)}
             ws.send(json.dumps({
@@ -84,7 +84,7 @@ def test_a_foxglove_client_receives_every_channel_of_a_recording_live():
         missing = set(wanted.values()) - set(received)
         assert not missing, f"no message on {sorted(missing)}"
         # signed telemetry arrives as its JSON; the derived messages are Foxglove's types
-        assert received["pcsa/r1/ground/odom"]["robot_id"] == "r1"
+        assert received["pcsa/r1/robot/odom"]["robot_id"] == "r1"
         assert received["pcsa/r1/foxglove/estimate_pose"]["frame_id"] == "map"
         assert "entities" in received["pcsa/r1/foxglove/landmarks"]
         assert received["pcsa/_link/downlink/stats"]["delivered"] > 0

@@ -30,11 +30,13 @@ def ready_publisher(session, key):
     return publisher
 
 
-def test_a_clean_link_carries_commands_up_and_telemetry_down(zenoh_client, link_service):
-    up = Receiver(zenoh_client, "pcsa/r1/robot/cmd")
-    down = Receiver(zenoh_client, "pcsa/r1/ground/odom")
-    cmd = ready_publisher(zenoh_client, "pcsa/r1/ground/cmd")
-    odom = ready_publisher(zenoh_client, "pcsa/r1/robot/odom")
+def test_a_clean_link_carries_commands_up_and_telemetry_down(
+    zenoh_client, robot_client, link_service
+):
+    up = Receiver(robot_client, "pcsa/r1/robot/cmd")
+    down = Receiver(zenoh_client, "pcsa/r1/robot/odom")
+    cmd = ready_publisher(zenoh_client, "pcsa/r1/robot/cmd")
+    odom = ready_publisher(robot_client, "pcsa/r1/robot/odom")
     cmd.put(b'{"seq": 1}')
     odom.put(b'{"seq": 7}')
     wait_for(lambda: up.count() == 1 and down.count() == 1, 5.0, "both messages across")
@@ -44,9 +46,11 @@ def test_a_clean_link_carries_commands_up_and_telemetry_down(zenoh_client, link_
         assert link.stats("downlink")["sent"] == 1
 
 
-def test_a_profile_set_through_the_api_is_what_the_messages_experience(zenoh_client, link_service):
-    up = Receiver(zenoh_client, "pcsa/r1/robot/cmd")
-    cmd = ready_publisher(zenoh_client, "pcsa/r1/ground/cmd")
+def test_a_profile_set_through_the_api_is_what_the_messages_experience(
+    zenoh_client, robot_client, link_service
+):
+    up = Receiver(robot_client, "pcsa/r1/robot/cmd")
+    cmd = ready_publisher(zenoh_client, "pcsa/r1/robot/cmd")
     with LinkControl(link_service.url) as link:
         link.set(uplink={"delay": {"mean_ms": 100.0}})
         sent = {}
@@ -78,10 +82,12 @@ def test_the_service_stops_cleanly_on_sigterm(link_service):
     assert link_service.stop() == 0
 
 
-def test_the_radio_model_uses_the_robots_distance_from_the_truth_pose(zenoh_client, link_service):
-    down = Receiver(zenoh_client, "pcsa/r2/ground/odom")
-    odom = ready_publisher(zenoh_client, "pcsa/r2/robot/odom")
-    truth = ready_publisher(zenoh_client, "pcsa/r2/truth/pose")
+def test_the_radio_model_uses_the_robots_distance_from_the_truth_pose(
+    zenoh_client, robot_client, link_service
+):
+    down = Receiver(zenoh_client, "pcsa/r2/robot/odom")
+    odom = ready_publisher(robot_client, "pcsa/r2/robot/odom")
+    truth = ready_publisher(robot_client, "pcsa/r2/truth/pose")
     with LinkControl(link_service.url) as link:
         link.set(
             downlink={
@@ -105,42 +111,9 @@ def _delivered_after(publisher, receiver):
     return receiver.count() > 0
 
 
-def test_bench_link_measures_latency_through_the_link(tmp_path, capsys):
-    from services.common.cli import main
-
-    out = tmp_path / "link.json"
-    assert (
-        main(
-            [
-                "bench",
-                "link",
-                "--rates",
-                "200",
-                "--ramp",
-                "400",
-                "--seconds",
-                "0.5",
-                "--json",
-                str(out),
-                "--report",
-                str(tmp_path / "link.md"),
-            ]
-        )
-        == 0
-    )
-    import json
-
-    data = json.loads(out.read_text())
-    first = data["rates"][0]
-    assert first["sent"] == 100 and first["link_received"] == 100
-    assert 0 < first["link_ms"]["p50"] < 100
-    assert "| 200 |" in (tmp_path / "link.md").read_text()
-    assert "highest sustained rate tried" in capsys.readouterr().out
-
-
-def test_reset_flushes_messages_in_flight(zenoh_client, link_service):
-    up = Receiver(zenoh_client, "pcsa/r1/robot/cmd")
-    cmd = ready_publisher(zenoh_client, "pcsa/r1/ground/cmd")
+def test_reset_flushes_messages_in_flight(zenoh_client, robot_client, link_service):
+    up = Receiver(robot_client, "pcsa/r1/robot/cmd")
+    cmd = ready_publisher(zenoh_client, "pcsa/r1/robot/cmd")
     with LinkControl(link_service.url) as link:
         link.set(uplink={"delay": {"mean_ms": 1500.0}})
         for _ in range(5):
@@ -155,11 +128,13 @@ def test_reset_flushes_messages_in_flight(zenoh_client, link_service):
         assert [payload for _, _, payload in up.samples] == [b"after the reset"]
 
 
-def test_deeply_nested_json_on_the_truth_key_is_counted_not_fatal(zenoh_client, link_service):
-    truth = ready_publisher(zenoh_client, "pcsa/r1/truth/pose")
+def test_deeply_nested_json_on_the_truth_key_is_counted_not_fatal(
+    zenoh_client, robot_client, link_service
+):
+    truth = ready_publisher(robot_client, "pcsa/r1/truth/pose")
     truth.put(b"[" * 200_000 + b"]" * 200_000)
-    up = Receiver(zenoh_client, "pcsa/r1/robot/cmd")
-    cmd = ready_publisher(zenoh_client, "pcsa/r1/ground/cmd")
+    up = Receiver(robot_client, "pcsa/r1/robot/cmd")
+    cmd = ready_publisher(zenoh_client, "pcsa/r1/robot/cmd")
     cmd.put(b"still forwarding")
     wait_for(lambda: up.count() == 1, 5.0, "a command after the nested truth")
     assert link_service.process.poll() is None

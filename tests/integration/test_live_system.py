@@ -17,7 +17,7 @@ import httpx2
 import pytest
 import zenoh
 
-from protocols.keys import estimate_key, ground_key, robot_key, teleop_key, truth_key
+from protocols.keys import estimate_key, robot_key, teleop_key, truth_key
 from services.bench.chaos_cases import garbage_payloads
 from services.link.client import LinkControl
 from tests.integration.conftest import wait_for
@@ -81,7 +81,7 @@ def test_course_completes_over_20_percent_uplink_loss_and_100_ms_latency(stack):
         uplink = link.stats("uplink")
     assert 0.15 < uplink["dropped"]["loss"] / uplink["sent"] < 0.25
     assert uplink["latency_ms"]["p50"] >= 99.0
-    status = s.observer.last(ground_key("r1", "status"))
+    status = s.observer.last(robot_key("r1", "status"))
     assert status.dropped_stale == 0
 
 
@@ -93,7 +93,7 @@ def test_uplink_outage_stops_the_robot_within_the_timeout_and_it_resumes(stack):
         wait_for(lambda: link.stats("uplink")["delivered"] > 200, 10.0, "commands flowing")
 
         def state():
-            return s.observer.last(ground_key("r1", "status")).state
+            return s.observer.last(robot_key("r1", "status")).state
 
         start = time.monotonic()
         with link.outage(2.0, "uplink"):
@@ -118,9 +118,9 @@ def test_uplink_outage_stops_the_robot_within_the_timeout_and_it_resumes(stack):
                 5.0,
                 "the outage to end and commands to flow again",
             )
-        latched = s.observer.last(ground_key("r1", "status")).dropped_latched
+        latched = s.observer.last(robot_key("r1", "status")).dropped_latched
         wait_for(
-            lambda: s.observer.last(ground_key("r1", "status")).dropped_latched > latched + 20,
+            lambda: s.observer.last(robot_key("r1", "status")).dropped_latched > latched + 20,
             5.0,
             "commands dropped as latched",
         )
@@ -161,7 +161,7 @@ def test_duplicated_and_reordered_commands_are_never_applied_twice_or_out_of_ord
         s.drive()
         wait_for(
             lambda: (
-                (st := s.observer.last(ground_key("r1", "status"))) is not None
+                (st := s.observer.last(robot_key("r1", "status"))) is not None
                 and st.dropped_duplicate > 50
                 and st.dropped_out_of_order > 20
             ),
@@ -173,7 +173,7 @@ def test_duplicated_and_reordered_commands_are_never_applied_twice_or_out_of_ord
     seqs = [m.cmd_seq for _, m in s.observer.get(truth_key("r1")) if m.cmd_seq is not None]
     assert len(seqs) > 100
     assert all(a <= b for a, b in itertools.pairwise(seqs)), "a command went backwards"
-    status = s.observer.last(ground_key("r1", "status"))
+    status = s.observer.last(robot_key("r1", "status"))
     teleop = s.observer.last(teleop_key("r1"))
     assert status.commands_applied <= teleop.commands_sent
 
@@ -187,15 +187,11 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
 ):
     s = stack()
     s.drive()
-    keys = [
-        ground_key("r1", "cmd"),
+    keys = [  # on the ground network (the robot's side: bench chaos)
         robot_key("r1", "cmd"),
         robot_key("r1", "odom"),
         robot_key("r1", "scan"),
         robot_key("r1", "status"),
-        ground_key("r1", "odom"),
-        ground_key("r1", "scan"),
-        ground_key("r1", "status"),
         truth_key("r1"),
         teleop_key("r1"),
         estimate_key("r1", "pose"),
@@ -207,7 +203,7 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
         zenoh_client.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
         for k in keys
     ]
-    wait_for(lambda: all(p.matching_status.matching for p in publishers[:8]), 10.0, "subscribers")
+    wait_for(lambda: all(p.matching_status.matching for p in publishers[:5]), 10.0, "subscribers")
     for _ in range(3):
         for publisher in publishers:
             for payload in _garbage():
@@ -220,7 +216,7 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
     expected = 3 * (len(_garbage()) - 1)  # signed runs refuse them all as unsigned
 
     def counted():
-        status = s.observer.last(ground_key("r1", "status"))
+        status = s.observer.last(robot_key("r1", "status"))
         return refused("odom") >= expected and refused("scan") > 0 and status.malformed > 0
 
     # every odometry garbage payload is counted, once the estimator has worked through them
@@ -232,7 +228,7 @@ def test_malformed_payloads_on_every_key_are_counted_dropped_and_nothing_falls_o
     assert httpx2.get(f"{s.link_url}/healthz").status_code == 200
     pose = s.get("/robots/r1/pose").json()
     assert all(math.isfinite(pose[k]) for k in ("x", "y", "heading"))
-    assert s.observer.last(ground_key("r1", "status")).state == "driving"
+    assert s.observer.last(robot_key("r1", "status")).state == "driving"
     teleop_before = s.observer.last(teleop_key("r1")).seq
     wait_for(lambda: s.observer.last(teleop_key("r1")).seq > teleop_before, 5.0, "teleop alive")
 
@@ -252,7 +248,7 @@ def test_killing_and_restarting_the_estimator_leaves_the_robot_unaffected(stack)
     wait_for(truth_after_a_second, 10.0, "a second of driving with no estimator")
     moving = [m.speed for t, m in s.observer.get(truth_key("r1")) if killed_at < t <= killed_at + 1]
     assert len(moving) > 20 and min(moving) > 1.0
-    assert s.observer.last(ground_key("r1", "status")).state == "driving"
+    assert s.observer.last(robot_key("r1", "status")).state == "driving"
     s.start_estimator(wait=True)
     wait_for(lambda: s.get("/readyz").status_code == 200, 15.0, "the restarted estimator ready")
     pose = s.get("/robots/r1/pose").json()
@@ -278,7 +274,7 @@ def test_the_autopilot_of_up_rearms_after_comms_lost_once_the_link_is_back(stack
         wait_for(lambda: link.stats("uplink")["delivered"] > 200, 10.0, "commands flowing")
         with link.outage(4.0, "uplink"):
             wait_for(
-                lambda: s.observer.last(ground_key("r1", "status")).state == "comms_lost",
+                lambda: s.observer.last(robot_key("r1", "status")).state == "comms_lost",
                 6.0,
                 "status comms_lost",
             )
@@ -286,7 +282,7 @@ def test_the_autopilot_of_up_rearms_after_comms_lost_once_the_link_is_back(stack
         # the outage is over (the block ended it): the re-armed robot drives again
         wait_for(lambda: s.speed() > 1.0, 5.0, "the robot to drive after the re-arm")
     wait_for(  # the status, 5 a second, follows
-        lambda: s.observer.last(ground_key("r1", "status")).state == "driving",
+        lambda: s.observer.last(robot_key("r1", "status")).state == "driving",
         2.0,
         "status driving",
     )

@@ -209,8 +209,8 @@ def test_a_key_both_sides_publish_does_not_echo(net, ground, robot):
 
 def test_a_liveliness_token_is_mirrored_while_alive_and_dropped_after_an_outage(net, ground, robot):
     seen: list[tuple[str, zenoh.SampleKind]] = []
-    ground.liveliness().declare_subscriber(
-        "graph/**", lambda s: seen.append((str(s.key_expr), s.kind))
+    ground.liveliness().declare_subscriber(  # history: a token declared before is seen too
+        "graph/**", lambda s: seen.append((str(s.key_expr), s.kind)), history=True
     )
     token = robot.liveliness().declare_token("graph/r1/node")
     alive = ("graph/r1/node", zenoh.SampleKind.PUT)

@@ -37,7 +37,7 @@ class Sender:
     """Odometry messages at a steady rate on a key the recorder records, send times kept."""
 
     def __init__(self, session, rate):
-        self.publisher = session.declare_publisher("pcsa/t1/ground/odom")
+        self.publisher = session.declare_publisher("pcsa/t1/robot/odom")
         self.rate = rate
         self.sent = []
         self.stop = threading.Event()
@@ -147,7 +147,7 @@ def test_replay_realtime_republishes_at_the_recorded_pace(zenoh_client, zenoh_hu
     for i in range(20):  # 20 messages over 1.9 s of log time
         message = Odometry(robot_id="t2", session=1, seq=i, stamp=i * 0.1, speed=1.0,
                            steer=0.0, dt=0.1)  # fmt: skip
-        recorder.write("pcsa/t2/ground/odom", "pcsa.Odometry", {"type": "object"},
+        recorder.write("pcsa/t2/robot/odom", "pcsa.Odometry", {"type": "object"},
                        encode(message), 10**9 + i * 100_000_000)  # fmt: skip
         recorder.write("pcsa/t2/foxglove/truth_pose", None, None, b"{}", 10**9 + i)
     recorder.close()
@@ -157,10 +157,10 @@ def test_replay_realtime_republishes_at_the_recorded_pace(zenoh_client, zenoh_hu
         lambda s: received.append((time.monotonic(), str(s.key_expr), s.payload.to_bytes())),
     )
     start = time.monotonic()
-    assert publish_realtime(path, [zenoh_hub], ["pcsa/*/ground/*"], speed=1.0) == 20
+    assert publish_realtime(path, [zenoh_hub], ["pcsa/*/robot/*"], speed=1.0) == 20
     wait_for(lambda: len(received) >= 20, 5.0, "20 republished messages")
     subscriber.undeclare()
-    assert {key for _, key, _ in received} == {"pcsa/t2/ground/odom"}  # Foxglove left out
+    assert {key for _, key, _ in received} == {"pcsa/t2/robot/odom"}  # Foxglove left out
     assert [json.loads(p)["seq"] for _, _, p in received] == list(range(20))
     span = received[-1][0] - received[0][0]
     assert 1.7 <= span <= 3.0 and received[-1][0] - start >= 1.7

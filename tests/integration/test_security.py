@@ -6,7 +6,7 @@ import time
 import pytest
 
 from protocols.codec import encode
-from protocols.keys import ground_key, robot_key
+from protocols.keys import robot_key
 from protocols.messages import MotionCommand, Odometry
 from services.link.client import LinkControl
 from services.security.provisioning import init_keys
@@ -23,7 +23,7 @@ def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counte
     s.drive()
     captured = []
     spy = zenoh_client.declare_subscriber(
-        ground_key("r1", "cmd"), lambda sample: captured.append(sample.payload.to_bytes())
+        robot_key("r1", "cmd"), lambda sample: captured.append(sample.payload.to_bytes())
     )
     wait_for(lambda: len(captured) > 5, 10.0, "a real signed command to capture")
     spy.undeclare()
@@ -35,7 +35,7 @@ def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counte
     takeover = MotionCommand(robot_id="r1", session=2**62, seq=0, stamp=now, speed=-3.0, steer=0.5)
     to_robot = zenoh_client.declare_publisher(robot_key("r1", "cmd"))
     wait_for(lambda: to_robot.matching_status.matching, 10.0, "the robot listening")
-    before = s.observer.last(ground_key("r1", "status"))
+    before = s.observer.last(robot_key("r1", "status"))
     for _ in range(20):
         to_robot.put(encode(takeover))  # unsigned, a newer session: it used to take over
         to_robot.put(stranger.seal(encode(takeover)))  # signed by a key not trusted here
@@ -46,13 +46,13 @@ def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counte
         link.patch("uplink", corrupt=1.0)
         time.sleep(0.3)
         link.reset()
-    applied = s.observer.last(ground_key("r1", "status")).commands_applied
+    applied = s.observer.last(robot_key("r1", "status")).commands_applied
     wait_for(
-        lambda: s.observer.last(ground_key("r1", "status")).commands_applied > applied + 40,
+        lambda: s.observer.last(robot_key("r1", "status")).commands_applied > applied + 40,
         10.0,
         "the real operator's commands obeyed again",
     )
-    status = s.observer.last(ground_key("r1", "status"))
+    status = s.observer.last(robot_key("r1", "status"))
     assert status.state == "driving" and status.operator == "operator"
     assert status.dropped_unauthenticated >= before.dropped_unauthenticated + 60 + 5
     assert status.dropped_duplicate >= 20  # the replays
@@ -65,7 +65,7 @@ def test_forged_odometry_never_reaches_the_filter_and_a_forged_rearm_never_relea
     s = stack()
     s.drive()
     wait_for(lambda: s.get("/readyz").status_code == 200, 20.0, "the estimator ready")
-    odom = zenoh_client.declare_publisher(ground_key("r1", "odom"))
+    odom = zenoh_client.declare_publisher(robot_key("r1", "odom"))
     wait_for(lambda: odom.matching_status.matching, 10.0, "the estimator listening")
     applied = s.get("/robots/r1/stats").json()["messages"]["odom"]["applied"]
     forged = Odometry(robot_id="r1", session=1, seq=10**6, stamp=1.0, speed=50.0, steer=1.0, dt=1.0)
@@ -93,12 +93,12 @@ def test_forged_odometry_never_reaches_the_filter_and_a_forged_rearm_never_relea
             )
         )
     )
-    wait_for(lambda: s.observer.last(ground_key("r1", "status")).state == "estop", 5.0, "e-stop")
+    wait_for(lambda: s.observer.last(robot_key("r1", "status")).state == "estop", 5.0, "e-stop")
     rearm = MotionCommand(
         robot_id="r1", session=1, seq=10**5, stamp=time.time(), speed=3.0, steer=0.0, rearm=True
     )
     for _ in range(10):
         cmd.put(encode(rearm))
-    seq = s.observer.last(ground_key("r1", "status")).seq
-    wait_for(lambda: s.observer.last(ground_key("r1", "status")).seq > seq + 5, 5.0, "1 s more")
-    assert s.observer.last(ground_key("r1", "status")).state == "estop"
+    seq = s.observer.last(robot_key("r1", "status")).seq
+    wait_for(lambda: s.observer.last(robot_key("r1", "status")).seq > seq + 5, 5.0, "1 s more")
+    assert s.observer.last(robot_key("r1", "status")).state == "estop"

@@ -10,30 +10,42 @@ import zenoh
 from services.common.processes import stop_processes
 from services.common.settings import zenoh_client_config
 from services.security.provisioning import init_keys
+from services.security.tls import write_router_config
 from tests.integration.conftest import free_port, wait_for
 
 pytestmark = pytest.mark.integration
 
 
 @pytest.fixture(params=["--tls", "--zenoh-config"])
-def tls_hub(request, tmp_path):
-    """The hub told --tls DIR/tls, or given the zenohd.json5 keys init writes (compose's)."""
+def tls_hubs(request, tmp_path):
+    """Both networks' hubs, told --tls DIR/tls --network, or given the configs keys init
+    writes (compose's): (ground endpoint, robot endpoint, DIR/tls)."""
     keys = tmp_path / "keys"
-    endpoint = f"tls/127.0.0.1:{free_port()}"
-    init_keys(keys, ["r1"], hub_listen=endpoint)
-    source = ["--listen", endpoint, "--tls", str(keys / "tls")]
+    ground, robot = (f"tls/127.0.0.1:{free_port()}" for _ in range(2))
+    init_keys(keys, ["r1"], hub_listen=ground)
+    sources = [
+        ["--listen", endpoint, "--tls", str(keys / "tls"), "--network", network]
+        for endpoint, network in ((ground, "ground"), (robot, "robot"))
+    ]
     if request.param == "--zenoh-config":
-        source = ["--zenoh-config", str(keys / "zenohd.json5")]
-    hub = subprocess.Popen(
-        [sys.executable, "-m", "services.common.cli", "hub", *source],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.STDOUT,
-    )
+        write_router_config(keys, robot, name="zenohd-robot.json5", network="robot")
+        sources = [
+            ["--zenoh-config", str(keys / f)] for f in ("zenohd.json5", "zenohd-robot.json5")
+        ]
+    hubs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "services.common.cli", "hub", *source],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+        )
+        for source in sources
+    ]
     try:
-        wait_for(lambda: _can_open(endpoint, keys / "tls", "observer"), 15.0, "the hub up")
-        yield endpoint, keys / "tls"
+        for endpoint in (ground, robot):
+            wait_for(lambda e=endpoint: _can_open(e, keys / "tls", "observer"), 15.0, "a hub up")
+        yield ground, robot, keys / "tls"
     finally:
-        stop_processes([hub], 10.0)
+        stop_processes(hubs, 10.0)
 
 
 def _open(endpoint, tls, identity):
@@ -50,8 +62,8 @@ def _can_open(endpoint, tls, identity):
         return False
 
 
-def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hub, tmp_path):
-    endpoint, tls = tls_hub
+def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hubs, tmp_path):
+    endpoint, _, tls = tls_hubs
     bare = {
         "mode": "client",
         "connect": {"endpoints": [endpoint], "timeout_ms": 2000},
@@ -75,26 +87,39 @@ def test_a_client_without_a_certificate_or_from_another_ca_cannot_connect(tls_hu
         zenoh.open(zenoh.Config.from_json5(json.dumps(plain)))
 
 
-def test_each_identity_publishes_only_its_own_keys(tls_hub):
-    endpoint, tls = tls_hub
-    seen = []
-    with _open(endpoint, tls, "observer") as observer:
-        observer.declare_subscriber("pcsa/**", lambda s: seen.append(str(s.key_expr)))
-        with _open(endpoint, tls, "robot-r1") as robot, _open(endpoint, tls, "operator") as op:
-            odom = robot.declare_publisher("pcsa/r1/robot/odom")
-            cmd = op.declare_publisher("pcsa/r1/ground/cmd")
-            for publisher in (odom, cmd):  # the observer's subscription has reached the hub
-                wait_for(lambda p=publisher: p.matching_status.matching, 10.0, "a subscriber")
-            odom.put(b"1")  # its own: delivered
-            robot.put("pcsa/r1/ground/cmd", b"2")  # the operator's key: denied
-            robot.put("pcsa/r2/robot/odom", b"3")  # another robot's: denied
-            cmd.put(b"4")  # its own: delivered
-            op.put("pcsa/r1/robot/cmd", b"5")  # only the link crosses the link: denied
-            op.put("pcsa/r1/estimate/pose", b"6")  # the estimator's: denied
-            # each session's messages arrive in order: once both last ones are in, anything
-            # denied that got through would have arrived before them
-            odom.put(b"end")
-            cmd.put(b"end")
-            wait_for(lambda: seen.count("pcsa/r1/robot/odom") == 2, 10.0, "the robot's last")
-            wait_for(lambda: seen.count("pcsa/r1/ground/cmd") == 2, 10.0, "the operator's last")
-    assert sorted(seen) == ["pcsa/r1/ground/cmd"] * 2 + ["pcsa/r1/robot/odom"] * 2
+def _watching(endpoint, tls, seen):
+    observer = _open(endpoint, tls, "observer")
+    observer.declare_subscriber("pcsa/**", lambda s: seen.append(str(s.key_expr)))
+    return observer
+
+
+def test_each_identity_publishes_only_its_own_keys_on_its_own_network(tls_hubs):
+    ground, robot_hub, tls = tls_hubs
+    on_ground, on_robot = [], []
+    with (
+        _watching(ground, tls, on_ground),
+        _watching(robot_hub, tls, on_robot),
+        _open(robot_hub, tls, "robot-r1") as robot,
+        _open(ground, tls, "robot-r1") as stray_robot,  # a robot on the ground's hub
+        _open(ground, tls, "operator") as op,
+    ):
+        odom = robot.declare_publisher("pcsa/r1/robot/odom")
+        cmd = op.declare_publisher("pcsa/r1/robot/cmd")
+        for publisher in (odom, cmd):  # the observers' subscriptions have reached the hubs
+            wait_for(lambda p=publisher: p.matching_status.matching, 10.0, "a subscriber")
+        odom.put(b"1")  # its own, on its network: delivered
+        robot.put("pcsa/r1/robot/cmd", b"2")  # commands are the operator's: denied
+        robot.put("pcsa/r2/robot/odom", b"3")  # another robot's: denied
+        stray_robot.put("pcsa/r1/robot/odom", b"4")  # not on the ground's hub: denied
+        cmd.put(b"5")  # its own, on the ground network: delivered
+        op.put("pcsa/r1/robot/odom", b"6")  # telemetry comes only across the link: denied
+        op.put("pcsa/r1/estimate/pose", b"7")  # the estimator's: denied
+        # each session's messages arrive in order: once both last ones are in, anything
+        # denied that got through would have arrived before them
+        odom.put(b"end")
+        cmd.put(b"end")
+        stray_robot.put("pcsa/r1/robot/status", b"end")  # denied as well: nothing to wait on
+        wait_for(lambda: on_robot.count("pcsa/r1/robot/odom") == 2, 10.0, "the robot's last")
+        wait_for(lambda: on_ground.count("pcsa/r1/robot/cmd") == 2, 10.0, "the operator's last")
+    assert sorted(on_robot) == ["pcsa/r1/robot/odom"] * 2
+    assert sorted(on_ground) == ["pcsa/r1/robot/cmd"] * 2

@@ -36,6 +36,7 @@ def up_command(ports, *args):
 def up(*args):
     ports = {
         "--hub-port": free_port(),
+        "--robot-hub-port": free_port(),
         "--api-port": free_port(),
         "--link-port": free_port(),
         "--foxglove-port": free_port(),
@@ -89,7 +90,7 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
         text = stop_up(process, log)
     assert code == 0, text
     assert f"curl http://127.0.0.1:{ports['--api-port']}/robots/r1/pose" in text
-    for name in ("hub", "link", "estimator", "recorder", "robot", "teleop"):
+    for name in ("hub", "robot-hub", "link", "estimator", "recorder", "robot", "teleop"):
         assert f"\n{name:<11} | " in text, name
     assert "course done" in text and "the course is done: stopping the stack" in text
     files = list(tmp_path.glob("*.mcap"))
@@ -98,7 +99,7 @@ def test_up_drives_the_course_records_it_and_stops_when_done(tmp_path):
         topics = {m.topic for m in read_recording(files[0])}
     except Exception as error:
         raise AssertionError(f"{error}\n{text[-4000:]}") from None
-    assert {"pcsa/r1/ground/odom", "pcsa/r1/truth/pose", "pcsa/r1/estimate/pose"} <= topics
+    assert {"pcsa/r1/robot/odom", "pcsa/r1/truth/pose", "pcsa/r1/estimate/pose"} <= topics
     replay = subprocess.run(
         [
             sys.executable,
@@ -134,7 +135,7 @@ def test_ctrl_c_stops_every_service_cleanly():
     finally:
         text = stop_up(process, log, signal.SIGINT)
     assert process.returncode == 0, text
-    for name in ("teleop", "robot", "estimator", "link", "hub"):
+    for name in ("teleop", "robot", "estimator", "link", "hub", "robot-hub"):
         assert any(
             line.startswith(f"{name:<11} | ") and "stopped" in line for line in text.splitlines()
         ), (name, text[-2000:])
@@ -149,7 +150,9 @@ def test_ctrl_c_stops_every_service_cleanly():
         raise AssertionError("the estimator still answers after up stopped")
 
 
-@pytest.mark.parametrize("option", ["--hub-port", "--api-port", "--link-port", "--foxglove-port"])
+@pytest.mark.parametrize(
+    "option", ["--hub-port", "--robot-hub-port", "--api-port", "--link-port", "--foxglove-port"]
+)
 def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(option):
     with socket.socket() as squatter:
         squatter.bind(("127.0.0.1", 0))
@@ -157,6 +160,7 @@ def test_up_refuses_a_port_someone_else_listens_on_before_starting_anything(opti
         taken = squatter.getsockname()[1]
         ports = {
             "--hub-port": free_port(),
+            "--robot-hub-port": free_port(),
             "--api-port": free_port(),
             "--link-port": free_port(),
             "--foxglove-port": free_port(),
@@ -197,8 +201,8 @@ def test_no_service_outlives_up_killed_with_sigkill():
     api = f"http://127.0.0.1:{ports['--api-port']}"
     try:
         wait_for(answers(process, log, f"{api}/healthz"), 60.0, "the estimator to answer")
-        # hub, link, estimator, foxglove, robot, teleop
-        wait_for(lambda: len(children_of(process.pid)) == 6, 30.0, "all six services")
+        # hub, robot-hub, link, estimator, foxglove, robot, teleop
+        wait_for(lambda: len(children_of(process.pid)) == 7, 30.0, "all seven services")
         services = children_of(process.pid)
         process.kill()  # SIGKILL: up gets no chance to stop anything
         process.wait(timeout=10)
@@ -207,9 +211,10 @@ def test_no_service_outlives_up_killed_with_sigkill():
         except TimeoutError:
             survivors = [Path(f"/proc/{p}/cmdline").read_bytes() for p in services if alive(p)]
             raise AssertionError(f"still running after up was killed: {survivors}") from None
-        with socket.socket() as probe:  # nothing listens on the hub's port any more
-            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
-            probe.bind(("127.0.0.1", ports["--hub-port"]))
+        for hub in ("--hub-port", "--robot-hub-port"):  # nothing listens on a hub's port now
+            with socket.socket() as probe:
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
+                probe.bind(("127.0.0.1", ports[hub]))
     finally:
         stop_up(process, log)  # reaped here, not left to a later test's garbage collector
 

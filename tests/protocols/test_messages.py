@@ -155,15 +155,15 @@ def test_messages_are_frozen():
 
 
 def test_model_for_key():
-    assert model_for_key("pcsa/r1/ground/cmd") is MotionCommand
     assert model_for_key("pcsa/r1/robot/cmd") is MotionCommand
-    assert model_for_key("pcsa/r1/ground/odom") is Odometry
+    assert model_for_key("pcsa/r1/robot/cmd") is MotionCommand
+    assert model_for_key("pcsa/r1/robot/odom") is Odometry
     assert model_for_key("pcsa/r1/robot/scan") is LandmarkScan
     assert model_for_key("pcsa/r1/truth/pose") is GroundTruth
     assert model_for_key("pcsa/r1/estimate/map") is LandmarkMap
     assert model_for_key(link_stats_key("uplink")) is LinkStatsMessage
-    assert model_for_key("pcsa/r1/ground/nothing") is None
-    assert model_for_key("other/r1/ground/cmd") is None
+    assert model_for_key("pcsa/r1/robot/nothing") is None
+    assert model_for_key("other/r1/robot/cmd") is None
     assert set(KIND_MODELS) >= {"cmd", "odom", "scan", "status"}
 
 

@@ -36,7 +36,7 @@ def telemetry(steps, seed=0, robot_id="r1", session=1):
             steer=float(run.measured_steers[k]),
             dt=run.dt,
         )
-        out.append((f"pcsa/{robot_id}/ground/odom", encode(odom)))
+        out.append((f"pcsa/{robot_id}/robot/odom", encode(odom)))
         scan = scans.get(k + 1)
         if scan is not None:
             observations = [
@@ -50,7 +50,7 @@ def telemetry(steps, seed=0, robot_id="r1", session=1):
                 stamp=(k + 1) * run.dt,
                 observations=observations,
             )
-            out.append((f"pcsa/{robot_id}/ground/scan", encode(message)))
+            out.append((f"pcsa/{robot_id}/robot/scan", encode(message)))
     return run, out
 
 
@@ -107,9 +107,9 @@ def test_malformed_telemetry_is_counted_and_dropped(served):
     _, messages = telemetry(50)
     for key, payload in messages[:10]:
         core.process(key, payload)
-    core.process("pcsa/r1/ground/odom", b"\xff\x00garbage")
-    core.process("pcsa/r1/ground/scan", b'{"schema_version": 1}')
-    core.process("pcsa/r2/ground/odom", messages[0][1])  # r1's message on r2's key
+    core.process("pcsa/r1/robot/odom", b"\xff\x00garbage")
+    core.process("pcsa/r1/robot/scan", b'{"schema_version": 1}')
+    core.process("pcsa/r2/robot/odom", messages[0][1])  # r1's message on r2's key
     for key, payload in messages[10:]:
         core.process(key, payload)
     stats = client.get("/stats").json()
@@ -144,7 +144,7 @@ def test_metrics_are_prometheus_text(served):
     core, _, client = served
     for key, payload in telemetry(30)[1]:
         core.process(key, payload)
-    core.process("pcsa/r1/ground/odom", b"junk")
+    core.process("pcsa/r1/robot/odom", b"junk")
     text = client.get("/metrics").text
     assert 'pcsa_estimator_messages_total{kind="odom",outcome="applied",robot="r1"} 30.0' in text
     assert 'pcsa_estimator_malformed_total{kind="odom"} 1.0' in text

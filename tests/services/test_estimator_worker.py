@@ -131,7 +131,7 @@ def scan(seq, ids, stamp, robot_id="r1"):
     message = LandmarkScan(
         robot_id=robot_id, session=1, seq=seq, stamp=stamp, observations=observations
     )
-    return f"pcsa/{robot_id}/ground/scan", encode(message)
+    return f"pcsa/{robot_id}/robot/scan", encode(message)
 
 
 @pytest.mark.parametrize("max_landmarks", [30, 2048])
@@ -177,7 +177,7 @@ def test_the_queue_holds_at_most_its_bytes_whatever_the_flood():
     service = EstimatorService(EstimatorCore(settings(queue_bytes=2**20)))  # not started
     big = b"x" * 300_000
     for _ in range(10):
-        service.submit("pcsa/r1/ground/scan", big)
+        service.submit("pcsa/r1/robot/scan", big)
     assert service.queue.qsize() == 3 and service.queued_bytes == 900_000
     assert service.overflow == 7
     service.start()

@@ -45,10 +45,10 @@ def test_a_shard_keeps_the_others_telemetry_for_a_while_only():
     router.announce()
     router.change(joined="estimator-2")
     theirs, ours = _robot_of("estimator-2"), _robot_of("estimator-1")
-    assert router.route(f"pcsa/{ours}/ground/odom", b"a")  # ours: to the filter
+    assert router.route(f"pcsa/{ours}/robot/odom", b"a")  # ours: to the filter
     for t in range(10):
         now[0] = float(t)
-        assert not router.route(f"pcsa/{theirs}/ground/odom", b"%d" % t)
+        assert not router.route(f"pcsa/{theirs}/robot/odom", b"%d" % t)
     assert not router.route(f"pcsa/{theirs}/truth/pose", b"t")  # truth never kept
     kept = router.take_backlog(theirs)
     assert [p for _, p in kept] == [b"4", b"5", b"6", b"7", b"8", b"9"]  # the last 5 s
@@ -88,7 +88,7 @@ def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_backlog(tmp_path
     first.stop()
     track = first.core.robots[robot]
     assert track.restored and track.took_over_from == "estimator-2"
-    assert track.backlog_replayed == sum(1 for k, _ in messages[250:300] if "/ground/" in k)
+    assert track.backlog_replayed == sum(1 for k, _ in messages[250:300] if "/robot/" in k)
     stats = first.core.snapshots[robot].stats
     assert stats.messages["odom"].lost == 0 and stats.messages["odom"].duplicate == 0
     assert stats.stamp == whole.snapshots[robot].stats.stamp
@@ -337,11 +337,11 @@ def test_a_flood_of_invented_robots_cannot_grow_a_shards_backlogs_without_bound(
     router.change(joined="estimator-2")
     theirs = [r for r in (f"x{i}" for i in range(200)) if owner(r, SHARDS) == "estimator-2"]
     for robot_id in theirs:
-        router.route(f"pcsa/{robot_id}/ground/odom", b"p" * 100)
+        router.route(f"pcsa/{robot_id}/robot/odom", b"p" * 100)
     assert len(router._backlog) == 4 and router.backlog_bytes == 400
     assert router.backlog_dropped == len(theirs) - 4
     for _ in range(20):  # one robot's backlog stops at the byte bound
-        router.route(f"pcsa/{theirs[0]}/ground/odom", b"p" * 100)
+        router.route(f"pcsa/{theirs[0]}/robot/odom", b"p" * 100)
     assert router.backlog_bytes <= 1000 and len(router._owned) <= 4
     router.take_backlog(theirs[0])
     assert router.backlog_bytes == 300

@@ -23,13 +23,13 @@ def test_the_bridge_makes_a_recordings_channels_and_counts_what_it_drops():
         bridge.on_message(key, payload, 1_000 + i)
     for k in range(5):
         bridge.on_message("pcsa/r1/truth/pose", encode(truth("r1", k)), 2_000_000_000 * (k + 1))
-    assert {"pcsa/r1/ground/odom", "pcsa/r1/ground/scan"} <= set(bridge.channels)
+    assert {"pcsa/r1/robot/odom", "pcsa/r1/robot/scan"} <= set(bridge.channels)
     assert {"pcsa/r1/foxglove/truth_pose", "pcsa/r1/foxglove/truth_trajectory"} <= set(
         bridge.channels
     )
-    assert bridge.channels["pcsa/r1/ground/odom"].schema_name() == "pcsa.Odometry"
+    assert bridge.channels["pcsa/r1/robot/odom"].schema_name() == "pcsa.Odometry"
     before = bridge.logged
-    bridge.on_message("pcsa/r1/ground/odom", b"{not json", 5)
+    bridge.on_message("pcsa/r1/robot/odom", b"{not json", 5)
     bridge.on_message("pcsa/_recorder/stats", b"{}", 6)  # no message type: not a channel
     assert bridge.logged == before and bridge.malformed.counts == {"odom": 1}
 

@@ -259,9 +259,9 @@ def test_the_link_stats_message_has_no_nan_before_any_delivery():
     import json
     import time
 
-    from services.link.bridge import _stats_message
     from services.link.settings import LinkSettings
     from services.link.state import LinkState
+    from services.link.stats import _stats_message
 
     state = LinkState.from_settings(LinkSettings(), time.monotonic)
     for direction, emulator in state.emulators.items():

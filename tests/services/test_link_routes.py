@@ -34,8 +34,8 @@ def test_the_default_routes_are_our_stacks_keys_the_same_on_both_sides():
     assert LinkSettings(**SIDES).route == list(DEFAULT_ROUTES)
 
 
-def test_one_hub_has_no_routes_and_two_networks_have_the_configured_ones():
-    assert LinkState.from_settings(LinkSettings(), lambda: 0.0).routes == ()
+def test_the_state_holds_the_configured_routes_and_their_own_profiles():
+    assert len(LinkState.from_settings(LinkSettings(), lambda: 0.0).routes) == len(DEFAULT_ROUTES)
     settings = LinkSettings(**SIDES, route=["uplink=a/**", "downlink:lte=b/**"])
     state = LinkState.from_settings(settings, lambda: 0.0)
     assert [r.spec for r in state.routes] == ["uplink=a/**", "downlink:lte=b/**"]

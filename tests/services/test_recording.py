@@ -16,11 +16,11 @@ from tests.protocols.test_messages import EXAMPLES
 from tests.services.test_estimator_api import telemetry
 
 KEYS = {
-    "MotionCommand": "pcsa/r1/ground/cmd",
-    "Odometry": "pcsa/r1/ground/odom",
-    "LandmarkScan": "pcsa/r1/ground/scan",
+    "MotionCommand": "pcsa/r1/robot/cmd",
+    "Odometry": "pcsa/r1/robot/odom",
+    "LandmarkScan": "pcsa/r1/robot/scan",
     "GroundTruth": "pcsa/r1/truth/pose",
-    "RobotStatus": "pcsa/r1/ground/status",
+    "RobotStatus": "pcsa/r1/robot/status",
     "TeleopStatus": "pcsa/r1/teleop/status",
     "PoseEstimate": "pcsa/r1/estimate/pose",
     "LandmarkMap": "pcsa/r1/estimate/map",
@@ -84,13 +84,13 @@ def test_foxglove_channels_open_with_the_plain_reader(tmp_path):
 
 def test_malformed_payloads_are_counted_and_not_recorded(tmp_path):
     sink = sink_in(tmp_path)
-    sink.write("pcsa/r1/ground/odom", b"\x00garbage", 1)
-    sink.write("pcsa/r1/ground/odom", b'{"speed": NaN}', 2)
+    sink.write("pcsa/r1/robot/odom", b"\x00garbage", 1)
+    sink.write("pcsa/r1/robot/odom", b'{"speed": NaN}', 2)
     sink.write("pcsa/r1/custom/thing", b'{"free": "json"}', 3)  # no known type: schemaless
     sink.write("pcsa/r1/custom/thing", b"not json", 4)
     deep = b"[" * 200_000 + b"]" * 200_000  # 400 KB of nesting once crashed the recorder
     sink.write("pcsa/r1/custom/thing", deep, 5)
-    sink.write("pcsa/r1/ground/scan", b'{"observations": ' * 50_000 + b"1" + b"}" * 50_000, 6)
+    sink.write("pcsa/r1/robot/scan", b'{"observations": ' * 50_000 + b"1" + b"}" * 50_000, 6)
     sink.close()
     recorded = list(read_recording(tmp_path / "run.mcap"))
     assert [(m.topic, m.schema_name) for m in recorded] == [("pcsa/r1/custom/thing", None)]
@@ -247,6 +247,6 @@ def test_signed_messages_are_recorded_as_json_every_reader_can_parse(tmp_path):
         sink.write(key, signer.seal(payload), 1_000 + i)
     sink.close()
     with open(sink.files[0], "rb") as handle:
-        recorded = [m for _, c, m in make_reader(handle).iter_messages() if "/ground/" in c.topic]
+        recorded = [m for _, c, m in make_reader(handle).iter_messages() if "/robot/" in c.topic]
     assert len(recorded) == len(messages)
     assert all(json.loads(m.data)["robot_id"] == "r1" for m in recorded)

@@ -132,9 +132,19 @@ def test_keyboard_keys_set_a_held_command():
 
 def test_up_starts_every_service_with_the_same_options():
     commands = dict(service_commands(UpSettings(time_scale=3.0, api_port=9000, loops=1)))
-    assert list(commands) == ["hub", "link", "estimator", "foxglove", "robot", "teleop"]
+    hubs = ["hub", "robot-hub", "link"]
+    assert list(commands) == [*hubs, "estimator", "foxglove", "robot", "teleop"]
     with_recorder = dict(service_commands(UpSettings(record="rec", foxglove_port=0)))
-    assert list(with_recorder) == ["hub", "link", "estimator", "recorder", "robot", "teleop"]
+    assert list(with_recorder) == [*hubs, "estimator", "recorder", "robot", "teleop"]
+    # two networks: the robot joins the robot hub alone, the rest the ground hub, the link both
+    ground, robot = "tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"
+    assert commands["robot-hub"][commands["robot-hub"].index("--listen") + 1] == robot
+    assert commands["robot"][commands["robot"].index("--zenoh-connect") + 1] == robot
+    for name in ("estimator", "foxglove", "teleop"):
+        assert commands[name][commands[name].index("--zenoh-connect") + 1] == ground
+    link = commands["link"]
+    assert link[link.index("--ground-connect") + 1] == ground
+    assert link[link.index("--robot-connect") + 1] == robot
     # the live map's controls: the estimator knows the link API, which lets the page call it
     assert "http://127.0.0.1:8001" in commands["estimator"]
     assert "http://127.0.0.1:9000" in commands["link"] and "--cors-origins" in commands["link"]
@@ -199,7 +209,7 @@ def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
     scenario = load_scenario("yard-loop")
     node = TeleopNode(settings, Autopilot(scenario), session_id=7, start=100.0)
     first = dict(node.tick(100.0, 1.7e9))
-    command = decode(first["pcsa/r1/ground/cmd"], MotionCommand)
+    command = decode(first["pcsa/r1/robot/cmd"], MotionCommand)
     assert (command.seq, command.session, command.speed, command.rearm) == (0, 7, 0.0, False)
     assert decode(first["pcsa/r1/teleop/status"], Progress).commands_sent == 1
     start = scenario.start
@@ -209,14 +219,14 @@ def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
     node.on_pose(encode(truth))
     second = dict(node.tick(100.05, 1.7e9 + 0.05))
     assert "pcsa/r1/teleop/status" not in second  # 5 Hz: not due 50 ms later
-    command = decode(second["pcsa/r1/ground/cmd"], MotionCommand)
+    command = decode(second["pcsa/r1/robot/cmd"], MotionCommand)
     assert command.seq == 1 and command.speed == scenario.speed  # the pose came: it drives
     node.on_status(b"not json")
     lost = RobotStatus(robot_id="r1", session=1, seq=0, stamp=1.0, wall_time=1.7e9,
                        state=RobotState.COMMS_LOST, link_quality=0.0)  # fmt: skip
     node.on_status(encode(lost))
     third = dict(node.tick(100.3, 1.7e9 + 0.3))
-    assert decode(third["pcsa/r1/ground/cmd"], MotionCommand).rearm  # --auto-rearm
+    assert decode(third["pcsa/r1/robot/cmd"], MotionCommand).rearm  # --auto-rearm
     progress = decode(third["pcsa/r1/teleop/status"], Progress)
     assert progress.robot_state is RobotState.COMMS_LOST and progress.commands_sent == 3
     assert node.malformed.counts == {"status": 1} and node.statuses_received == 1

@@ -55,6 +55,7 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
         "robot-r1.pub",
         "tls",
         "zenohd.json5",
+        "zenohd-robot.json5",
     }
     tls = keys / "tls"
     assert stat.S_IMODE(tls.stat().st_mode) == 0o700
@@ -78,9 +79,20 @@ def test_keys_init_writes_the_hub_config_for_its_certificates(keys):
     assert tls["enable_mtls"] and tls["listen_private_key"] == str(keys.absolute() / "tls/hub.key")
     control = config["access_control"]
     assert control["enabled"] and control["default_permission"] == "deny"
-    assert {"robot-r1", "operator", "link", "estimator"} <= {s["id"] for s in control["subjects"]}
+    ground = {s["id"] for s in control["subjects"]}
+    assert {"operator", "link", "estimator", "api", "recorder"} <= ground
+    assert "robot-r1" not in ground  # a robot joins its own network's hub, never the ground's
+    robot_hub = json.loads((keys / "zenohd-robot.json5").read_text())["access_control"]
+    assert {s["id"] for s in robot_hub["subjects"]} == {
+        "robot-r1",
+        "link",
+        "observer",
+        "fuzzer",
+        "hub",
+    }
     # another endpoint rewrites it; plain TCP is refused with the field named
-    assert init_keys(keys, ["r1"], hub_listen="tls/127.0.0.1:7999") == [keys / "zenohd.json5"]
+    rewritten = init_keys(keys, ["r1"], hub_listen="tls/127.0.0.1:7999")
+    assert rewritten == [keys / "zenohd.json5", keys / "zenohd-robot.json5"]
     with pytest.raises(ValueError, match="hub_listen"):
         init_keys(keys, ["r1"], hub_listen="tcp/0.0.0.0:7447")
     with pytest.raises(ValueError, match="zenoh_config"):
@@ -175,14 +187,14 @@ def test_forged_telemetry_never_reaches_the_filter(keys, stranger):
     core = EstimatorCore(EstimatorSettings(scenario="yard-loop", particles=10, keys=keys))
     robot = Signer.load(keys, "robot-r1")
     odom = {"robot_id": "r1", "session": 1, "stamp": 0.025, "speed": 1.0, "steer": 0.0, "dt": 0.025}
-    core.process("pcsa/r1/ground/odom", robot.seal(encode(Odometry(seq=0, **odom))))
-    core.process("pcsa/r1/ground/odom", encode(Odometry(seq=1, **odom)))  # unsigned
+    core.process("pcsa/r1/robot/odom", robot.seal(encode(Odometry(seq=0, **odom))))
+    core.process("pcsa/r1/robot/odom", encode(Odometry(seq=1, **odom)))  # unsigned
     core.process(
-        "pcsa/r1/ground/odom",
+        "pcsa/r1/robot/odom",
         Signer.load(stranger, "robot-r1").seal(encode(Odometry(seq=1, **odom))),
     )
     core.process(
-        "pcsa/r1/ground/odom", Signer.load(keys, "operator").seal(encode(Odometry(seq=1, **odom)))
+        "pcsa/r1/robot/odom", Signer.load(keys, "operator").seal(encode(Odometry(seq=1, **odom)))
     )  # signed, but not by this robot
     assert core.snapshots["r1"].stats.messages["odom"].applied == 1
     assert core.unauthenticated == {"unsigned": 1, "bad_signature": 1, "unknown_key": 1}

@@ -22,8 +22,7 @@ TWO = ["link", "--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/12
         ([*TWO, "--route", "uplink=a/#"], {}, "route.0", "forbidden characters"),
         ([*TWO, "--route", "uplink:wifi-bad=a"], {}, "route.0", "unknown link preset"),
         ([*TWO, "--route", "uplink"], {}, "route.0", "DIRECTION[:PROFILE]=KEYEXPR"),
-        (["link", "--ground-connect", "tcp/127.0.0.1:9"], {}, "robot_connect", "two networks"),
-        (["link", "--route", "uplink=a"], {}, "route", "give --ground-connect"),
+        (["link", "--robot-config", "/nowhere.json5"], {}, "robot_config", "is not a file"),
     ],
 )
 def test_a_bad_setting_exits_2_naming_the_field(argv, env, field, reason, monkeypatch, capsys):
