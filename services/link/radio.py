@@ -88,6 +88,7 @@ class RadioBridge:
         self.malformed_truth = 0
         self._positions: dict[str, tuple[float, float]] = {}
         self._owners: dict[tuple[Direction, str], int | None] = {}
+        self._publishers: dict[tuple[str, str, str, str, bool], Any] = {}
         self._keys = [zenoh.KeyExpr(route.key_expr) for route in self.routes]
         self.scheduler = Scheduler(state)
         self._queries = ThreadPoolExecutor(8, thread_name_prefix="link-query")
@@ -184,17 +185,15 @@ class RadioBridge:
         payload = sample.payload.to_bytes()
         if route.simulation and key.endswith("/truth/pose"):
             self._track(key, payload)
-        far = self.sessions[NEAR_FAR[route.direction][1]]
-        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-        qos = {
-            "congestion_control": sample.congestion_control,
-            "priority": sample.priority,
-            "express": sample.express,
-            "attachment": attachment,
+        publisher = self._publisher(NEAR_FAR[route.direction][1], key, sample)
+        extra = {
+            "attachment": sample.attachment.to_bytes() if sample.attachment is not None else None,
             "timestamp": sample.timestamp,  # the source's, when its session stamps samples
         }
         if sample.kind == self._zenoh.SampleKind.DELETE:
-            self._send(route.direction, index, key, payload, lambda _: far.delete(key, **qos), True)
+            self._send(
+                route.direction, index, key, payload, lambda _: publisher.delete(**extra), True
+            )
         else:
             encoding = sample.encoding
             self._send(
@@ -202,9 +201,26 @@ class RadioBridge:
                 index,
                 key,
                 payload,
-                lambda data: far.put(key, data, encoding=encoding, **qos),
+                lambda data: publisher.put(data, encoding=encoding, **extra),
                 True,
             )
+
+    def _publisher(self, side: str, key: str, sample: Any) -> Any:
+        """A publisher on ``side`` for ``key`` with the sample's congestion control,
+        priority and express flag, declared once (a put through a declared publisher costs
+        less than one through the session)."""
+        cc, priority, express = sample.congestion_control, sample.priority, sample.express
+        slot = (side, key, str(cc), str(priority), bool(express))
+        publisher = self._publishers.get(slot)
+        if publisher is None:
+            if len(self._publishers) >= 10_000:  # keys are unbounded: start again
+                for old in self._publishers.values():
+                    old.undeclare()
+                self._publishers.clear()
+            publisher = self._publishers[slot] = self.sessions[side].declare_publisher(
+                key, congestion_control=cc, priority=priority, express=express
+            )
+        return publisher
 
     def _track(self, key: str, payload: bytes) -> None:
         position = truth_position(payload)
@@ -366,7 +382,7 @@ class RadioBridge:
         self._stop.set()
         self._keeper.join(timeout=5)
         self.scheduler.close()
-        for entity in self._declared:
+        for entity in [*self._declared, *self._publishers.values()]:
             entity.undeclare()
         self._queries.shutdown(wait=False, cancel_futures=True)
         for side in ("ground", "robot"):
