@@ -251,7 +251,7 @@ from pathlib import Path
 from pcsa_link.io import recording_summary
 files = sorted(Path(sys.argv[1]).glob("*.mcap"))
 summary = recording_summary(files[0])
-odom = summary["topics"].get("pcsa/r1/ground/odom", 0)
+odom = summary["topics"].get("pcsa/r1/robot/odom", 0)  # as the link delivered it to the ground
 print(f"recording {files[0].name}: {summary['messages']} messages, {odom} odometry")
 sys.exit(0 if odom > 0 else 1)
 PY

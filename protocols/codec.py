@@ -99,7 +99,7 @@ def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
 
 
 def model_for_key(key: str) -> type[Message] | None:
-    """The message type published on ``key`` (``pcsa/{id}/ground/odom`` → Odometry), if any."""
+    """The message type published on ``key`` (``pcsa/{id}/robot/odom`` → Odometry), if any."""
     match = _KEY.match(key)
     if match is None:
         return None

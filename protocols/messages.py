@@ -68,7 +68,7 @@ class Message(BaseModel):
 
 
 class MotionCommand(Message):
-    """Teleop → robot (``pcsa/{id}/ground/cmd``, across the uplink to ``…/robot/cmd``)."""
+    """Teleop → robot (``pcsa/{id}/robot/cmd``, across the uplink from the ground network)."""
 
     robot_id: RobotId
     session: Session
