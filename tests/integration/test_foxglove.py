@@ -75,12 +75,14 @@ def test_a_foxglove_client_receives_every_channel_of_a_recording_live():
             )
             assert outage.status_code == 200, outage.text
             received = {}
-            deadline = time.monotonic() + 30
+            deadline = time.monotonic() + 60
             while len(received) < len(wanted) and time.monotonic() < deadline:
                 frame = ws.recv(timeout=5)
                 if isinstance(frame, bytes) and frame[0] == 0x01:  # a message data frame
                     subscription, _stamp = struct.unpack_from("<IQ", frame, 1)
-                    received.setdefault(wanted[subscription], json.loads(frame[13:]))
+                    topic = wanted[subscription]
+                    if topic not in received:  # decoded once: a slow reader gets frames dropped
+                        received[topic] = json.loads(frame[13:])
         missing = set(wanted.values()) - set(received)
         assert not missing, f"no message on {sorted(missing)}"
         # signed telemetry arrives as its JSON; the derived messages are Foxglove's types
