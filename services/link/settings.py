@@ -125,9 +125,10 @@ class LinkSettings(ServiceSettings, TokenSettings, HTTPSettings):
     def open_side(self, side: str) -> Any:
         """The link's session on ``side``, retried for ``zenoh_wait`` s; then the error names
         ``{side}_connect`` and its endpoints."""
-        endpoints = getattr(self, f"{side}_connect") or [
-            f"those of {getattr(self, f'{side}_config')}"
-        ]
+        endpoints = getattr(self, f"{side}_connect")
+        path = getattr(self, f"{side}_config")
+        if path is not None and f"{side}_connect" not in self.model_fields_set:
+            endpoints = [f"the endpoints of {path}"]  # the file's own
         return open_zenoh(
             lambda: self.side_config(side), f"{side}_connect", endpoints, self.zenoh_wait
         )

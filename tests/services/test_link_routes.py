@@ -78,3 +78,24 @@ def test_a_token_guards_route_changes():
     client = TestClient(create_link_app(state, settings))
     assert client.get("/routes").status_code == 200
     assert client.put("/routes/0/profile", json={"down": True}).status_code == 401
+
+
+def test_a_sides_config_file_keeps_its_endpoints_unless_connect_is_given(tmp_path, monkeypatch):
+    import json
+
+    import services.link.settings as link_settings
+
+    config = tmp_path / "robot.json5"
+    config.write_text(
+        json.dumps({"mode": "client", "connect": {"endpoints": ["tcp/10.0.0.9:7447"]}})
+    )
+    seen = {}
+
+    def fake_open(make, field, endpoints, wait):
+        seen[field] = (endpoints, json.loads(make().get_json("connect/endpoints")))
+
+    monkeypatch.setattr(link_settings, "open_zenoh", fake_open)
+    LinkSettings(robot_config=config).open_side("robot")
+    assert seen["robot_connect"] == ([f"the endpoints of {config}"], ["tcp/10.0.0.9:7447"])
+    LinkSettings(robot_config=config, robot_connect=["tcp/127.0.0.1:1"]).open_side("robot")
+    assert seen["robot_connect"] == (["tcp/127.0.0.1:1"], ["tcp/127.0.0.1:1"])
