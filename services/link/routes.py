@@ -14,6 +14,7 @@ import enum
 from dataclasses import dataclass
 
 from pcsa_link.radio.profile import preset
+from protocols.keys import DOWNLINK_KINDS, UPLINK_KINDS, robot_key, truth_key
 
 __all__ = [
     "DEFAULT_ROUTES",
@@ -32,13 +33,11 @@ class Direction(enum.StrEnum):
     DOWNLINK = "downlink"  # robot → ground: telemetry
 
 
-# our own stack's keys, one key on both sides
+# our own stack's keys (protocols.keys), one key on both sides
 DEFAULT_ROUTES = (
-    "uplink=pcsa/*/robot/cmd",
-    "downlink=pcsa/*/robot/odom",
-    "downlink=pcsa/*/robot/scan",
-    "downlink=pcsa/*/robot/status",
-    f"downlink:{SIMULATION}=pcsa/*/truth/pose",
+    *(f"uplink={robot_key('*', kind)}" for kind in UPLINK_KINDS),
+    *(f"downlink={robot_key('*', kind)}" for kind in DOWNLINK_KINDS),
+    f"downlink:{SIMULATION}={truth_key('*')}",
 )
 
 
