@@ -44,6 +44,7 @@ log = logging.getLogger("pcsa_link.link")
 __all__ = ["NEAR_FAR", "RadioBridge", "open_bridge", "radio_distance", "truth_position"]
 
 NEAR_FAR = {Direction.UPLINK: ("ground", "robot"), Direction.DOWNLINK: ("robot", "ground")}
+INTO = {far: direction for direction, (_, far) in NEAR_FAR.items()}  # side → direction into it
 KEEPALIVE = b"\0" * 16  # the size of a liveliness keep-alive on the radio
 
 
@@ -252,7 +253,7 @@ class RadioBridge:
         the query finished once its last reply is delivered."""
         route = self.routes[index]
         far = self.sessions[NEAR_FAR[route.direction][1]]
-        back = Direction.DOWNLINK if route.direction == Direction.UPLINK else Direction.UPLINK
+        back = INTO[NEAR_FAR[route.direction][0]]  # the replies' way: into the near side
         attachment = query.attachment.to_bytes() if query.attachment is not None else None
         last = 0.0
         try:
@@ -317,7 +318,7 @@ class RadioBridge:
 
     def _heard_of(self, side: str, key: str) -> None:
         """The radio carried word that ``key`` lives: declared on ``side`` if it is not."""
-        source = "robot" if side == "ground" else "ground"
+        source = NEAR_FAR[INTO[side]][0]
         with self._tokens_lock:
             index = self._alive[source].get(key)
             if index is None:
@@ -341,16 +342,12 @@ class RadioBridge:
         token.undeclare()
         with self._tokens_lock:
             self._mirrored[side].pop(key, None)
-            index = self._owner_of_token(side, key)
+            index = self._owner(INTO[side], key)
         if index is not None:
             with self.state.lock:
                 counts = self.state.route_counts[index]
                 counts.tokens -= 1
                 counts.tokens_expired += expired
-
-    def _owner_of_token(self, side: str, key: str) -> int | None:
-        direction = Direction.UPLINK if side == "robot" else Direction.DOWNLINK
-        return self._owner(direction, key)
 
     def _keep_alive(self) -> None:
         """Every quarter lease: a keep-alive across the radio for each token alive at its
