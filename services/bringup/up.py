@@ -46,7 +46,7 @@ from pcsa_link.world.fleet import fleet_ids
 from services.bringup.commands import restartable, service_commands, shard_port
 from services.bringup.settings import UpSettings
 from services.common.cli import add_settings_arguments, settings_from_args
-from services.common.processes import stop_processes, wait_until
+from services.common.processes import listening, stop_processes, wait_until
 from services.common.shell import stop_event
 from services.security.provisioning import init_keys
 
@@ -90,12 +90,6 @@ def _pump(name: str, stream: IO[str], out: IO[str], lock: threading.Lock) -> Non
 
 def _recording(directory: Path, since: float) -> bool:
     return any(p.stat().st_mtime >= since - 1 for p in directory.glob("*.mcap"))
-
-
-def _listening(port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def _ready(ready: Callable[[], bool], child: _Child, what: str) -> None:
@@ -203,7 +197,7 @@ class _Stack:
             child = self.launch(name)
             self.children.append(child)
             if name in ports:
-                ready, what = partial(_listening, ports[name]), f"to open port {ports[name]}"
+                ready, what = partial(listening, ports[name]), f"to open port {ports[name]}"
                 _ready(ready, child, what)
             elif name == "recorder" and s.record is not None:
                 ready, what = partial(_recording, s.record, launched), f"to write in {s.record}"

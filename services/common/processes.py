@@ -12,7 +12,14 @@ from collections.abc import Callable, Sequence
 
 import httpx2
 
-__all__ = ["answers", "free_port", "stop_processes", "wait_until", "wait_until_answers"]
+__all__ = [
+    "answers",
+    "free_port",
+    "listening",
+    "stop_processes",
+    "wait_until",
+    "wait_until_answers",
+]
 
 
 def free_port() -> int:
@@ -42,6 +49,14 @@ def wait_until(
         if time.monotonic() >= deadline:
             raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
         time.sleep(interval)
+
+
+def listening(port: int, timeout: float = 0.2) -> bool:
+    """Something accepts TCP connections on ``port`` of 127.0.0.1 now (a condition for
+    ``wait_until`` with ``functools.partial``)."""
+    with socket.socket() as s:
+        s.settimeout(timeout)
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def answers(url: str) -> Callable[[], bool]:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,7 +26,13 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from services.common.processes import free_port, stop_processes, wait_until, wait_until_answers
+from services.common.processes import (
+    free_port,
+    listening,
+    stop_processes,
+    wait_until,
+    wait_until_answers,
+)
 from services.link.client import LinkControl
 
 __all__ = ["TwoNetworks", "two_networks"]
@@ -67,14 +72,6 @@ class TwoNetworks:
         )
 
 
-def _accepts(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-            return True
-    except OSError:
-        return False
-
-
 @contextmanager
 def two_networks(
     routes: Sequence[str] = (),
@@ -105,7 +102,7 @@ def two_networks(
         ports = {"ground": free_port(), "robot": free_port()}
         for side, port in ports.items():
             hub = start(f"{side}-router", ["hub", "--listen", f"tcp/127.0.0.1:{port}"])
-            wait_until(partial(_accepts, port), timeout, f"the {side} router", process=hub)
+            wait_until(partial(listening, port), timeout, f"the {side} router", process=hub)
         api = free_port()
         endpoints = {side: f"tcp/127.0.0.1:{port}" for side, port in ports.items()}
         args = ["link", "--port", str(api), "--uplink", uplink, "--downlink", downlink]
