@@ -14,7 +14,6 @@ through-link percentile minus the baseline's. Both ends read the same monotonic 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import struct
 import subprocess
@@ -31,6 +30,7 @@ import numpy as np
 from services.bench.page import write_outputs
 from services.common.processes import free_port, stop_processes, wait_until_answers
 from services.common.settings import zenoh_client_config
+from services.hub.settings import HubSettings
 
 __all__ = ["add_link_bench_parser", "run_bench_link"]
 
@@ -188,16 +188,6 @@ def _rates(text: str) -> list[float]:
         raise ValueError(f"rates must be comma-separated numbers, got {text!r}") from None
 
 
-def _router(endpoint: str) -> str:
-    return json.dumps(
-        {
-            "mode": "router",
-            "listen": {"endpoints": [endpoint]},
-            "scouting": {"multicast": {"enabled": False}},
-        }
-    )
-
-
 def _client(endpoint: str) -> str:
     return zenoh_client_config("client", [endpoint])
 
@@ -223,7 +213,8 @@ def _two_networks(stack: ExitStack, routes: int) -> dict[str, Paths]:
 
     ends = {side: f"tcp/127.0.0.1:{free_port()}" for side in ("ground", "robot")}
     for endpoint in ends.values():
-        open_session(_router(endpoint))
+        # a plain router as pcsa-link hub makes it (no environment: the bench's own ports)
+        open_session(HubSettings.model_construct(listen=[endpoint]).zenoh_config_json())
     specs = [f"uplink=bench/{i}/cmd" for i in range(routes)]
     specs += [f"downlink=bench/{i}/odom" for i in range(routes)]
     link_args = ["--ground-connect", ends["ground"], "--robot-connect", ends["robot"]]
