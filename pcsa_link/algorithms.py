@@ -32,6 +32,7 @@ from pcsa_link.slam.fastslam import Association, FastSLAM, FastSLAMConfig, Propo
 from pcsa_link.slam.interface import JointSLAMConfig, SLAMFilter
 from pcsa_link.slam.smoother import ISAM2Config, ISAM2Smoother
 from pcsa_link.validation import parse_enum
+from pcsa_link.world.fleet import robot_scenario
 from pcsa_link.world.profile import RobotProfile
 from pcsa_link.world.scenario import Scenario
 
@@ -44,6 +45,7 @@ __all__ = [
     "SLAMAlgorithmSpec",
     "SLAMFamily",
     "colour_of",
+    "estimator_models",
     "make_filter",
     "make_slam",
 ]
@@ -182,14 +184,39 @@ def make_slam(
     return FastSLAM(config, rng, scenario.start)
 
 
+def estimator_models(
+    scenario: Scenario,
+    profile: RobotProfile | None = None,
+    robot_id: str = "r1",
+    *,
+    turn_rates: bool = False,
+) -> Scenario | RobotProfile:
+    """What the estimator of robot ``robot_id`` on ``scenario``'s course is built from: the
+    scenario's own models (the robot's start on the course), or a robot profile's in their
+    place, started where the course starts the robot unless the profile says otherwise
+    (``RobotProfile.start_for``). A differential-drive profile needs odometry with turn rates
+    (``turn_rates``: recorded robots); our simulator's is a bicycle's, speed and steering."""
+    course = robot_scenario(scenario, robot_id)
+    if profile is None:
+        return course
+    if profile.takes_turn_rate and not turn_rates:
+        raise ValueError(
+            f"robot_profile: {profile.name!r} is a differential-drive robot's, and the "
+            f"simulator drives {scenario.name}'s bicycle (speed and steering angle, no turn "
+            "rate); give a bicycle profile, or play recordings of the robot (bench real, "
+            "replay, up --play)"
+        )
+    return profile.start_for(robot_id, course.start)
+
+
 def _profile_fields(models: Scenario | RobotProfile) -> dict[str, Any]:
     """What a robot profile adds to a configuration (nothing for a simulated scenario, whose
-    estimators stay bit-identical)."""
+    estimators stay bit-identical; a start known exactly adds no start covariance)."""
     if not isinstance(models, RobotProfile):
         return {}
     return {
         "motion": models.motion_model(),
-        "initial_covariance": models.start_cov,
+        "initial_covariance": models.start_cov if np.any(models.start_cov) else None,
         "gate_known": models.gate,
     }
 

@@ -60,7 +60,7 @@ def test_a_profile_loads_and_names_its_bad_fields(tmp_path):
     bad.write_text('name = "x"\nstart_covariance = [[1.0, 2.0], [2.0, 1.0]]\n')
     with pytest.raises(ValueError, match="start_covariance"):
         load_profile(bad)
-    with pytest.raises(ValueError, match="built-in profiles: mrclam"):
+    with pytest.raises(ValueError, match="built-in profiles: bailey-gated, mrclam"):
         load_profile("no-such-profile")
 
 

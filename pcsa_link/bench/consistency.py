@@ -13,10 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.algorithms import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, estimator_models, make_slam
 from pcsa_link.runs import ScanNEES, drive
 from pcsa_link.seeding import rng_for
 from pcsa_link.validation import require_at_least, require_in_range
+from pcsa_link.world.profile import RobotProfile
 from pcsa_link.world.scenario import Scenario
 from pcsa_link.world.simulation import simulate_run
 
@@ -46,20 +47,18 @@ def pose_anees(
     horizon: float,
     seed: int = 0,
     level: float = 0.99,
+    profile: RobotProfile | None = None,
 ) -> ConsistencyResult:
-    """ANEES of the pose after every scan during the first ``horizon`` seconds of each run."""
+    """ANEES of the pose after every scan during the first ``horizon`` seconds of each run
+    (the estimator built from ``profile`` in place of the scenario's models, if given)."""
     require_at_least(seeds, 1, "seeds")
     require_in_range(level, 0.0, 1.0, "level", low_open=True)
+    models = estimator_models(scenario, profile)
     values = []
     times: list[float] = []
     for r in range(seeds):
         run = simulate_run(scenario, rng_for(seed, r, 0))
-        slam = make_slam(
-            algorithm,
-            scenario,
-            n_particles,
-            rng_for(seed, r, 1),
-        )
+        slam = make_slam(algorithm, models, n_particles, rng_for(seed, r, 1))
         nees = ScanNEES(run.true_poses)
         drive(slam, run, nees, steps=round(horizon / run.dt))
         values.append(nees.values)

@@ -16,11 +16,12 @@ from typing import Annotated, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.algorithms import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, estimator_models, make_slam
 from pcsa_link.runs import Costs, drive
 from pcsa_link.seeding import rng_for
 from pcsa_link.slam.interface import SLAMFilter
 from pcsa_link.validation import require_at_least
+from pcsa_link.world.profile import RobotProfile
 from pcsa_link.world.scenario import Scenario
 from pcsa_link.world.simulation import SimulatedRun, simulate_run
 
@@ -191,12 +192,18 @@ def run_scale_benchmark(
     clock: Clock,
     probe: MemoryProbe,
     progress: Callable[[str], None] | None = None,
+    profile: RobotProfile | None = None,
 ) -> ScaleResult:
+    """``profile``: the estimators built from a robot profile in place of each world's
+    models (the M sweep's generated maps included)."""
     result = ScaleResult(config, scenario.name)
+    estimator_models(scenario, profile)  # a profile the simulator cannot feed stops here
     full = simulate_run(scenario, rng_for(config.seed, 0))
     for algorithm in config.algorithms:
         result.real_time[algorithm] = [
-            _fresh_run(algorithm, scenario, config.particles, (config.seed, 1, r), full, clock)
+            _fresh_run(
+                algorithm, scenario, config.particles, (config.seed, 1, r), full, clock, profile
+            )
             for r in range(config.repeats)
         ]
         if progress:
@@ -205,7 +212,9 @@ def run_scale_benchmark(
     short_run = simulate_run(short, rng_for(config.seed, 2))
     for algorithm in config.sweep_algorithms:
         for n in config.n_sweep:
-            work = partial(_fresh_run, algorithm, short, n, (config.seed, 3, n), short_run, clock)
+            work = partial(
+                _fresh_run, algorithm, short, n, (config.seed, 3, n), short_run, clock, profile
+            )
             cost, peak = work(), probe(work)
             result.n_growth[(algorithm, n)] = (cost, peak)
             if progress:
@@ -216,7 +225,7 @@ def run_scale_benchmark(
             seen = float(np.mean([s.landmark_ids.size for s in world_run.scans]))
             entropy = (config.seed, 6, m)
             work = partial(
-                _fresh_run, algorithm, world, config.particles, entropy, world_run, clock
+                _fresh_run, algorithm, world, config.particles, entropy, world_run, clock, profile
             )
             cost, peak = work(), probe(work)
             result.m_growth[(algorithm, m)] = (cost, peak, seen)
@@ -232,5 +241,7 @@ def _fresh_run(
     entropy: tuple[int, ...],
     run: SimulatedRun,
     clock: Clock,
+    profile: RobotProfile | None = None,
 ) -> CostBreakdown:
-    return profile_run(make_slam(algorithm, scenario, n_particles, rng_for(*entropy)), run, clock)
+    models = estimator_models(scenario, profile)
+    return profile_run(make_slam(algorithm, models, n_particles, rng_for(*entropy)), run, clock)

@@ -20,12 +20,13 @@ from typing import Annotated, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcsa_link.algorithms import SLAMAlgorithm, make_slam
+from pcsa_link.algorithms import SLAMAlgorithm, estimator_models, make_slam
 from pcsa_link.bench.slam_run import RunMetrics, TrajectoryTrace, filter_run
 from pcsa_link.seeding import rng_for
 from pcsa_link.slam.fastslam import Association
 from pcsa_link.stats import MeanCI, PairedComparison, mean_ci, paired_comparison
 from pcsa_link.validation import parse_enum, require_at_least
+from pcsa_link.world.profile import RobotProfile
 from pcsa_link.world.scenario import Scenario
 from pcsa_link.world.simulation import simulate_run
 
@@ -71,6 +72,12 @@ class SLAMBenchConfig:
         int, "control steps between scans (0: the scenario's; Bailey's code effectively 9)"
     ] = 0
     seed: Annotated[int, "master seed"] = 52000
+    robot_profile: Annotated[
+        str | None,
+        "a robot profile (a name in profiles/, a TOML or JSON file, inline JSON): the "
+        "estimators' motion model, noise, start covariance and known-landmark gate replace "
+        "the scenario's (a bicycle's: the simulator drives the scenario's bicycle)",
+    ] = None
 
     def __post_init__(self) -> None:
         require_at_least(self.seeds, 2, "seeds")
@@ -109,6 +116,7 @@ class SLAMBenchConfig:
             "association": self.association.value,
             "observe_every": self.observe_every,
             "seed": self.seed,
+            "robot_profile": self.robot_profile,
         }
 
 
@@ -128,10 +136,16 @@ class SeedResult:
 
 
 def run_slam_seed(
-    config: SLAMBenchConfig, scenario: Scenario, seed_index: int, clock: Clock
+    config: SLAMBenchConfig,
+    scenario: Scenario,
+    seed_index: int,
+    clock: Clock,
+    profile: RobotProfile | None = None,
 ) -> SeedResult:
-    """Every algorithm (and every sweep point) on one simulated run of one scenario."""
+    """Every algorithm (and every sweep point) on one simulated run of one scenario; the
+    estimators built from ``profile`` (``config.robot_profile``, loaded) if one is given."""
     run = simulate_run(scenario, rng_for(config.seed, seed_index, 0))
+    models = estimator_models(scenario, profile)
     cells: list[tuple[SLAMAlgorithm, int]] = []
     if seed_index < config.seeds:
         cells += [(a, config.particles) for a in config.algorithms]
@@ -145,7 +159,7 @@ def run_slam_seed(
     result = SeedResult(scenario.name, seed_index, run.completed, {}, dt=run.dt)
     for algorithm, n in cells:
         slam = make_slam(
-            algorithm, scenario, n, rng_for(config.seed, seed_index, 1, n), config.association
+            algorithm, models, n, rng_for(config.seed, seed_index, 1, n), config.association
         )
         metrics, trace = filter_run(slam, run, scenario, clock)
         result.metrics[(algorithm, n)] = metrics
@@ -155,7 +169,7 @@ def run_slam_seed(
         n = config.particles
         for algorithm in config.algorithms:
             slam = make_slam(
-                algorithm, scenario, n, rng_for(config.seed, seed_index, 1, n), Association.KNOWN
+                algorithm, models, n, rng_for(config.seed, seed_index, 1, n), Association.KNOWN
             )
             result.known_metrics[algorithm] = filter_run(slam, run, scenario, clock)[0]
     if seed_index == 0:

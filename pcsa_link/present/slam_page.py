@@ -87,6 +87,12 @@ def _header(result: SLAMBenchResult, add: Add, command: str, machine: str) -> No
             if cfg.observe_every
             else ""
         )
+        + (
+            f" The estimators use the robot profile `{cfg.robot_profile}` in place of the "
+            "scenario's models (the simulator still drives the scenario's)."
+            if cfg.robot_profile
+            else ""
+        )
     )
     add("")
     add(ACCURACY_REPRODUCIBILITY)

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from pcsa_link.motion.diff_drive import DiffDriveModel
 from pcsa_link.motion.vehicle_model import BicycleModel, MotionModel
+from pcsa_link.world.scenario import Scenario
 
 __all__ = ["MotionKind", "RobotProfile"]
 
@@ -98,6 +99,42 @@ class RobotProfile(BaseModel):
     @property
     def observation_covariance(self) -> FloatArray:
         return np.diag([self.range_noise**2, self.bearing_noise**2])
+
+    @property
+    def takes_turn_rate(self) -> bool:
+        """Its odometry's second control is a turn rate (diff-drive), not a steering angle."""
+        return self.motion is MotionKind.DIFF_DRIVE
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> RobotProfile:
+        """The simulated scenario's own models as a profile: the bicycle and its noise per
+        step, the sensor, the start (certain), no gate, Gaussian noise in iSAM2. Every
+        estimator built from it is the one ``make_slam`` builds from the scenario."""
+        return cls(
+            name=scenario.name,
+            description=f"the models of the simulated scenario {scenario.name}",
+            motion=MotionKind.BICYCLE,
+            wheelbase=scenario.wheelbase,
+            speed_noise=scenario.speed_noise,
+            steer_noise=math.radians(scenario.steer_noise_deg),
+            range_noise=scenario.range_noise,
+            bearing_noise=math.radians(scenario.bearing_noise_deg),
+            sensor_range=scenario.sensor_range,
+            sensor_half_fov=scenario.sensor_half_fov,
+            start_pose=tuple(float(v) for v in scenario.start),
+            huber=None,
+            gate=None,
+        )
+
+    def start_for(self, robot_id: str, course_start: FloatArray) -> RobotProfile:
+        """The profile for robot ``robot_id`` where the scenario starts it at ``course_start``
+        (x, y, heading in rad): its own entry in ``starts`` if it has one, else the profile's
+        ``start_pose`` if the profile sets one, else the course's start (a profile used on the
+        simulator, whose robots start where the course puts them)."""
+        if robot_id in self.starts or "start_pose" in self.model_fields_set:
+            return self.for_robot(robot_id)
+        pose = tuple(float(v) for v in course_start)
+        return self.model_copy(update={"start_pose": pose})
 
     def motion_model(self) -> MotionModel:
         if self.motion is MotionKind.DIFF_DRIVE:

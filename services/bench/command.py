@@ -47,7 +47,14 @@ from services.bench.page import write_outputs
 from services.bench.real import add_real_bench_parser
 from services.bench.record import add_record_bench_parser
 from services.bench.view import add_view_bench_parser
-from services.common.options import add_config_options, config_from_args, int_list, name_list
+from services.common.options import (
+    add_config_options,
+    add_profile_option,
+    config_from_args,
+    int_list,
+    name_list,
+    simulated_profile,
+)
 
 __all__ = [
     "add_bench_parser",
@@ -169,6 +176,7 @@ def run_bench_slam(args: argparse.Namespace) -> int:
             scenario = scenario.model_copy(update={"observe_every": config.observe_every})
         scenarios[scenario.name] = scenario
     config = dataclasses.replace(config, scenarios=tuple(scenarios))  # names as loaded
+    profile = simulated_profile(config.robot_profile, scenarios.values())
     tasks = [(scenarios[s], r) for s, r in config.tasks()]
     log.info(
         "bench slam: %d simulated runs on %s, %d worker(s)",
@@ -182,13 +190,13 @@ def run_bench_slam(args: argparse.Namespace) -> int:
     ) as bar:
         if args.workers == 1:
             for scenario, r in tasks:
-                seeds.append(run_slam_seed(config, scenario, r, time.perf_counter))
+                seeds.append(run_slam_seed(config, scenario, r, time.perf_counter, profile))
                 bar.update(1)
                 _log_done(seeds[-1], len(seeds), len(tasks))
         else:
             with concurrent.futures.ProcessPoolExecutor(args.workers) as pool:
                 futures = [
-                    pool.submit(run_slam_seed, config, scenario, r, time.perf_counter)
+                    pool.submit(run_slam_seed, config, scenario, r, time.perf_counter, profile)
                     for scenario, r in tasks
                 ]
                 for future in concurrent.futures.as_completed(futures):
@@ -238,6 +246,7 @@ def _add_scale_parser(kinds: argparse._SubParsersAction[argparse.ArgumentParser]
     scale.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures into DIR")
     scale.add_argument("--report", type=Path, metavar="FILE", help="write a Markdown page")
     scale.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_profile_option(scale)
     scale.set_defaults(handler=run_bench_scale)
 
 
@@ -255,6 +264,7 @@ def _peak_bytes(work: Callable[[], object]) -> int:
 def run_bench_scale(args: argparse.Namespace) -> int:
     config = config_from_args(ScaleConfig, args)
     scenario = load_scenario(args.scenario)
+    profile = simulated_profile(args.robot_profile, [scenario])
     steps = len(config.algorithms) + len(config.sweep_algorithms) * (
         len(config.n_sweep) + len(config.m_sweep)
     )
@@ -264,7 +274,9 @@ def run_bench_scale(args: argparse.Namespace) -> int:
             bar.set_postfix_str(label)
             bar.update(1)
 
-        result = run_scale_benchmark(config, scenario, time.perf_counter, _peak_bytes, progress)
+        result = run_scale_benchmark(
+            config, scenario, time.perf_counter, _peak_bytes, progress, profile
+        )
     print(format_scale_tables(result))
     write_outputs(
         args,
@@ -302,6 +314,7 @@ def _add_nees_parser(kinds: argparse._SubParsersAction[argparse.ArgumentParser])
     nees.add_argument("--horizon", type=float, default=60.0, help="simulated seconds")
     nees.add_argument("--level", type=float, default=0.99, help="interval probability")
     nees.add_argument("--seed", type=int, default=0)
+    add_profile_option(nees)
     nees.add_argument("--plot", type=Path, metavar="FILE", help="write a PNG of ANEES over time")
     nees.add_argument(
         "--report",
@@ -318,6 +331,7 @@ def _slam_algorithms(text: str) -> tuple[SLAMAlgorithm, ...]:
 
 def run_bench_nees(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    profile = simulated_profile(args.robot_profile, [scenario])
     results = {}
     lines = []
     for algorithm in args.algorithm:
@@ -325,7 +339,7 @@ def run_bench_nees(args: argparse.Namespace) -> int:
         counts = args.particles if SLAM_ALGORITHMS[algorithm].particles else args.particles[:1]
         for n in counts:
             result = pose_anees(
-                scenario, algorithm, n, args.seeds, args.horizon, args.seed, args.level
+                scenario, algorithm, n, args.seeds, args.horizon, args.seed, args.level, profile
             )
             particles = SLAM_ALGORITHMS[algorithm].particles
             results[f"{algorithm.value}, N = {n}" if particles else algorithm.value] = result
@@ -336,6 +350,8 @@ def run_bench_nees(args: argparse.Namespace) -> int:
             )
             print(lines[-1])
     title = ", ".join(a.value for a in args.algorithm) + f" on {scenario.name}"
+    if profile is not None:
+        title += f", robot profile {profile.name}"
     write_outputs(
         args,
         (title, results),

@@ -38,6 +38,7 @@ from pcsa_link.io import load_scenario
 from services.bench.page import write_outputs
 from services.bench.record import message_stream
 from services.bench.stack import RunningStack, running_up, wrk_load
+from services.common.options import add_profile_option, simulated_profile
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
 
@@ -113,6 +114,7 @@ def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
         args.algorithm,
         "--time-scale",
         "1",
+        *(["--robot-profile", args.robot_profile] if args.robot_profile else []),
     ]
 
 
@@ -223,6 +225,7 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
             algorithm=args.algorithm,
             particles=args.particles,
             estimate_period=0.05,  # as up runs a fleet's estimators
+            robot_profile=args.robot_profile,
             insecure=True,
         )
     )
@@ -243,6 +246,7 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
 def run_bench_fleet(args: argparse.Namespace) -> int:
     if args.shards < 2 and args.failovers:
         raise ValueError("--failovers needs --shards ≥ 2")
+    simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
     sizes = sorted(args.robots)
     results = []
     for robots in sizes:
@@ -294,6 +298,7 @@ def add_fleet_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
     parser.add_argument("--scenario", default="bailey-webmap")
     parser.add_argument("--algorithm", default="pcsa-fastslam2")
     parser.add_argument("--particles", type=int, default=100)
+    add_profile_option(parser)
     parser.add_argument("--warmup", type=float, default=15.0, help="s before measuring")
     parser.add_argument("--seconds", type=float, default=30.0, help="s measured")
     parser.add_argument("--sample", type=float, default=0.5, help="s between lag samples")

@@ -41,6 +41,7 @@ from typing import Any
 import httpx2
 import numpy as np
 
+from pcsa_link.io import load_scenario
 from protocols.codec import DecodeError, decode, encode
 from protocols.envelope import EnvelopeError, split
 from protocols.keys import robot_key, truth_key
@@ -48,6 +49,7 @@ from protocols.messages import GroundTruth, MotionCommand, RobotStatus
 from services.bench.page import write_outputs
 from services.bench.stack import running_up, wrk_load
 from services.bench.transport import transport_latency
+from services.common.options import add_profile_option, simulated_profile
 from services.security.provisioning import init_keys
 from services.security.signing import Signer, Verifier
 
@@ -183,6 +185,7 @@ def _one_repeat(
         "--seed",
         str(index),
         *clock,
+        *(["--robot-profile", args.robot_profile] if args.robot_profile else []),
     ]
     with running_up(options, secure) as stack:
         truths = _Truths()
@@ -263,6 +266,7 @@ def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     parser.add_argument("--algorithm", default="pcsa-fastslam2")
     parser.add_argument("--particles", type=int, default=100)
     parser.add_argument("--time-scale", dest="time_scale", type=float, default=1.0)
+    add_profile_option(parser)
     parser.add_argument(
         "--robot-clock-shift",
         dest="robot_clock_shift",
@@ -372,6 +376,7 @@ def run_bench_live(args: argparse.Namespace) -> int:
         raise ValueError(
             "--repeats ≥ 1, --seconds > 0, --rate > 0 and --hub-commands ≥ 0 are needed"
         )
+    simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
     repeats: list[LiveRepeat] = []
     insecure_repeats: list[LiveRepeat] = []
     trusted_repeats: list[LiveRepeat] = []

@@ -32,7 +32,7 @@ from pcsa_link.io.mrclam import MrclamRun, load_mrclam
 from pcsa_link.runs import group_scans
 from pcsa_link.world.profile import RobotProfile
 from services.bench.page import write_outputs
-from services.common.options import enum_list, int_list
+from services.common.options import add_profile_option, enum_list, int_list
 
 __all__ = ["add_real_bench_parser", "run_bench_real"]
 
@@ -239,8 +239,7 @@ def add_real_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     )
     parser.add_argument("--seeds", type=int, default=5, help="seeds per particle filter")
     parser.add_argument("--particles", type=int, default=100)
-    parser.add_argument("--robot-profile", dest="robot_profile", default="mrclam",
-                        help="a profile name (profiles/) or a TOML/JSON file")  # fmt: skip
+    add_profile_option(parser, default="mrclam")
     parser.add_argument(
         "--vary",
         type=vary,

@@ -109,7 +109,8 @@ def children(
     robots: list[tuple[str, str, BaseSettings]]
     if settings.play is not None:  # real robots' recordings: no simulator, no teleop
         played = played_recordings(settings.play)
-        estimating.update(robot_profile=played_profile(played), max_robots=max(16, len(played)))
+        profile = played_profile(played, settings.robot_profile)
+        estimating.update(robot_profile=profile, max_robots=max(16, len(played)))
         robots = [
             (f"robot-{rid}", "robot", child_settings(
                 RobotSettings, robot_id=rid, play=path, time_scale=settings.time_scale,
@@ -119,6 +120,8 @@ def children(
         ]  # fmt: skip
     else:
         robots = [("robot", "robot", robot), ("teleop", "teleop", teleop)]
+        if settings.robot_profile is not None:  # the simulator's bicycle, other models
+            estimating["robot_profile"] = settings.robot_profile
     return [
         ("hub", "hub", hubs["ground"]),
         ("robot-hub", "hub", hubs["robot"]),

@@ -39,14 +39,15 @@ def played_recordings(play: Path) -> list[tuple[str, Path]]:
     return sorted(found.items(), key=lambda item: (len(item[0]), item[0]))
 
 
-def played_profile(recordings: list[tuple[str, Path]], fallback: str = "mrclam") -> str:
-    """The robot profile the recordings carry (the first's), with every robot's start pose,
-    as inline JSON for the estimator's ``robot_profile``."""
+def played_profile(recordings: list[tuple[str, Path]], chosen: str | None = None) -> str:
+    """The robot profile for the estimator's ``robot_profile``, as inline JSON: ``chosen``
+    (``up --robot-profile``) or else the one the recordings carry (the first's; ``mrclam``
+    for a recording that carries none), with every robot's start pose from its recording."""
     starts = {}
-    profile = None
+    profile = None if chosen is None else load_profile(chosen)
     for robot_id, path in recordings:
         carried = recording_metadata(path).get("estimator", {}).get("robot_profile")
-        own = load_profile(carried if carried else fallback)
+        own = load_profile(carried if carried else "mrclam")
         profile = profile or own
         starts[robot_id] = list(own.start_pose)
     assert profile is not None

@@ -7,10 +7,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from pcsa_link.algorithms import SLAMAlgorithm
+from pcsa_link.algorithms import SLAMAlgorithm, estimator_models
+from pcsa_link.io import load_profile, load_scenario
 from protocols.messages import RobotId
 from services.common.settings import LinkPresetName, ScenarioName, ServiceSettings, field_like
 from services.estimator.settings import EstimatorSettings
@@ -90,12 +91,27 @@ class UpSettings(ServiceSettings):
         "robot at time_scale, the estimator on the profile they carry; no teleop",
     )
 
+    robot_profile: str | None = field_like(
+        EstimatorSettings,
+        "robot_profile",
+        description="the estimators' models from a robot profile (a name in profiles/, a "
+        "TOML/JSON file, inline JSON) in place of the scenario's: a bicycle's on the "
+        "simulator; with play, in place of the profile the recordings carry",
+    )
+
     @field_validator("play")
     @classmethod
     def _recordings(cls, value: Path | None) -> Path | None:
         if value is not None and not (value.is_file() or any(value.glob("*.mcap"))):
             raise ValueError(f"{value} is neither a recording nor a directory holding .mcap files")
         return value
+
+    @model_validator(mode="after")
+    def _profile_fits(self) -> UpSettings:
+        """A profile the simulator cannot feed (a differential-drive robot's) stops here."""
+        if self.robot_profile is not None and self.play is None:
+            estimator_models(load_scenario(self.scenario), load_profile(self.robot_profile))
+        return self
 
     record: Path | None = Field(None, description="record every message into MCAP files here")
     state_dir: Path | None = Field(

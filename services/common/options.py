@@ -12,11 +12,31 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import types
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
-__all__ = ["add_config_options", "config_from_args", "enum_list", "int_list", "name_list"]
+from pcsa_link.algorithms import estimator_models
+from pcsa_link.io import load_profile
+from pcsa_link.world.profile import RobotProfile
+from pcsa_link.world.scenario import Scenario
+
+__all__ = [
+    "PROFILE_HELP",
+    "add_config_options",
+    "add_profile_option",
+    "config_from_args",
+    "enum_list",
+    "int_list",
+    "name_list",
+    "simulated_profile",
+]
+
+PROFILE_HELP = (
+    "a robot profile: a name in profiles/, a TOML or JSON file, or inline JSON; its motion "
+    "model, noise, start covariance and known-landmark gate replace the scenario's"
+)
 
 C = TypeVar("C")
 
@@ -73,6 +93,11 @@ def _option(kind: Any, default: Any) -> dict[str, Any]:
         return {"action": argparse.BooleanOptionalAction, "default": default}
     if kind in (int, float, str):
         return {"type": kind, "default": default}
+    if origin is types.UnionType and len(args) == 2 and type(None) in args:  # X | None
+        inner = next(a for a in args if a is not type(None))
+        if inner in (int, float, str):
+            shown = "none" if default is None else "%(default)s"
+            return {"type": inner, "default": default, "help_suffix": f" (default: {shown})"}
     raise TypeError(f"no command-line form for {kind!r}")
 
 
@@ -101,3 +126,24 @@ def config_from_args(config: type[C], args: argparse.Namespace, **extra: Any) ->
     names = [f.name for f in dataclasses.fields(config) if f.init]  # type: ignore[arg-type]
     values = {n: getattr(args, n) for n in names if hasattr(args, n)}
     return config(**values, **extra)
+
+
+def add_profile_option(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    """``--robot-profile`` (read with ``pcsa_link.io.load_profile``)."""
+    shown = "none: the scenario's models" if default is None else "%(default)s"
+    parser.add_argument(
+        "--robot-profile",
+        dest="robot_profile",
+        metavar="PROFILE",
+        default=default,
+        help=f"{PROFILE_HELP} (default: {shown})",
+    )
+
+
+def simulated_profile(name: str | None, scenarios: Iterable[Scenario]) -> RobotProfile | None:
+    """The ``--robot-profile`` named, loaded and checked against every simulated scenario
+    before any work starts (a differential-drive robot's stops here, with the reason)."""
+    profile = None if name is None else load_profile(name)
+    for scenario in scenarios:
+        estimator_models(scenario, profile)
+    return profile

@@ -20,14 +20,12 @@ from types import MappingProxyType
 
 import numpy as np
 
-from pcsa_link.algorithms import make_slam
+from pcsa_link.algorithms import estimator_models, make_slam
 from pcsa_link.io import load_profile, load_scenario
 from pcsa_link.live import RobotEstimator
 from pcsa_link.seeding import rng_for
 from pcsa_link.slam.fastslam import Association
 from pcsa_link.slam.interface import SLAMFilter
-from pcsa_link.world.fleet import robot_scenario
-from pcsa_link.world.profile import MotionKind, RobotProfile
 from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
 from protocols.keys import estimate_key, parse_robot_key, robot_id_of, truth_key
@@ -73,7 +71,7 @@ class EstimatorCore:
         self.scenario: Scenario = load_scenario(settings.scenario)
         profile = settings.robot_profile  # a real robot's models replace the scenario's
         self.profile = None if profile is None else load_profile(profile)
-        self._diff_drive = self.profile is not None and self.profile.motion == MotionKind.DIFF_DRIVE
+        self._diff_drive = self.profile is not None and self.profile.takes_turn_rate
         self.robots: dict[str, RobotTrack] = {}
         self.malformed = MalformedLog(log)
         self.rejected_robots = 0
@@ -101,9 +99,8 @@ class EstimatorCore:
         starts = iter(range(first, 1 << 62))
         s = self.settings
 
-        scenario: Scenario | RobotProfile = robot_scenario(self.scenario, robot_id)
-        if self.profile is not None:  # a real robot: its own start, if the profile has one
-            scenario = self.profile.for_robot(robot_id)
+        # a diff-drive profile: odometry without a turn rate is dropped as malformed
+        scenario = estimator_models(self.scenario, self.profile, robot_id, turn_rates=True)
 
         def make() -> SLAMFilter:
             rng = rng_for(s.seed, robot_hash, next(starts))

@@ -172,3 +172,26 @@ def test_the_map_names_a_landmark_whose_observations_keep_failing_the_gate():
     assert suspect.landmark_id == 6 and suspect.rejected == 8 and suspect.tested == 23
     (only,) = landmarks.landmarks
     assert abs(only.x - 5.0) < 0.05 and abs(only.y) < 0.05  # the map kept the true one
+
+
+def test_up_play_gives_the_estimator_the_carried_or_the_chosen_profile_with_each_start(
+    imported, tmp_path
+):
+    from pcsa_link.io import load_profile
+    from services.bringup.commands import children
+    from services.bringup.settings import UpSettings
+
+    def estimator_profile(**options):
+        made = children(UpSettings(play=imported, **options), state_dir=tmp_path)
+        assert {name for name, _, _ in made} >= {"robot-r1", "robot-r3"}
+        assert "teleop" not in {name for name, _, _ in made}
+        (estimator,) = [child for name, _, child in made if name == "estimator"]
+        return load_profile(estimator.robot_profile)
+
+    carried = estimator_profile()
+    run = load_mrclam(EXCERPT, [1, 3])
+    for rid, robot in (("r1", 1), ("r3", 3)):
+        np.testing.assert_allclose(carried.starts[rid], run.robots[robot].start_pose, atol=1e-9)
+    chosen = estimator_profile(robot_profile='{"name": "mine", "turn_density": 0.3}')
+    assert chosen.name == "mine" and chosen.turn_density == 0.3
+    assert chosen.starts == carried.starts  # the recordings' own starts, whatever the noise
