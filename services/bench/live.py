@@ -417,6 +417,7 @@ def run_bench_live(args: argparse.Namespace) -> int:
             "hub_commands",
             "wrk_seconds",
             "robot_clock_shift",
+            "robot_profile",
         )
     }
     config["security"], config["clock"] = args.security, args.clock

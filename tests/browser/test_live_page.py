@@ -29,18 +29,25 @@ CHROMIUM = os.environ.get("PCSA_CHROMIUM", "/usr/bin/chromium")
 ARTEFACTS = Path(__file__).resolve().parents[2] / "out" / "test-artifacts"
 
 
-@pytest.fixture
-def served_page():
-    core = EstimatorCore(EstimatorSettings(scenario="yard-loop", particles=30, insecure=True))
-    service = EstimatorService(core)
+def _serve(settings: EstimatorSettings) -> tuple[EstimatorService, uvicorn.Server, int]:
+    """The estimator's app for ``settings`` on a free loopback port, up."""
+    service = EstimatorService(EstimatorCore(settings))
     port = free_port()
     server = uvicorn.Server(
         uvicorn.Config(
-            create_app(core.settings, service), host="127.0.0.1", port=port, log_level="warning"
+            create_app(settings, service), host="127.0.0.1", port=port, log_level="warning"
         )
     )
     threading.Thread(target=server.run, daemon=True).start()
     wait_for(lambda: server.started, 15.0, "the estimator's server up")
+    return service, server, port
+
+
+@pytest.fixture
+def served_page():
+    service, server, port = _serve(
+        EstimatorSettings(scenario="yard-loop", particles=30, insecure=True)
+    )
     run, messages = telemetry(1900)
     stop = threading.Event()
 
@@ -125,6 +132,26 @@ def test_the_live_page_loads_clean_and_follows_the_robot(served_page, browser):
     page.screenshot(path=str(ARTEFACTS / "live-page.png"))
     assert problems == [] and external == []
     print(f"first pose on the page {first_pose:.2f} s after navigation")
+
+
+def test_the_page_marks_a_suspect_landmark_and_counts_the_rejections(browser):
+    from tests.services.test_import_mrclam import MISLABEL_PROFILE, mislabelled_telemetry
+
+    settings = EstimatorSettings(robot_profile=MISLABEL_PROFILE, algorithm="ekf-slam",
+                                 insecure=True)  # fmt: skip
+    service, server, port = _serve(settings)
+    try:
+        for key, payload in mislabelled_telemetry():
+            service.submit(key, payload)
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"http://127.0.0.1:{port}/")
+        page.wait_for_function("window.pcsaView && window.pcsaView.suspects.has(6)", timeout=15_000)
+        shown = page.locator('#stats dd[data-field="gate: rejected / suspect"]')
+        assert shown.inner_text() == "8 / 1"  # as the map response says (the services test)
+        assert page.locator(".legend .swatch.suspect").count() == 1
+        page.screenshot(path=str(ARTEFACTS / "live-page-suspect.png"))
+    finally:
+        server.should_exit = True
 
 
 def test_an_outage_from_the_link_api_shows_on_the_page(browser):

@@ -149,22 +149,37 @@ def test_play_refuses_a_recording_of_several_robots_or_the_wrong_robot(imported,
         robot_main(wrong)
 
 
-def test_the_map_names_a_landmark_whose_observations_keep_failing_the_gate():
-    from protocols.messages import LandmarkMap, LandmarkScan, Observation
+MISLABEL_PROFILE = '{"name": "t", "range_noise": 0.05, "bearing_noise": 0.01, "turn_density": 0.01}'
 
-    profile = '{"name": "t", "range_noise": 0.05, "bearing_noise": 0.01, "turn_density": 0.01}'
-    settings = EstimatorSettings(robot_profile=profile, algorithm="ekf-slam", insecure=True)
-    core = EstimatorCore(settings)
+
+def mislabelled_telemetry():
+    """A robot standing still 5 m from landmark 6 for 2.4 s, one scan per odometry message;
+    from the 13th scan on, two in three name 6 for something at 3 m to its left."""
+    from protocols.messages import LandmarkScan, Observation
+
+    out = []
     for k in range(24):
         stamp = 0.1 * (k + 1)
         odom = Odometry(robot_id="r1", session=1, seq=k, stamp=stamp, speed=0.0, steer=0.0,
                         dt=0.1, turn_rate=0.0)  # fmt: skip
-        core.process(robot_key("r1", "odom"), encode(odom))
+        out.append((robot_key("r1", "odom"), encode(odom)))
         seen = (3.0, 1.5707963) if k >= 12 and k % 3 else (5.0, 0.0)  # a mislabel, often
         scan = LandmarkScan(robot_id="r1", session=1, seq=k, stamp=stamp,
                             observations=[Observation(landmark_id=6, range=seen[0],
                                                       bearing=seen[1])])  # fmt: skip
-        core.process(robot_key("r1", "scan"), encode(scan))
+        out.append((robot_key("r1", "scan"), encode(scan)))
+    return out
+
+
+def test_the_map_names_a_landmark_whose_observations_keep_failing_the_gate():
+    from protocols.messages import LandmarkMap
+
+    settings = EstimatorSettings(
+        robot_profile=MISLABEL_PROFILE, algorithm="ekf-slam", insecure=True
+    )
+    core = EstimatorCore(settings)
+    for key, payload in mislabelled_telemetry():
+        core.process(key, payload)
     landmarks = core.robots["r1"].landmarks
     assert isinstance(landmarks, LandmarkMap)
     assert landmarks.rejected_observations == 8

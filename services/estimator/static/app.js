@@ -7,6 +7,7 @@ const view = {
   robot: null,
   pose: null,
   landmarks: [],
+  suspects: new Set(), // ids whose observations keep failing the χ² gate
   trajectory: [],
   smoothed: [],
   truth: [],
@@ -130,6 +131,7 @@ async function pollRobot(robot) {
   ]);
   if (robot !== view.robot) return;
   view.landmarks = map.landmarks;
+  view.suspects = new Set((map.suspect_landmarks || []).map((s) => s.landmark_id));
   const fresh = trajectory.poses.filter((p) => !view.trajectory.length || p[0] > since);
   view.trajectory.push(...fresh);
   view.stats = stats;
@@ -151,6 +153,7 @@ async function pollRobot(robot) {
     particles: String(stats.particles),
     "N_eff": stats.effective_sample_size == null ? "—" : stats.effective_sample_size.toFixed(1),
     landmarks: String(map.landmarks.length),
+    "gate: rejected / suspect": `${map.rejected_observations || 0} / ${view.suspects.size}`,
     "update p50 / p99": `${fmt(stats.update_latency_ms.p50)} / ${fmt(stats.update_latency_ms.p99)} ms`,
     "real-time factor": stats.real_time_factor == null ? "—" : `${stats.real_time_factor.toFixed(0)}×`,
     "messages lost": String(lost),
@@ -170,6 +173,7 @@ function choose(robot) {
   view.truth = [];
   view.particles = [];
   view.landmarks = [];
+  view.suspects = new Set();
   view.pose = null;
   view.dirty = true;
   document.getElementById("robot").value = robot;
@@ -264,6 +268,12 @@ function draw() {
     ctx.fillStyle = "#d62728";
     ctx.beginPath(), ctx.arc(sx, sy, 2.5, 0, 2 * Math.PI), ctx.fill();
     ellipse(ctx, toScreen, scale, lm.x, lm.y, lm.covariance, "rgba(214, 39, 40, 0.6)");
+    if (view.suspects.has(lm.id)) {
+      ctx.strokeStyle = "#ff7f0e";
+      ctx.lineWidth = 2;
+      ctx.strokeRect(sx - 7, sy - 7, 14, 14);
+      ctx.lineWidth = 1;
+    }
   }
   const pose = view.pose;
   if (pose) {
