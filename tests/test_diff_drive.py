@@ -91,6 +91,27 @@ def test_the_kernels_agree_with_the_reference_form():
     np.testing.assert_allclose(out, expected, rtol=1e-10, atol=1e-15)
 
 
+@pytest.mark.parametrize("turn", [0.0, 1e-7, 0.4, -3.0])
+def test_the_scalar_gaussian_step_is_the_reference_form(turn):
+    """``predict_gaussian`` (one pose, scalar arithmetic) against ``step`` and ``jacobians``
+    (arrays): the same operations, so equal up to libm's last bit on any CPU."""
+    model = DiffDriveModel(QC)
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        pose = rng.uniform([-5.0, -5.0, -4.0], [5.0, 5.0, 4.0])
+        a = rng.normal(size=(3, 3))
+        cov = a @ a.T
+        speed, dt = rng.uniform(-1.0, 1.0), rng.uniform(0.001, 1.0)
+        moved, p, gv = model.predict_gaussian(pose, cov, speed, turn, dt)
+        gv0, gu0 = (m[0] for m in model.jacobians(pose[None], speed, turn, dt))
+        p0 = gv0 @ cov @ gv0.T + gu0 @ model.step_covariance(dt) @ gu0.T
+        np.testing.assert_allclose(moved, model.step(pose[None], speed, turn, dt)[0],
+                                   rtol=1e-14, atol=1e-14)  # fmt: skip
+        np.testing.assert_allclose(gv, gv0, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(p, 0.5 * (p0 + p0.T), rtol=1e-12, atol=1e-14)
+        assert -math.pi < moved[2] <= math.pi
+
+
 def pose_covariance_after(model, seconds, rate):
     pose, cov = np.zeros(3), np.zeros((3, 3))
     for _ in range(round(seconds * rate)):

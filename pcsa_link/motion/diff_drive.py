@@ -108,9 +108,27 @@ class DiffDriveModel:
     def predict_gaussian(
         self, pose: FloatArray, covariance: FloatArray, speed: float, turn: float, dt: float
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """One step for a Gaussian pose: moved pose, Gv·P·Gvᵀ + Gu·(Q_c/Δt)·Guᵀ, and Gv."""
-        gv, gu = (m[0] for m in self.jacobians(pose[None], speed, turn, dt))
-        moved = self.step(pose[None], speed, turn, dt)[0]
+        """One step for a Gaussian pose: moved pose, Gv·P·Gvᵀ + Gu·(Q_c/Δt)·Guᵀ, and Gv.
+
+        The Gaussian estimators call it once per odometry message (67 Hz on MRCLAM), so it
+        is written for one pose in scalar arithmetic: the same operations as ``step`` and
+        ``jacobians`` in the same order, without their arrays (tests/test_diff_drive.py)."""
+        x, y, phi = float(pose[0]), float(pose[1]), float(pose[2])
+        theta = turn * dt
+        half = 0.5 * theta
+        k, dk = _sinc_half(theta)
+        chord = speed * dt * k
+        moved = np.array([x + chord * math.cos(phi + half), y + chord * math.sin(phi + half),
+                          math.pi - (math.pi - (phi + theta)) % (2.0 * math.pi)])  # fmt: skip
+        angle = phi + 0.5 * turn * dt  # as ``jacobians`` rounds it
+        s, c = math.sin(angle), math.cos(angle)
+        travel = speed * dt
+        gv = np.array([[1.0, 0.0, -chord * s], [0.0, 1.0, chord * c], [0.0, 0.0, 1.0]])
+        gu = np.array([
+            [dt * k * c, dt * travel * (dk * c - 0.5 * k * s)],
+            [dt * k * s, dt * travel * (dk * s + 0.5 * k * c)],
+            [0.0, dt],
+        ])  # fmt: skip
         p = gv @ covariance @ gv.T + gu @ self.step_covariance(dt) @ gu.T
         return moved, 0.5 * (p + p.T), gv
 
