@@ -145,7 +145,7 @@ LIBRARY_LAYERS = [
 ]
 SERVICE_LAYERS = [
     {"security"},
-    {"common"},
+    {"common", "ros2"},  # ros2: ROS 2's messages on rmw_zenoh's wire, for the processes
     {"link", "robot", "teleop", "estimator", "front", "hub"},  # the processes
     {"recording"},  # replay drives the estimator's core
     {"bringup"},  # up builds every process's settings and starts them

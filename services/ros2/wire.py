@@ -1,0 +1,96 @@
+"""ROS 2 on the wire as ``rmw_zenoh`` puts it: CDR payloads made and read by ``rosbags`` (the
+Jazzy type store, with our ``pcsa_link_msgs`` registered from their ``.msg`` files), and the
+attachment every ``rmw_zenoh`` sample carries (sequence number, source time in ns, the
+publisher's 16-byte GID), in ``zenoh.ext``'s serialisation. No CDR is written by hand here.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh.ext
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from protocols.ros2 import MSG_DIR, ROS_TYPES, RosType
+
+__all__ = ["Attachment", "decode_ros", "encode_ros", "entity_gid", "ros_class", "type_store"]
+
+
+@functools.cache
+def type_store() -> Any:
+    """ROS 2 Jazzy's message types and ours, and ``rosbags``' CDR for them."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    ours: dict[str, Any] = {}
+    for path in sorted((MSG_DIR / "pcsa_link_msgs" / "msg").glob("*.msg")):
+        ours.update(get_types_from_msg(path.read_text(), f"pcsa_link_msgs/msg/{path.stem}"))
+    store.register(ours)
+    for name, known in ROS_TYPES.items():  # the contract's hashes are the ones rosbags computes
+        if store.hash_rihs01(name) != known.hash:
+            raise RuntimeError(
+                f"{name}: protocols.ros2 says {known.hash}, rosbags computes "
+                f"{store.hash_rihs01(name)}"
+            )
+    return store
+
+
+def ros_class(name: str) -> Any:
+    """The message class of ``pkg/msg/Name`` (``rosbags``' dataclass)."""
+    return type_store().types[name]
+
+
+def encode_ros(message: Any, ros_type: RosType) -> bytes:
+    """CDR, little endian, with its 4-byte encapsulation header (``00 01 00 00``)."""
+    return bytes(type_store().serialize_cdr(message, ros_type.name))
+
+
+def decode_ros(payload: bytes, ros_type: RosType) -> Any:
+    """A CDR payload as ``ros_type``; a ValueError says what is wrong with it."""
+    try:
+        return type_store().deserialize_cdr(payload, ros_type.name)
+    except Exception as error:  # rosbags raises struct.error, IndexError, …
+        raise ValueError(f"not a CDR {ros_type.name}: {error}") from None
+
+
+def entity_gid(token: str) -> bytes:
+    """A publisher's 16-byte GID, from its liveliness token: unique per entity and stable
+    across restarts, as ``rmw_zenoh``'s (which hashes the token with XXH3-128; the GID is
+    opaque to peers, so a stdlib hash of the same token serves)."""
+    return hashlib.blake2b(token.encode(), digest_size=16).digest()
+
+
+_FIELDS = tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes]
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """What ``rmw_zenoh`` attaches to every sample (it drops a sample without one)."""
+
+    seq: int  # the publisher's count of samples, from 1
+    source_time_ns: int  # when it was published, on the publisher's clock
+    gid: bytes  # the publisher's, 16 bytes
+
+    def encode(self) -> bytes:
+        if len(self.gid) != 16:
+            raise ValueError(f"a GID has 16 bytes, not {len(self.gid)}")
+        made = zenoh.ext.z_serialize(
+            (zenoh.ext.Int64(self.seq), zenoh.ext.Int64(self.source_time_ns), self.gid)
+        )
+        return bytes(made.to_bytes())
+
+    @classmethod
+    def decode(cls, raw: bytes) -> Attachment:
+        """A ValueError if ``raw`` is not (int64, int64, 16 bytes)."""
+        try:
+            decoded: tuple[int, int, bytes] = zenoh.ext.z_deserialize(
+                _FIELDS,  # type: ignore[arg-type]  # a tuple type: zenoh's stub wants a class
+                zenoh.ZBytes(raw),
+            )
+            seq, stamp, gid = decoded
+        except Exception as error:  # zenoh raises its own ZError
+            raise ValueError(f"not an rmw_zenoh attachment: {error}") from None
+        if len(gid) != 16:
+            raise ValueError(f"not an rmw_zenoh attachment: a {len(gid)}-byte GID")
+        return cls(int(seq), int(stamp), bytes(gid))
