@@ -66,6 +66,24 @@ def test_estop_latches_whatever_its_order_and_needs_a_rearm():
     assert offer(gate, 0.4, 8, rearm=True) is Verdict.APPLIED
 
 
+def test_a_release_outside_the_commands_clears_a_latch_and_holds():
+    gate = CommandGate(SafetyConfig(command_timeout=0.5, comms_lost_after=3.0))
+    assert gate.release(0.0) is False  # nothing latched: nothing to release
+    offer(gate, 0.0, 0)
+    offer(gate, 0.1, 1, estop=True)
+    assert gate.release(10.0) is True
+    assert gate.state is SafetyState.HOLDING and gate.target(10.0) is None  # holds, not drives
+    assert offer(gate, 10.1, 2) is Verdict.APPLIED  # the command stream goes on
+    assert gate.target(10.2) == (3.0, 0.0)
+    gate.release(10.3)  # not latched now: changes nothing
+    assert gate.state is SafetyState.DRIVING
+    quiet = CommandGate(SafetyConfig(command_timeout=0.5, comms_lost_after=3.0))
+    offer(quiet, 0.0, 0, estop=True)
+    quiet.release(20.0)  # no command follows: the comms-lost timer runs from the release
+    assert quiet.target(22.9) is None and quiet.state is SafetyState.HOLDING
+    assert quiet.target(23.1) is None and quiet.state is SafetyState.COMMS_LOST
+
+
 def test_a_restarted_sender_session_starts_sequence_numbers_afresh():
     gate = CommandGate()
     offer(gate, 0.0, 100, session=1)

@@ -252,6 +252,17 @@ class CommandGate:
         self.counts.applied += 1
         return Verdict.APPLIED
 
+    def release(self, now: float) -> bool:
+        """Clear a comms-lost or e-stop latch by a re-arm that is not a command (a ROS 2
+        peer's on its own topic, outside every command session): the robot then holds, and
+        latches comms lost again unless a valid command comes within ``comms_lost_after``."""
+        if self.state not in (SafetyState.COMMS_LOST, SafetyState.ESTOP):
+            return False
+        self.state = SafetyState.HOLDING
+        self.last_valid = now
+        self.valid_until = -math.inf
+        return True
+
     def _remember(self, seq: int) -> None:
         self._seen.append(seq)
         if len(self._seen) > self.config.history:

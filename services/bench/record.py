@@ -31,7 +31,7 @@ from services.estimator.settings import EstimatorSettings
 from services.recording.recorder import RecordingSink
 from services.recording.replay import replay_recording
 from services.recording.settings import RecorderSettings
-from services.robot.main import RobotNode
+from services.robot.node import RobotNode
 from services.robot.settings import RobotSettings
 from services.teleop.main import Autopilot
 

@@ -9,6 +9,7 @@ variables, the service's table (``[robot]``, ``[estimator]``, …) of the TOML f
 from __future__ import annotations
 
 import copy
+import enum
 import json
 import logging
 import os
@@ -35,6 +36,8 @@ __all__ = [
     "ClockSettings",
     "HTTPSettings",
     "LinkPresetName",
+    "Protocol",
+    "ProtocolSettings",
     "ScenarioName",
     "ServiceSettings",
     "WritableDirectory",
@@ -257,6 +260,22 @@ class ClockSettings(BaseModel):
     clock_drift_ppm: float = Field(
         0.0, ge=-10000.0, le=10000.0, description="testing: and this many ppm fast"
     )
+
+
+class Protocol(enum.StrEnum):
+    PCSA = "pcsa"  # our messages on pcsa/… keys, each signed (docs/security.md)
+    ROS2 = "ros2"  # ROS 2's messages on rmw_zenoh's keys (docs/ros2.md)
+
+
+class ProtocolSettings(BaseModel):
+    """Which messages a service speaks on the wire, and in ROS 2 mode its ROS domain."""
+
+    protocol: Protocol = Field(
+        Protocol.PCSA,
+        description="pcsa: our messages, signed; ros2: ROS 2's on rmw_zenoh's keys (cmd_vel, "
+        "odom, …), protected by the transport's mutual TLS and access control only",
+    )
+    ros_domain: int = Field(0, ge=0, le=232, description="ROS 2 mode: the ROS domain id")
 
 
 class TokenSettings(BaseModel):

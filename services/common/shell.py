@@ -119,8 +119,11 @@ class Publishers:
         self._session = session
         self._publishers: dict[str, Any] = {}
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self._publishers[key] = self._session.declare_publisher(key)
-        publisher.put(payload)
+        if attachment is None:
+            publisher.put(payload)
+        else:
+            publisher.put(payload, attachment=attachment)

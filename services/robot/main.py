@@ -25,257 +25,18 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-from pcsa_link.clock import Sample
-from pcsa_link.io import load_scenario
-from pcsa_link.seeding import rng_for
-from pcsa_link.world.fleet import robot_index, robot_scenario
-from pcsa_link.world.robot import CommandGate, SafetyConfig, SimulatedRobot, Verdict
-from protocols.codec import DecodeError, decode, encode
-from protocols.keys import robot_key, truth_key
-from protocols.messages import (
-    GroundTruth,
-    LandmarkScan,
-    MotionCommand,
-    Observation,
-    Odometry,
-    RobotState,
-    RobotStatus,
-)
-from services.common.shell import MalformedLog, Publishers, WallClock, sleep_until, stop_event
-from services.common.timesync import PeerClock
+from protocols.keys import robot_key
+from services.common.settings import Protocol
+from services.common.shell import Publishers, WallClock, sleep_until, stop_event
+from services.robot.node import RobotNode
 from services.robot.player import load_played_robot, play
+from services.robot.ros2 import Outgoing, RosRobot
 from services.robot.settings import RobotSettings
-from services.security.signing import OPERATOR, Rejected, Signer, Verifier, robot_identity
+from services.security.signing import Signer, robot_identity
 
-__all__ = ["RobotNode", "main"]
+__all__ = ["main"]
 
 log = logging.getLogger("pcsa_link.robot")
-
-
-class RobotNode:
-    """The robot's state between the Zenoh callbacks and the control loop."""
-
-    def __init__(
-        self,
-        settings: RobotSettings,
-        session_id: int,
-        robot_id: str | None = None,
-        clock: WallClock | None = None,
-    ) -> None:
-        self.settings = settings
-        self.wall = clock or WallClock(settings.clock_shift, settings.clock_drift_ppm)
-        self.robot_id = robot_id or settings.robot_id
-        self.scenario = robot_scenario(load_scenario(settings.scenario), self.robot_id)
-        self.session_id = session_id
-        self.gate = CommandGate(
-            SafetyConfig(
-                command_timeout=settings.command_timeout,
-                comms_lost_after=settings.comms_lost_after,
-                brake_decel=settings.brake_decel,
-                max_speed=settings.max_speed,
-            )
-        )
-        self.robot = SimulatedRobot(
-            self.scenario, rng_for(settings.seed, robot_index(self.robot_id))
-        )
-        self.malformed = MalformedLog(log)
-        # signed commands in, signed telemetry out (None: --insecure)
-        self.operators: Verifier | None = None
-        self.signer: Signer | None = None
-        if settings.keys is not None:
-            self.operators = Verifier.load(settings.keys, OPERATOR)
-            self.signer = Signer.load(settings.keys, robot_identity(self.robot_id))
-        self.rejected: dict[str, int] = {}  # unauthenticated commands by cause
-        self.lock = threading.Lock()
-        self.odom_seq = self.scan_seq = self.status_seq = 0
-        self._last_state = self.gate.state
-        self.clocks: dict[int, PeerClock] = {}  # per operator session: its clock, as seen here
-        self._statuses_sent: list[float] = []  # this robot's status stamps, for new sessions
-        self.echo: tuple[float, float] | None = None  # the last verified command: stamp, arrival
-
-    def clock(self, session: int) -> PeerClock:
-        """The clock of the operator session ``session`` (at most four kept: the one the
-        robot obeys and the newest others)."""
-        clock = self.clocks.get(session)
-        if clock is None:
-            if len(self.clocks) >= 4:
-                others = [s for s in self.clocks if s != self.gate.session]
-                del self.clocks[min(others)]
-            clock = self.clocks[session] = PeerClock(
-                log, f"robot {self.robot_id}", here_is_robot=True,
-                prior=self.settings.clock_offset_bound,
-            )  # fmt: skip
-            for stamp in self._statuses_sent:
-                clock.sent(stamp)
-        return clock
-
-    @property
-    def period(self) -> float:
-        """Wall seconds per control period."""
-        return self.scenario.control_period / self.settings.time_scale
-
-    def on_command(self, payload: bytes, now: float) -> Verdict | None:
-        operator = None
-        if self.operators is not None:
-            try:
-                operator, payload = self.operators.open(payload)
-            except Rejected as rejected:
-                with self.lock:
-                    self.rejected[rejected.cause] = self.rejected.get(rejected.cause, 0) + 1
-                self.malformed.drop(f"cmd ({rejected.cause})", str(rejected))
-                return Verdict.UNAUTHENTICATED
-        try:
-            command = decode(payload, MotionCommand)
-            if command.robot_id != self.robot_id:
-                raise DecodeError(f"robot_id {command.robot_id!r} on this robot's key")
-        except DecodeError as error:
-            self.malformed.drop("cmd", str(error))
-            return None
-        with self.lock:
-            sample, age = self.clock(command.session).arrival(
-                now, command.stamp, (command.sync_stamp, command.sync_received)
-            )
-            self.echo = (command.stamp, now)
-            verdict = self.gate.offer(
-                now,
-                session=command.session,
-                seq=command.seq,
-                stamp=command.stamp,
-                speed=command.speed,
-                steer=command.steer,
-                max_age=command.max_age,
-                estop=command.estop,
-                rearm=command.rearm,
-                operator=operator,
-                age=age,
-                clock_jump=sample is Sample.IMPLAUSIBLE,
-            )
-        if verdict is Verdict.ESTOP:
-            log.warning(
-                "robot %s: e-stop received (seq %d): latched until a re-arm",
-                self.robot_id,
-                command.seq,
-            )
-        return verdict
-
-    def step(self, now: float) -> list[tuple[str, bytes]]:
-        """One control period at wall time ``now``: what to publish, by key."""
-        rid = self.robot_id
-        with self.lock:
-            target = self.gate.target(now)
-            state = self.gate.state
-            cmd_seq, cmd_stamp = self.gate.last_seq, self.gate.last_stamp
-            cmd_received = self.gate.last_received
-        if state is not self._last_state:
-            log.info("robot %s: state %s → %s", rid, self._last_state, state)
-            self._last_state = state
-        robot = self.robot
-        robot.step(target, self.scenario.control_period, self.settings.brake_decel)
-        speed, steer = robot.odometry()
-        out = [
-            (
-                robot_key(rid, "odom"),
-                encode(
-                    Odometry(
-                        robot_id=rid,
-                        session=self.session_id,
-                        seq=self.odom_seq,
-                        stamp=robot.time,
-                        speed=speed,
-                        steer=steer,
-                        dt=self.scenario.control_period,
-                    )
-                ),
-            )
-        ]
-        self.odom_seq += 1
-        if robot.steps % self.scenario.observe_every == 0:
-            ids, z = robot.scan()
-            observations = [
-                Observation(landmark_id=int(i), range=float(r), bearing=float(b))
-                for i, (r, b) in zip(ids, z, strict=True)
-            ]
-            scan = LandmarkScan(
-                robot_id=rid,
-                session=self.session_id,
-                seq=self.scan_seq,
-                stamp=robot.time,
-                observations=observations,
-            )
-            out.append((robot_key(rid, "scan"), encode(scan)))
-            self.scan_seq += 1
-        x, y, heading = (float(v) for v in robot.pose)
-        truth = GroundTruth(
-            robot_id=rid,
-            session=self.session_id,
-            seq=robot.steps,
-            stamp=robot.time,
-            wall_time=now - self.wall.error(now),
-            x=x,
-            y=y,
-            heading=heading,
-            speed=robot.speed,
-            steer=robot.steer,
-            cmd_seq=cmd_seq if target is not None else None,
-            cmd_stamp=cmd_stamp if target is not None else None,
-            cmd_received=(
-                cmd_received - self.wall.error(cmd_received)
-                if target is not None and cmd_received is not None
-                else None
-            ),
-            clock_error=self.wall.error(now),
-        )
-        out.append((truth_key(rid), encode(truth)))  # the simulator's, not the robot's: unsigned
-        if self.signer is not None:
-            signer = self.signer
-            out = [(k, p if k == truth_key(rid) else signer.seal(p)) for k, p in out]
-        return out
-
-    def status(self, now: float) -> bytes:
-        with self.lock:
-            gate = self.gate
-            quality = gate.link_quality(now, 1.0 / self.period)
-            counts = gate.counts
-            session = (
-                gate.session if gate.session in self.clocks else max(self.clocks, default=None)
-            )
-            clock = None if session is None else self.clocks[session].figures(now)
-            echo = self.echo
-            message = RobotStatus(
-                robot_id=self.robot_id,
-                session=self.session_id,
-                seq=self.status_seq,
-                stamp=self.robot.time,
-                wall_time=now,
-                state=RobotState(gate.state.value),
-                last_cmd_seq=gate.last_seq,
-                commands_received=counts.received,
-                commands_applied=counts.applied,
-                dropped_duplicate=counts.duplicate,
-                dropped_out_of_order=counts.out_of_order,
-                dropped_stale=counts.stale,
-                dropped_latched=counts.latched,
-                dropped_implausible=counts.implausible,
-                dropped_unauthenticated=sum(self.rejected.values()),
-                dropped_unsynced=counts.unsynced,
-                commands_undecided=counts.undecided,
-                cmd_stamp=None if echo is None else echo[0],
-                cmd_received=None if echo is None else echo[1],
-                clock_offset=None if clock is None else clock["clock_offset"],
-                clock_uncertainty=None if clock is None else clock["clock_uncertainty"],
-                clock_drift_ppm=None if clock is None else clock["clock_drift_ppm"],
-                uplink_delay_p50=None if clock is None else clock["delay_p50"],
-                uplink_delay_p99=None if clock is None else clock["delay_p99"],
-                operator=gate.holder,
-                malformed=self.malformed.total(),
-                link_quality=quality,
-            )
-            self._statuses_sent = [*self._statuses_sent[-255:], now]
-            for peer in self.clocks.values():
-                peer.sent(now)
-        self.status_seq += 1
-        payload = encode(message)
-        return payload if self.signer is None else self.signer.seal(payload)
 
 
 def main(settings: RobotSettings) -> int:
@@ -287,31 +48,39 @@ def main(settings: RobotSettings) -> int:
         return _play(settings, stop, session_id)
     clock = WallClock(settings.clock_shift, settings.clock_drift_ppm)
     nodes = [RobotNode(settings, session_id, rid, clock) for rid in settings.robot_ids()]
+    ros = settings.protocol is Protocol.ROS2
     with contextlib.ExitStack() as stack:
-        publishers, subscribers = [], []
+        faces, publishers = [], []
         for node in nodes:
             session = stack.enter_context(settings.open_session(robot_identity(node.robot_id)))
-            publishers.append(Publishers(session).put)
-            subscribers.append(
-                session.declare_subscriber(
-                    robot_key(node.robot_id, "cmd"),
-                    lambda s, node=node: node.on_command(s.payload.to_bytes(), clock()),
-                )
+            face = (
+                RosRobot(node, settings.ros_domain, str(session.info.zid())) if ros else Ours(node)
             )
+            for token in face.tokens:  # the ROS graph's
+                stack.callback(session.liveliness().declare_token(token).undeclare)
+            for key, handler in face.listens:
+                subscriber = session.declare_subscriber(
+                    key,
+                    lambda s, handler=handler: handler(
+                        s.payload.to_bytes(),
+                        None if s.attachment is None else s.attachment.to_bytes(),
+                        clock(),
+                    ),
+                )
+                stack.callback(subscriber.undeclare)
+            faces.append(face)
+            publishers.append(Publishers(session).put)
         log.info(
-            "%s on %s: %.0f Hz control, time scale %g, timeout %g s, comms lost after %g s",
+            "%s on %s%s: %.0f Hz control, time scale %g, timeout %g s, comms lost after %g s",
             f"robot {nodes[0].robot_id}" if len(nodes) == 1 else f"{len(nodes)} robots",
             settings.scenario,
+            f", ROS 2 mode (domain {settings.ros_domain})" if ros else "",
             1.0 / nodes[0].period,
             settings.time_scale,
             settings.command_timeout,
             settings.comms_lost_after,
         )
-        try:
-            _control_loop(settings, nodes, publishers, stop, clock)
-        finally:
-            for subscriber in subscribers:
-                subscriber.undeclare()
+        _control_loop(settings, faces, publishers, stop, clock)
     for node in nodes:
         log.info(
             "robot %s stopped (%s, %d commands applied)",
@@ -320,6 +89,25 @@ def main(settings: RobotSettings) -> int:
             node.gate.counts.applied,
         )
     return 0
+
+
+class Ours:
+    """A robot's face in our protocol: signed messages on ``pcsa/{id}/robot/…``."""
+
+    tokens: tuple[str, ...] = ()  # no ROS graph
+
+    def __init__(self, node: RobotNode) -> None:
+        self.node = node
+        self.listens = [(robot_key(node.robot_id, "cmd"), self.on_command)]
+
+    def on_command(self, payload: bytes, _attachment: bytes | None, now: float) -> None:
+        self.node.on_command(payload, now)
+
+    def step(self, now: float) -> list[Outgoing]:
+        return [(key, payload, None) for key, payload in self.node.step(now)]
+
+    def status(self, now: float) -> Outgoing:
+        return robot_key(self.node.robot_id, "status"), self.node.status(now), None
 
 
 def _play(settings: RobotSettings, stop: threading.Event, session_id: int) -> int:
@@ -351,12 +139,12 @@ def _play(settings: RobotSettings, stop: threading.Event, session_id: int) -> in
 
 def _control_loop(
     settings: RobotSettings,
-    nodes: list[RobotNode],
-    publishers: Sequence[Callable[[str, bytes], None]],
+    faces: Sequence[Ours | RosRobot],
+    publishers: Sequence[Callable[[str, bytes, bytes | None], None]],
     stop: threading.Event,
     clock: Callable[[], float],
 ) -> None:
-    period = nodes[0].period
+    period = faces[0].node.period
     next_tick = next_status = time.monotonic()
     while not stop.is_set():
         now_mono = time.monotonic()
@@ -364,11 +152,11 @@ def _control_loop(
             log.warning("control loop %.2f s behind; skipping ahead", now_mono - next_tick)
             next_tick = now_mono
         status_due = now_mono >= next_status
-        for node, publish in zip(nodes, publishers, strict=True):
-            for key, payload in node.step(clock()):
-                publish(key, payload)
+        for face, publish in zip(faces, publishers, strict=True):
+            for key, payload, attachment in face.step(clock()):
+                publish(key, payload, attachment)
             if status_due:
-                publish(robot_key(node.robot_id, "status"), node.status(clock()))
+                publish(*face.status(clock()))
         if status_due:
             next_status += 1.0 / settings.status_rate
             if next_status < now_mono:

@@ -9,13 +9,19 @@ from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.world.fleet import fleet_ids
 from protocols.messages import RobotId
-from services.common.settings import ClockSettings, ScenarioName, SignedSettings
+from services.common.settings import (
+    ClockSettings,
+    Protocol,
+    ProtocolSettings,
+    ScenarioName,
+    SignedSettings,
+)
 from services.security.signing import robot_identity
 
 __all__ = ["RobotSettings"]
 
 
-class RobotSettings(ClockSettings, SignedSettings):
+class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ROBOT_", extra="forbid")
     section: ClassVar[str] = "robot"
 
@@ -46,6 +52,14 @@ class RobotSettings(ClockSettings, SignedSettings):
             raise ValueError("comms_lost_after must be ≥ command_timeout")
         if self.play is not None and self.robots > 1:
             raise ValueError("play: a recording plays one robot; give robots = 1")
+        if self.protocol is Protocol.ROS2 and self.clock_offset_bound is None:
+            raise ValueError(
+                "clock_offset_bound: in ROS 2 mode a command (a Twist) carries no echo of the "
+                "robot's clock to learn the offset from, only its publisher's stamp; give the "
+                "bound the two clocks are known to agree within (on NTP or chrony: 0.1 s)"
+            )
+        if self.protocol is Protocol.ROS2 and self.play is not None:
+            raise ValueError("play: recordings play in our protocol only (protocol = pcsa)")
         return self
 
     def robot_ids(self) -> list[str]:

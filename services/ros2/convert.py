@@ -249,6 +249,7 @@ def diagnostics_from_status(status: RobotStatus, seconds: float) -> Any:
         "commands_applied": status.commands_applied,
         "dropped_stale": status.dropped_stale,
         "dropped_unauthenticated": status.dropped_unauthenticated,
+        "malformed": status.malformed,
         "link_quality": f"{status.link_quality:.3f}",
         "last_cmd_seq": "" if status.last_cmd_seq is None else status.last_cmd_seq,
     }

@@ -12,7 +12,7 @@ from protocols.messages import GroundTruth, LandmarkScan, MotionCommand, Odometr
 from services.bringup.commands import service_commands
 from services.bringup.settings import UpSettings
 from services.common.cli import main
-from services.robot.main import RobotNode
+from services.robot.node import RobotNode
 from services.robot.settings import RobotSettings
 from services.teleop.main import Autopilot, KeyboardDriver, ScriptedDriver, load_script
 

@@ -10,7 +10,7 @@ from protocols.codec import decode, encode
 from protocols.messages import MotionCommand, Odometry
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
-from services.robot.main import RobotNode
+from services.robot.node import RobotNode
 from services.robot.settings import RobotSettings
 from services.security.provisioning import init_keys
 from services.security.signing import Rejected, Signer, Verifier

@@ -11,7 +11,7 @@ from protocols.codec import decode
 from protocols.messages import RobotStatus, TeleopStatus
 from services.common.shell import WallClock
 from services.common.timesync import PeerClock
-from services.robot.main import RobotNode
+from services.robot.node import RobotNode
 from services.robot.settings import RobotSettings
 from services.teleop.drivers import Drive, ScriptedDriver
 from services.teleop.main import LinkQuality, TeleopNode
