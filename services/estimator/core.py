@@ -37,6 +37,7 @@ from protocols.messages import (
     PoseEstimate,
     RobotStatus,
 )
+from services.common.settings import Protocol
 from services.common.shell import MalformedLog
 from services.estimator.checkpoint import checkpointed_robots, read_checkpoint, write_checkpoint
 from services.estimator.settings import EstimatorSettings
@@ -81,7 +82,11 @@ class EstimatorCore:
         self._wall = wall
         self._publish = publish
         # signed telemetry: each robot's own key (None: --insecure, or replay of a recording)
-        self.robot_keys = None if settings.keys is None else Verifier.load(settings.keys, "robot-")
+        self.robot_keys = (
+            None  # ROS 2 mode: ROS payloads carry no signature (docs/security.md)
+            if settings.keys is None or settings.protocol is Protocol.ROS2
+            else Verifier.load(settings.keys, "robot-")
+        )
         self.unauthenticated: dict[str, int] = {}  # telemetry refused, by cause
         self._last_checkpoint = clock()
         # not sharded: every robot of the state directory resumes now; a shard resumes a

@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
+from pcsa_link.io import load_scenario
 from pcsa_link.motion import warmup
 from protocols.keys import robot_key, truth_key
 from services.common.http import serve_http
-from services.common.shell import Publishers, stop_event
+from services.common.settings import Protocol
+from services.common.shell import MalformedLog, Publishers, stop_event
 from services.estimator.api import create_app
 from services.estimator.core import EstimatorCore
 from services.estimator.queries import serve_queries
+from services.estimator.ros2 import RosEstimator
 from services.estimator.settings import EstimatorSettings
 from services.estimator.shard import FleetMembership, ShardRouter
 from services.estimator.worker import EstimatorService
@@ -38,26 +42,17 @@ def main(settings: EstimatorSettings) -> int:
                 max_robots=settings.max_robots,
                 max_bytes=settings.queue_bytes,
             )
-        service = EstimatorService(EstimatorCore(settings, publish=publishers.put), router)
+        ros = _ros_face(settings, session, publishers, lambda: service)
+        core = EstimatorCore(settings, publish=publishers.put if ros is None else ros.publish)
+        if ros is not None:
+            ros.malformed = core.malformed  # one count of what was dropped
+        service = EstimatorService(core, router)
         membership = (
             None if router is None else FleetMembership(session, router, settings.shard_warmup)
         )
         queryable = serve_queries(session, lambda: service.core.snapshots)
 
-        # one subscriber for both kinds keeps the order in which they arrive (a recorder
-        # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
-        def telemetry(sample: Any) -> None:
-            key = str(sample.key_expr)
-            if not key.endswith("/cmd"):  # the operator's commands share pcsa/*/robot/*
-                service.submit(key, sample.payload.to_bytes())
-
-        subscribers: list[Any] = [
-            session.declare_subscriber(pattern, telemetry)
-            for pattern in [
-                robot_key("*", "*"),
-                *([truth_key("*")] if settings.show_truth else []),
-            ]
-        ]
+        subscribers = _subscribe(session, settings, service, ros)
         log.info(
             "estimator: %s, %d particles, %s association; API on http://%s:%d",
             settings.algorithm,
@@ -78,8 +73,63 @@ def main(settings: EstimatorSettings) -> int:
             for subscriber in subscribers:
                 subscriber.undeclare()
             queryable.undeclare()
+            if ros is not None:
+                ros.close()
             if membership is not None:
                 membership.close()
             service.stop()  # a no-op when the lifespan has stopped it
             log.info("estimator: stopped")
     return 0
+
+
+def _ros_face(
+    settings: EstimatorSettings,
+    session: Any,
+    publishers: Publishers,
+    service: Callable[[], EstimatorService],
+) -> RosEstimator | None:
+    """ROS 2 mode's translator (``services.estimator.ros2``), or None in our protocol."""
+    if settings.protocol is not Protocol.ROS2:
+        return None
+    scenario = load_scenario(settings.scenario)
+    return RosEstimator(
+        settings.ros_domain,
+        str(session.info.zid()),
+        scenario.wheelbase,
+        scenario.control_period,
+        publishers.put,
+        session.liveliness().declare_token,
+        lambda robot: _trajectory(service(), robot),
+        MalformedLog(log),
+    )
+
+
+def _subscribe(
+    session: Any, settings: EstimatorSettings, service: EstimatorService, ros: RosEstimator | None
+) -> list[Any]:
+    """The telemetry subscribers: ours, or ROS 2's translated; and the simulator's truth."""
+
+    # one subscriber for both kinds keeps the order in which they arrive (a recorder
+    # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
+    def telemetry(sample: Any) -> None:
+        key = str(sample.key_expr)
+        if not key.endswith("/cmd"):  # the operator's commands share pcsa/*/robot/*
+            service.submit(key, sample.payload.to_bytes())
+
+    def ros_telemetry(sample: Any) -> None:
+        assert ros is not None
+        attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+        ours = ros.on_sample(str(sample.key_expr), sample.payload.to_bytes(), attachment)
+        if ours is not None:
+            service.submit(*ours)
+
+    made = [session.declare_subscriber(robot_key("*", "*"), telemetry)] if ros is None else [
+        session.declare_subscriber(key, ros_telemetry) for key in ros.listen_keys]  # fmt: skip
+    if settings.show_truth:
+        made.append(session.declare_subscriber(truth_key("*"), telemetry))
+    return made
+
+
+def _trajectory(service: EstimatorService, robot: str) -> list[tuple[float, float, float, float]]:
+    snapshot = service.core.snapshots.get(robot)
+    return [] if snapshot is None else list(snapshot.trajectory)

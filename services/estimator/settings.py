@@ -14,6 +14,7 @@ from pcsa_link.slam.fastslam import Association
 from protocols.keys import ROBOT_ID_PATTERN
 from services.common.settings import (
     HTTPSettings,
+    ProtocolSettings,
     ScenarioName,
     SignedSettings,
     TokenSettings,
@@ -23,7 +24,7 @@ from services.common.settings import (
 __all__ = ["EstimatorSettings"]
 
 
-class EstimatorSettings(SignedSettings, TokenSettings, HTTPSettings):
+class EstimatorSettings(ProtocolSettings, SignedSettings, TokenSettings, HTTPSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_ESTIMATOR_", extra="forbid")
     section: ClassVar[str] = "estimator"
 

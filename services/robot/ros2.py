@@ -45,7 +45,13 @@ from services.ros2.convert import (
     steer_for,
     twist_of,
 )
-from services.ros2.wire import Attachment, decode_ros, encode_ros, entity_gid
+from services.ros2.wire import (
+    Attachment,
+    PublisherSessions,
+    decode_ros,
+    encode_ros,
+    entity_gid,
+)
 
 __all__ = ["Outgoing", "RosRobot"]
 
@@ -75,26 +81,15 @@ class RosRobot:
         self.listens = [(self.listen_keys["cmd"], self.on_twist),
                         (self.listen_keys["estop"], self.on_estop)]  # fmt: skip
         self._sent = dict.fromkeys(_OUT, 0)
-        self._sessions: dict[bytes, int] = {}  # publisher GID → our session number
+        # the newest publisher on cmd_vel takes the robot (after its second message, as a new
+        # session of ours does); an older one is then refused as out of order
+        self.session_of = PublisherSessions()
         scenario = node.scenario
         self._model = BicycleModel(scenario.wheelbase, scenario.control_covariance)
         self._pose, self._cov = scenario.start.copy(), np.zeros((3, 3))
         self._frames = (f"{ns}/odom", f"{ns}/base_link")
 
     # -- in ------------------------------------------------------------------------------
-    def session_of(self, gid: bytes) -> int:
-        """Our session number for a ROS publisher, by when this robot first heard it: the
-        gate's sessions are ordered, so the newest publisher on ``cmd_vel`` takes the robot
-        (after its second message, as a new session of ours does) and an older one is then
-        refused as out of order. At most 64 publishers are remembered."""
-        session = self._sessions.get(gid)
-        if session is None:
-            newest = max(self._sessions.values(), default=0)
-            session = self._sessions[gid] = max(time.time_ns(), newest + 1)
-            if len(self._sessions) > 64:
-                del self._sessions[min(self._sessions, key=self._sessions.__getitem__)]
-        return session
-
     def _command(self, role: str, payload: bytes, attachment: bytes | None) -> tuple[Any, Any]:
         if attachment is None:
             raise ValueError("no rmw_zenoh attachment (rmw_zenoh drops such a sample too)")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,7 +17,15 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from protocols.ros2 import MSG_DIR, ROS_TYPES, RosType
 
-__all__ = ["Attachment", "decode_ros", "encode_ros", "entity_gid", "ros_class", "type_store"]
+__all__ = [
+    "Attachment",
+    "PublisherSessions",
+    "decode_ros",
+    "encode_ros",
+    "entity_gid",
+    "ros_class",
+    "type_store",
+]
 
 
 @functools.cache
@@ -94,3 +103,23 @@ class Attachment:
         if len(gid) != 16:
             raise ValueError(f"not an rmw_zenoh attachment: a {len(gid)}-byte GID")
         return cls(int(seq), int(stamp), bytes(gid))
+
+
+class PublisherSessions:
+    """Our session number for each ROS publisher (by its GID), by when it was first heard:
+    our sessions are ordered (a higher one is a sender's newer start), and a ROS publisher's
+    GID is not. So the newest publisher counts as the newest session, and of the ones on one
+    topic it is the one a receiver follows. At most ``limit`` publishers are remembered."""
+
+    def __init__(self, limit: int = 64) -> None:
+        self._sessions: dict[bytes, int] = {}
+        self._limit = limit
+
+    def __call__(self, gid: bytes) -> int:
+        session = self._sessions.get(gid)
+        if session is None:
+            newest = max(self._sessions.values(), default=0)
+            session = self._sessions[gid] = min(max(time.time_ns(), newest + 1), 2**63 - 1)
+            if len(self._sessions) > self._limit:
+                del self._sessions[min(self._sessions, key=self._sessions.__getitem__)]
+        return session

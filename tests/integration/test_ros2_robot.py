@@ -173,3 +173,48 @@ def test_an_estop_on_the_estop_topic_latches_and_a_false_re_arms(ros_robot, robo
         wait_for(lambda: truths[-1].speed > 1.9, 15.0, "the re-armed robot to drive again")
     finally:
         operator.stop()
+
+
+def test_the_estimator_in_ros2_mode_estimates_the_ros2_robot_and_publishes_ros2(
+    ros_robot, robot_hub, robot_client
+):
+    from services.common.processes import free_port
+
+    _, truths, _, _ = ros_robot
+    port = free_port()
+    args = ["estimator", "--protocol", "ros2", "--insecure", "--scenario", "yard-loop",
+            "--algorithm", "ekf-slam", "--port", str(port),
+            "--zenoh-connect", robot_hub]  # fmt: skip
+    estimator = Service(args, f"http://127.0.0.1:{port}/healthz")
+    seen = {role: [] for role in ("pose", "map", "path")}
+    subscribers = [
+        robot_client.declare_subscriber(
+            subscription_key(0, "r1", TOPICS[role].name, TOPICS[role].type), seen[role].append)
+        for role in seen
+    ]  # fmt: skip
+    operator = Operator(robot_client, topic_key(0, "r1", "cmd_vel", TWIST))
+    try:
+        operator.speed, operator.turn = 2.0, 0.1
+        wait_for(lambda: all(seen.values()) and len(seen["pose"]) > 20, 30.0,
+                 "the estimate, the map and the path in ROS 2")  # fmt: skip
+        pose = STORE.deserialize_cdr(seen["pose"][-1].payload.to_bytes(), TOPICS["pose"].type.name)
+        truth = truths[-1]
+        assert pose.header.frame_id == "map"
+        assert math.hypot(pose.pose.pose.position.x - truth.x,
+                          pose.pose.pose.position.y - truth.y) < 2.0  # fmt: skip
+        markers = STORE.deserialize_cdr(seen["map"][-1].payload.to_bytes(),
+                                        TOPICS["map"].type.name).markers  # fmt: skip
+        assert markers and {m.ns for m in markers} == {"landmarks"}
+        path = STORE.deserialize_cdr(seen["path"][-1].payload.to_bytes(), TOPICS["path"].type.name)
+        assert len(path.poses) > 10
+        seqs = [zenoh.ext.z_deserialize(FIELDS, p.attachment)[0] for p in seen["pose"]]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none lost, in order
+        stats = __import__("httpx2").get(f"http://127.0.0.1:{port}/robots/r1/stats").json()
+        assert stats["messages"]["odom"]["applied"] > 100 and stats["messages"]["odom"]["lost"] == 0
+        tokens = {str(r.ok.key_expr) for r in robot_client.liveliness().get("@ros2_lv/0/**")}
+        assert any(t.endswith("/NN/%/%r1/estimator") for t in tokens)
+    finally:
+        operator.stop()
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        assert estimator.stop() in (0, -15), estimator.output()[-3000:]

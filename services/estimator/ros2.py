@@ -1,0 +1,207 @@
+"""The estimator's ROS 2 face (``estimator --protocol ros2``): every robot's ``odom`` and
+``landmarks`` from ``rmw_zenoh``'s keys into the same core, and the core's estimates out as
+ROS 2 messages under the robot's namespace.
+
+In:  ``<domain>/<robot>/odom`` (``nav_msgs/Odometry``: its twist is the measured speed and turn
+     rate; the bicycle's steering angle is asin(ω·B/V), the period the time since the robot's
+     previous message) and ``<domain>/<robot>/landmarks`` (``pcsa_link_msgs/LandmarkScan``),
+     any type hash; the attachment's sequence number is the message's, each publisher a
+     session. Malformed samples are counted (``malformed``) and dropped.
+Out: ``estimate/pose`` (``PoseWithCovarianceStamped``), ``estimate/map`` (``MarkerArray``) and,
+     with each map, ``estimate/path`` (``nav_msgs/Path``, at most ``PATH_POSES`` poses), in the
+     ``map`` frame, each with ``rmw_zenoh``'s attachment; a liveliness token for the node
+     ``/<robot>/estimator`` and its topics once the robot is first heard.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+from protocols.codec import decode, encode
+from protocols.keys import robot_key
+from protocols.messages import LandmarkMap, Odometry, PoseEstimate
+from protocols.ros2 import (
+    TOPICS,
+    Entity,
+    fully_qualified,
+    liveliness_token,
+    parse_topic_key,
+    topic_key,
+)
+from services.common.shell import MalformedLog
+from services.ros2.convert import (
+    markers_from_map,
+    path_message,
+    pose_message,
+    scan_from_ros,
+    seconds_of,
+    steer_for,
+    twist_of,
+)
+from services.ros2.wire import Attachment, PublisherSessions, decode_ros, encode_ros, entity_gid
+
+__all__ = ["PATH_POSES", "RosEstimator"]
+
+log = logging.getLogger("pcsa_link.estimator")
+
+PATH_POSES = 2000  # a Path longer than this is thinned to it
+_IN = {"odom": "odom", "landmarks": "scan"}  # ROS topic → our telemetry kind
+Put = Callable[[str, bytes, bytes | None], None]
+
+
+class RosEstimator:
+    """Translates between ``rmw_zenoh``'s samples and the core's messages."""
+
+    def __init__(
+        self,
+        domain: int,
+        zid: str,
+        wheelbase: float,
+        period: float,
+        put: Put,
+        declare_token: Callable[[str], Any],
+        trajectory: Callable[[str], list[tuple[float, float, float, float]]],
+        malformed: MalformedLog,
+    ) -> None:
+        self.domain = domain
+        self.listen_keys = [
+            f"{domain}/*/{TOPICS[role].name}/{TOPICS[role].type.dds_name}/*"
+            for role in ("odom", "scan")
+        ]
+        self._zid, self._wheelbase, self._period = zid, wheelbase, period
+        self._put, self._declare, self._trajectory = put, declare_token, trajectory
+        self.malformed = malformed  # the core's: one count of what was dropped
+        self._sessions = PublisherSessions(limit=4096)
+        self._odometry_gid: dict[str, bytes] = {}
+        self._robot_session: dict[str, int] = {}
+        self._last_stamp: dict[str, float] = {}
+        self._known: dict[str, dict[str, bytes]] = {}  # robot → its publishers' GIDs
+        self._sent: dict[tuple[str, str], int] = {}
+        self._tokens: list[Any] = []
+
+    # -- in ------------------------------------------------------------------------------
+    def translate(self, key: str, payload: bytes, attachment: bytes | None) -> tuple[str, bytes]:
+        """(our telemetry key, our encoding) of one ROS sample; a ValueError says why not."""
+        parsed = parse_topic_key(key)
+        if parsed is None:
+            raise ValueError(f"not an rmw_zenoh topic key: {key!r}")
+        _, name, _, _ = parsed
+        robot, _, topic = name.strip("/").partition("/")
+        if topic not in _IN:
+            raise ValueError(f"not a robot's odom or landmarks: {name!r}")
+        robot_key(robot, "odom")  # a ValueError names a robot id our keys cannot carry
+        if attachment is None:
+            raise ValueError("no rmw_zenoh attachment (rmw_zenoh drops such a sample too)")
+        meta = Attachment.decode(attachment)
+        kind = _IN[topic]
+        session = self._session(robot, meta.gid if kind == "odom" else None)
+        self._meet(robot)
+        if kind == "scan":
+            scan = scan_from_ros(decode_ros(payload, TOPICS["scan"].type), robot, session)
+            return robot_key(robot, "scan"), encode(scan.model_copy(update={"seq": meta.seq}))
+        message = decode_ros(payload, TOPICS["odom"].type)
+        speed, turn = twist_of(message.twist.twist)
+        stamp = seconds_of(message.header.stamp)
+        previous = self._last_stamp.get(robot)
+        self._last_stamp[robot] = stamp
+        dt = stamp - previous if previous is not None and 0.0 < stamp - previous <= 10.0 else None
+        odometry = Odometry(
+            robot_id=robot,
+            session=session,
+            seq=meta.seq,
+            stamp=stamp,
+            speed=speed,
+            steer=steer_for(speed, turn, self._wheelbase, math.pi / 2),
+            dt=self._period if dt is None else dt,
+            turn_rate=turn,
+        )
+        return robot_key(robot, "odom"), encode(odometry)
+
+    def _session(self, robot: str, odometry_gid: bytes | None) -> int:
+        """One session per robot, as its telemetry has in our protocol (its odometry and its
+        scans come from two publishers with two GIDs): a new one when the robot's odometry
+        publisher changes, that is when the robot restarted."""
+        known = self._odometry_gid.get(robot)
+        if odometry_gid is not None and known != odometry_gid:
+            self._odometry_gid[robot] = odometry_gid
+            if known is None and robot in self._robot_session:
+                return self._robot_session[robot]  # its scans came first: the same start
+            self._robot_session[robot] = self._sessions(odometry_gid)
+        if robot not in self._robot_session:
+            self._robot_session[robot] = self._sessions(robot.encode())
+        return self._robot_session[robot]
+
+    def on_sample(
+        self, key: str, payload: bytes, attachment: bytes | None
+    ) -> tuple[str, bytes] | None:
+        try:
+            return self.translate(key, payload, attachment)
+        except ValueError as error:  # pydantic's ValidationError is one too
+            self.malformed.drop(key.split("/")[2] if key.count("/") > 2 else "ros2", str(error))
+            return None
+
+    def _meet(self, robot: str) -> None:
+        """A robot first heard: its estimator node and topics join the ROS graph."""
+        if robot in self._known:
+            return
+        gids: dict[str, bytes] = {}
+        node = liveliness_token(self.domain, self._zid, len(self._known) * 16, 0, Entity.NODE,
+                                robot, "estimator")  # fmt: skip
+        self._tokens.append(self._declare(node))
+        roles = [
+            ("odom", Entity.SUBSCRIPTION),
+            ("scan", Entity.SUBSCRIPTION),
+            ("pose", Entity.PUBLISHER),
+            ("map", Entity.PUBLISHER),
+            ("path", Entity.PUBLISHER),
+        ]
+        for i, (role, kind) in enumerate(roles, start=1):
+            topic = TOPICS[role]
+            token = liveliness_token(
+                self.domain,
+                self._zid,
+                len(self._known) * 16,
+                i,
+                kind,
+                robot,
+                "estimator",
+                (fully_qualified(robot, topic.name), topic),
+            )
+            self._tokens.append(self._declare(token))
+            gids[role] = entity_gid(token)
+        self._known[robot] = gids
+
+    # -- out -----------------------------------------------------------------------------
+    def publish(self, key: str, payload: bytes) -> None:
+        """The core's ``publish``: our estimate on ``pcsa/{id}/estimate/{pose,map}``, sent as
+        ROS 2 messages instead."""
+        parts = key.split("/")
+        if len(parts) != 4 or parts[0] != "pcsa" or parts[2] != "estimate":
+            return
+        robot, kind = parts[1], parts[3]
+        if kind == "pose":
+            pose = decode(payload, PoseEstimate)
+            self._send(robot, "pose", pose_message(pose, "map"))
+        elif kind == "map":
+            landmarks = decode(payload, LandmarkMap)
+            self._send(robot, "map", markers_from_map(landmarks, "map"))
+            poses = self._trajectory(robot)
+            step = max(1, math.ceil(len(poses) / PATH_POSES))
+            self._send(robot, "path", path_message(poses[::step], landmarks.stamp, "map"))
+
+    def _send(self, robot: str, role: str, message: Any) -> None:
+        self._meet(robot)
+        topic = TOPICS[role]
+        count = self._sent[(robot, role)] = self._sent.get((robot, role), 0) + 1
+        attachment = Attachment(count, time.time_ns(), self._known[robot][role]).encode()
+        self._put(topic_key(self.domain, robot, topic.name, topic.type),
+                  encode_ros(message, topic.type), attachment)  # fmt: skip
+
+    def close(self) -> None:
+        for token in self._tokens:
+            token.undeclare()
+        self._tokens.clear()
