@@ -40,10 +40,12 @@ __all__ = [
     "RosType",
     "Topic",
     "fully_qualified",
+    "graph_key",
     "liveliness_token",
     "parse_topic_key",
     "subscription_key",
     "topic_key",
+    "topic_pattern",
 ]
 
 ADMIN_SPACE = "@ros2_lv"
@@ -214,3 +216,18 @@ def liveliness_token(
         name, info = topic
         parts += [_mangle(name), _mangle(info.type.dds_name), info.type.hash, info.qos.keyexpr()]
     return "/".join(parts)
+
+
+def topic_pattern(domain: int | str, robot: str, role: str) -> str:
+    """Every key of robot ``robot``'s topic ``role`` (``TOPICS``) in ``domain``, any type
+    hash; ``*`` for any domain or robot (routes and access rules)."""
+    topic = TOPICS[role]
+    return f"{domain}/{robot}/{topic.name}/{topic.type.dds_name}/*"
+
+
+def graph_key(domain: int | str = "*", namespace: str | None = None) -> str:
+    """The liveliness tokens of ``domain``'s graph (``*``: any), or only those of entities in
+    ``namespace`` (a robot's)."""
+    if namespace is None:
+        return f"{ADMIN_SPACE}/{domain}/**"
+    return f"{ADMIN_SPACE}/{domain}/*/*/*/*/*/{_mangle('/' + namespace.strip('/'))}/**"

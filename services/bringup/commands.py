@@ -21,9 +21,11 @@ from pydantic_settings import BaseSettings
 from services.bringup.play import played_profile, played_recordings
 from services.bringup.settings import UpSettings
 from services.common.cli import child_settings, settings_arguments
+from services.common.settings import Protocol
 from services.estimator.settings import EstimatorSettings
 from services.front.settings import FrontSettings
 from services.hub.settings import HubSettings
+from services.link.routes import ros2_routes
 from services.link.settings import LinkSettings
 from services.recording.settings import FoxgloveSettings, RecorderSettings
 from services.robot.settings import RobotSettings
@@ -34,6 +36,9 @@ __all__ = ["RESTARTABLE", "children", "restartable", "service_commands", "shard_
 
 # the robot and the operator do not depend on them (a shard is "estimator-K", a front "api…")
 RESTARTABLE = ("estimator", "recorder", "foxglove", "api")
+# ROS 2 mode on one machine: the robot's and the operator's clocks are this machine's, so they
+# agree; a ROS 2 message has no echo to learn an offset from (check_ros2_clocks)
+ROS2_CLOCK_BOUND = 0.1
 
 
 def restartable(name: str) -> bool:
@@ -72,11 +77,16 @@ def children(
     connect: dict[str, Any] = {"zenoh_connect": [hub], **with_tls}
     fleet = {"robots": settings.robots} if settings.robots > 1 else {}
     common = {"robot_id": settings.robot_id, "scenario": settings.scenario, **fleet}
+    ros = settings.protocol is Protocol.ROS2
+    speaking = {"protocol": settings.protocol, "ros_domain": settings.ros_domain} if ros else {}
     if settings.clock_offset_bound is not None:
         common["clock_offset_bound"] = settings.clock_offset_bound
+    elif ros:  # one machine's clock (ROS2_CLOCK_BOUND)
+        common["clock_offset_bound"] = ROS2_CLOCK_BOUND
     teleop = child_settings(
         TeleopSettings,
         **common,
+        **speaking,
         time_scale=settings.time_scale,
         **({"loops": settings.loops} if settings.loops else {}),
         **security,
@@ -87,6 +97,7 @@ def children(
     robot = child_settings(
         RobotSettings,
         **common,
+        **speaking,
         time_scale=settings.time_scale,
         seed=settings.seed,
         **({"clock_shift": settings.robot_clock_shift} if settings.robot_clock_shift else {}),
@@ -105,7 +116,7 @@ def children(
     sides: dict[str, Any] = {"ground_connect": [hub], "robot_connect": [robot_hub]}
     if tls:
         sides.update(ground_tls=tls, robot_tls=tls)
-    estimating = {**checkpoints, **security, **connect}
+    estimating = {**checkpoints, **security, **connect, **speaking}
     robots: list[tuple[str, str, BaseSettings]]
     if settings.play is not None:  # real robots' recordings: no simulator, no teleop
         played = played_recordings(settings.play)
@@ -119,7 +130,9 @@ def children(
             for rid, path in played
         ]  # fmt: skip
     else:
-        robots = [("robot", "robot", robot), ("teleop", "teleop", teleop)]
+        robots = [("robot", "robot", robot)]
+        if settings.teleop != "none":
+            robots.append(("teleop", "teleop", teleop))
         if settings.robot_profile is not None:  # the simulator's bicycle, other models
             estimating["robot_profile"] = settings.robot_profile
     return [
@@ -167,8 +180,10 @@ def _link(settings: UpSettings, sides: dict[str, Any]) -> BaseSettings:
         uplink=settings.uplink,
         downlink=settings.downlink,
         cors_origins=[f"http://{h}:{settings.api_port}" for h in hosts],
+        **({"route": list(ros2_routes(settings.ros_domain))}
+           if settings.protocol is Protocol.ROS2 else {}),
         **sides,
-    )
+    )  # fmt: skip
 
 
 def _estimator_port(settings: UpSettings) -> int:

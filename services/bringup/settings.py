@@ -5,7 +5,7 @@ what the child does."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
@@ -13,7 +13,13 @@ from pydantic_settings import SettingsConfigDict
 from pcsa_link.algorithms import SLAMAlgorithm, estimator_models
 from pcsa_link.io import load_profile, load_scenario
 from protocols.messages import RobotId
-from services.common.settings import LinkPresetName, ScenarioName, ServiceSettings, field_like
+from services.common.settings import (
+    LinkPresetName,
+    Protocol,
+    ScenarioName,
+    ServiceSettings,
+    field_like,
+)
 from services.estimator.settings import EstimatorSettings
 from services.link.settings import LinkSettings
 from services.recording.settings import FoxgloveSettings
@@ -91,6 +97,14 @@ class UpSettings(ServiceSettings):
         "robot at time_scale, the estimator on the profile they carry; no teleop",
     )
 
+    protocol: Protocol = field_like(RobotSettings, "protocol")
+    ros_domain: int = field_like(RobotSettings, "ros_domain")
+    teleop: Literal["autopilot", "none"] = Field(
+        "autopilot",
+        description="none: start no teleop and leave the driving to any publisher the access "
+        "control admits (an operator certificate from keys init; in ROS 2 mode a Twist on "
+        "/<robot>/cmd_vel)",
+    )
     robot_profile: str | None = field_like(
         EstimatorSettings,
         "robot_profile",
@@ -105,6 +119,12 @@ class UpSettings(ServiceSettings):
         if value is not None and not (value.is_file() or any(value.glob("*.mcap"))):
             raise ValueError(f"{value} is neither a recording nor a directory holding .mcap files")
         return value
+
+    @model_validator(mode="after")
+    def _ros2_fits(self) -> UpSettings:
+        if self.protocol is Protocol.ROS2 and self.play is not None:
+            raise ValueError("play: recordings play in our protocol only (protocol = pcsa)")
+        return self
 
     @model_validator(mode="after")
     def _profile_fits(self) -> UpSettings:

@@ -42,6 +42,7 @@ __all__ = [
     "ServiceSettings",
     "WritableDirectory",
     "ZenohSettings",
+    "check_ros2_clocks",
     "open_zenoh",
     "read_secret",
     "zenoh_client_config",
@@ -276,6 +277,17 @@ class ProtocolSettings(BaseModel):
         "odom, …), protected by the transport's mutual TLS and access control only",
     )
     ros_domain: int = Field(0, ge=0, le=232, description="ROS 2 mode: the ROS domain id")
+
+
+def check_ros2_clocks(protocol: Protocol, clock_offset_bound: float | None) -> None:
+    """ROS 2 mode needs the clocks' bound: its messages carry their sender's stamp but no echo
+    of the receiver's clock, so the offset cannot be learnt (``pcsa_link.clock``)."""
+    if protocol is Protocol.ROS2 and clock_offset_bound is None:
+        raise ValueError(
+            "clock_offset_bound: in ROS 2 mode a message (a Twist, a DiagnosticArray) carries "
+            "its sender's stamp but no echo of this clock to learn the offset from; give the "
+            "bound the two clocks are known to agree within (on NTP or chrony: 0.1 s)"
+        )
 
 
 class TokenSettings(BaseModel):

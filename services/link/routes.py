@@ -15,14 +15,18 @@ from dataclasses import dataclass
 
 from pcsa_link.radio.profile import preset
 from protocols.keys import DOWNLINK_KINDS, UPLINK_KINDS, robot_key, truth_key
+from protocols.ros2 import graph_key, topic_pattern
 
 __all__ = [
     "DEFAULT_ROUTES",
+    "ROS2_DOWNLINK",
+    "ROS2_UPLINK",
     "SIMULATION",
     "Direction",
     "Route",
     "check_key_expr",
     "parse_route",
+    "ros2_routes",
 ]
 
 SIMULATION = "simulation"
@@ -39,6 +43,23 @@ DEFAULT_ROUTES = (
     *(f"downlink={robot_key('*', kind)}" for kind in DOWNLINK_KINDS),
     f"downlink:{SIMULATION}={truth_key('*')}",
 )
+
+
+ROS2_UPLINK = ("cmd", "estop")  # ROS 2 mode's topics (protocols.ros2.TOPICS) each way
+ROS2_DOWNLINK = ("odom", "scan", "status")
+
+
+def ros2_routes(domain: int) -> tuple[str, ...]:
+    """ROS 2 mode's routes (``up --protocol ros2``): the robots' topics of ``domain`` on
+    ``rmw_zenoh``'s keys, the simulator's truth as in ours, and the ROS graph's liveliness
+    tokens both ways, so each side's ``ros2 node list`` sees the other's nodes."""
+    return (
+        *(f"uplink={topic_pattern(domain, '*', role)}" for role in ROS2_UPLINK),
+        *(f"downlink={topic_pattern(domain, '*', role)}" for role in ROS2_DOWNLINK),
+        f"downlink:{SIMULATION}={truth_key('*')}",
+        f"uplink={graph_key(domain)}",
+        f"downlink={graph_key(domain)}",
+    )
 
 
 @dataclass(frozen=True)

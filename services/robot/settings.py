@@ -15,6 +15,7 @@ from services.common.settings import (
     ProtocolSettings,
     ScenarioName,
     SignedSettings,
+    check_ros2_clocks,
 )
 from services.security.signing import robot_identity
 
@@ -52,12 +53,7 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
             raise ValueError("comms_lost_after must be ≥ command_timeout")
         if self.play is not None and self.robots > 1:
             raise ValueError("play: a recording plays one robot; give robots = 1")
-        if self.protocol is Protocol.ROS2 and self.clock_offset_bound is None:
-            raise ValueError(
-                "clock_offset_bound: in ROS 2 mode a command (a Twist) carries no echo of the "
-                "robot's clock to learn the offset from, only its publisher's stamp; give the "
-                "bound the two clocks are known to agree within (on NTP or chrony: 0.1 s)"
-            )
+        check_ros2_clocks(self.protocol, self.clock_offset_bound)
         if self.protocol is Protocol.ROS2 and self.play is not None:
             raise ValueError("play: recordings play in our protocol only (protocol = pcsa)")
         return self

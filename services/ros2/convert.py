@@ -45,6 +45,7 @@ __all__ = [
     "scan_from_ros",
     "scan_message",
     "seconds_of",
+    "status_from_diagnostics",
     "steer_for",
     "time_of",
     "twist_message",
@@ -263,3 +264,30 @@ def diagnostics_from_status(status: RobotStatus, seconds: float) -> Any:
     return ros_class("diagnostic_msgs/msg/DiagnosticArray")(
         header=_header(seconds, ""), status=[entry]
     )
+
+
+def status_from_diagnostics(message: Any, robot_id: str, wall: float) -> RobotStatus:
+    """Our ``RobotStatus`` from the robot's ``DiagnosticArray`` (its ``<robot>/safety``
+    entry; a ValueError if there is none or its values do not parse). It carries no clock
+    echo: in ROS 2 mode the clocks are bounded by ``clock_offset_bound``."""
+    entry = next((e for e in message.status if e.name == f"{robot_id}/safety"), None)
+    if entry is None:
+        raise ValueError(f"no {robot_id}/safety entry in the DiagnosticArray")
+    values = {kv.key: kv.value for kv in entry.values}
+    try:
+        counts = {name: int(values[name]) for name in ("commands_received", "commands_applied",
+                                                       "dropped_stale", "malformed")}  # fmt: skip
+        last = values.get("last_cmd_seq", "")
+        return RobotStatus(
+            robot_id=robot_id,
+            session=0,
+            seq=0,
+            stamp=seconds_of(message.header.stamp),
+            wall_time=wall,
+            state=RobotState(values["state"]),
+            last_cmd_seq=int(last) if last else None,
+            link_quality=float(values["link_quality"]),
+            **counts,
+        )
+    except KeyError as missing:
+        raise ValueError(f"the DiagnosticArray's {robot_id}/safety lacks {missing}") from None

@@ -42,6 +42,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
+from protocols.ros2 import TOPICS, graph_key, topic_pattern
 from services.security.files import write_file
 
 __all__ = [
@@ -71,7 +72,18 @@ RECORDER_STATS = "pcsa/_recorder/stats"
 # robot's id. Liveliness: may declare tokens on, and watch, these keys.
 SHARD_TOKENS = "pcsa/_estimators/*"
 ESTIMATE_QUERIES = "pcsa/*/estimate/api/*"
-ROUTED = ["pcsa/*/robot/*", "pcsa/*/truth/pose"]  # what the link carries (its default routes)
+
+
+# ROS 2 mode's topics, any domain and robot ({id}: one robot's), and the ROS graph's tokens
+def _ros(robot: str, *roles: str) -> list[str]:
+    return [topic_pattern("*", robot, role) for role in roles]
+
+
+ROS_TOPICS = _ros("*", *TOPICS)
+ROS_GRAPH = graph_key()
+# what the link carries: its default routes, and ROS 2 mode's
+ROUTED = ["pcsa/*/robot/*", "pcsa/*/truth/pose", *_ros("*", "cmd", "estop", "odom", "scan",
+                                                          "status"), ROS_GRAPH]  # fmt: skip
 ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] = {
     "link": (
         [*ROUTED, "pcsa/_link/*/stats"],  # and its counts, once a second
@@ -86,31 +98,37 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             "pcsa/{id}/robot/scan",
             "pcsa/{id}/robot/status",
             "pcsa/{id}/truth/pose",
+            *_ros("{id}", "odom", "scan", "status"),
         ],
-        ["pcsa/{id}/robot/cmd"],
+        ["pcsa/{id}/robot/cmd", *_ros("{id}", "cmd", "estop")],
         [],
         [],
-        [],
+        [graph_key("*", "{id}")],  # its own node's and topics' tokens in the ROS graph
     ),
     "operator": (
-        ["pcsa/*/robot/cmd", "pcsa/*/teleop/status"],
-        ["pcsa/*/robot/status", "pcsa/*/truth/pose", "pcsa/*/estimate/pose"],
+        ["pcsa/*/robot/cmd", "pcsa/*/teleop/status", *_ros("*", "cmd", "estop")],
+        [
+            "pcsa/*/robot/status",
+            "pcsa/*/truth/pose",
+            "pcsa/*/estimate/pose",
+            *_ros("*", "status", "pose"),
+        ],
         [],
         [],
-        [],
+        [ROS_GRAPH],
     ),
     # the telemetry on one subscriber (in order); the simulator's truth for the live map;
     # a shard's token, the others' watched; its robots' answers for the pose API front
     "estimator": (
-        ["pcsa/*/estimate/*"],
-        ["pcsa/*/robot/*", "pcsa/*/truth/pose"],
+        ["pcsa/*/estimate/*", *_ros("*", "pose", "map", "path")],
+        ["pcsa/*/robot/*", "pcsa/*/truth/pose", *_ros("*", "odom", "scan")],
         [ESTIMATE_QUERIES],
         [],
-        [SHARD_TOKENS],
+        [SHARD_TOKENS, ROS_GRAPH],
     ),
     "api": ([], ["pcsa/*/estimate/pose"], [], [ESTIMATE_QUERIES], [SHARD_TOKENS]),
-    "recorder": ([], ["pcsa/**"], [RECORDER_STATS], [], []),
-    "observer": ([], ["pcsa/**"], [], ["pcsa/**"], [SHARD_TOKENS]),
+    "recorder": ([], ["pcsa/**", *ROS_TOPICS], [RECORDER_STATS], [], []),
+    "observer": ([], ["pcsa/**", *ROS_TOPICS], [], ["pcsa/**"], [SHARD_TOKENS, ROS_GRAPH]),
     "fuzzer": (["pcsa/**"], ["pcsa/**"], [], ["pcsa/**"], []),
     # another router of ours (two sites meshed): it carries its own clients' messages, whose
     # rights it has checked against its own rules
@@ -216,7 +234,7 @@ def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]
     rule("send", ["put"], "ingress", publishes)
     # a publisher learns who reads (any reader's key expression, pcsa/** for a recorder):
     # without it a declared publisher stops sending once the hub answers its matching query
-    rule("matched", ["declare_subscriber"], "egress", ["pcsa/**"] if publishes else [])
+    rule("matched", ["declare_subscriber"], "egress", ["pcsa/**", *ROS_TOPICS] if publishes else [])
     rule("listen", ["declare_subscriber"], "ingress", subscribes)
     rule("receive", ["put"], "egress", subscribes)
     rule("serve", ["declare_queryable", "reply"], "ingress", answers)

@@ -10,12 +10,18 @@ from pydantic_settings import SettingsConfigDict
 
 from pcsa_link.world.fleet import fleet_ids
 from protocols.messages import RobotId
-from services.common.settings import ClockSettings, ScenarioName, SignedSettings
+from services.common.settings import (
+    ClockSettings,
+    ProtocolSettings,
+    ScenarioName,
+    SignedSettings,
+    check_ros2_clocks,
+)
 
 __all__ = ["TeleopSettings"]
 
 
-class TeleopSettings(ClockSettings, SignedSettings):
+class TeleopSettings(ClockSettings, ProtocolSettings, SignedSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_TELEOP_", extra="forbid")
     section: ClassVar[str] = "teleop"
 
@@ -42,6 +48,7 @@ class TeleopSettings(ClockSettings, SignedSettings):
     def _fleet_by_autopilot(self) -> TeleopSettings:
         if self.robots > 1 and self.mode != "autopilot":
             raise ValueError(f"robots: a fleet is driven by the autopilot, not in {self.mode} mode")
+        check_ros2_clocks(self.protocol, self.clock_offset_bound)
         return self
 
     def robot_ids(self) -> list[str]:

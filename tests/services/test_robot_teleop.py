@@ -207,7 +207,7 @@ def test_the_teleop_node_ticks_commands_progress_and_auto_rearm_without_zenoh():
     from protocols.codec import decode, encode
     from protocols.messages import GroundTruth, MotionCommand, RobotState, RobotStatus
     from protocols.messages import TeleopStatus as Progress
-    from services.teleop.main import TeleopNode
+    from services.teleop.node import TeleopNode
     from services.teleop.settings import TeleopSettings
 
     settings = TeleopSettings(scenario="yard-loop", auto_rearm=True, status_rate=5.0, insecure=True)

@@ -14,7 +14,7 @@ from services.common.timesync import PeerClock
 from services.robot.node import RobotNode
 from services.robot.settings import RobotSettings
 from services.teleop.drivers import Drive, ScriptedDriver
-from services.teleop.main import LinkQuality, TeleopNode
+from services.teleop.node import LinkQuality, TeleopNode
 from services.teleop.settings import TeleopSettings
 
 START = 1.7e9

@@ -1,0 +1,83 @@
+"""The whole stack in ROS 2 mode (``up --protocol ros2 --teleop none``), secure as always: a
+plain Zenoh script with the operator's certificate publishes a ``Twist`` made by ``rosbags``
+with ``rmw_zenoh``'s attachment (``zenoh.ext``) on the ground network, the link carries it to
+the robot's, the robot drives, and the estimator's pose comes back as a ROS 2 message."""
+
+from __future__ import annotations
+
+import math
+
+import httpx2
+import pytest
+import zenoh
+
+from protocols.codec import decode
+from protocols.keys import truth_key
+from protocols.messages import GroundTruth
+from protocols.ros2 import TOPICS, subscription_key, topic_key
+from services.bench.stack import running_up
+from tests.integration.conftest import wait_for
+from tests.integration.test_ros2_robot import STORE, TWIST, Operator
+
+pytestmark = pytest.mark.integration
+
+
+def test_a_plain_zenoh_twist_drives_the_robot_across_the_link_in_ros2_mode():
+    args = ["--scenario", "yard-loop", "--protocol", "ros2", "--teleop", "none"]
+    with running_up(args) as stack:
+        config = zenoh.Config.from_json5(stack.zenoh_config("operator"))
+        with zenoh.open(config) as session:
+            truths, poses = [], []
+            watched = [
+                session.declare_subscriber(
+                    truth_key("r1"), lambda s: truths.append(decode(s.payload.to_bytes(),
+                                                                    GroundTruth))),
+                session.declare_subscriber(
+                    subscription_key(0, "r1", "estimate/pose", TOPICS["pose"].type),
+                    poses.append),
+            ]  # fmt: skip
+            wait_for(lambda: truths, 30.0, "the simulator's truth across the link")
+            assert truths[-1].speed == 0.0  # nobody drives it yet
+            operator = Operator(session, topic_key(0, "r1", "cmd_vel", TWIST))
+            try:
+                operator.speed = 2.0
+                wait_for(lambda: truths[-1].speed > 1.9, 20.0, "the robot to drive at 2 m/s")
+                wait_for(lambda: len(poses) > 10, 20.0, "the estimate as a ROS 2 message")
+                pose = STORE.deserialize_cdr(poses[-1].payload.to_bytes(), TOPICS["pose"].type.name)
+                truth = truths[-1]
+                assert math.hypot(pose.pose.pose.position.x - truth.x,
+                                  pose.pose.pose.position.y - truth.y) < 3.0  # fmt: skip
+                served = httpx2.get(f"{stack.base}/robots/r1/pose", timeout=5.0).json()
+                assert served["stamp"] > 0 and served["algorithm"]
+            finally:
+                operator.stop()
+                for subscriber in watched:
+                    subscriber.undeclare()
+    assert stack.returncode in (0, -15), stack.log[-3000:]
+    assert "ROS 2 mode (domain 0)" in stack.log
+    assert not [line for line in stack.log.splitlines() if line.startswith("teleop")]  # none
+
+
+def test_the_teleop_in_ros2_mode_drives_the_course_and_hears_the_robot_s_diagnostics():
+    from protocols.keys import teleop_key
+    from protocols.messages import TeleopStatus
+
+    with running_up(["--scenario", "yard-loop", "--protocol", "ros2"]) as stack:
+        config = zenoh.Config.from_json5(stack.zenoh_config("observer"))
+        with zenoh.open(config) as session:
+            truths, progress = [], []
+            watched = [
+                session.declare_subscriber(truth_key("r1"), lambda s: truths.append(
+                    decode(s.payload.to_bytes(), GroundTruth))),
+                session.declare_subscriber(teleop_key("r1"), lambda s: progress.append(
+                    decode(s.payload.to_bytes(), TeleopStatus))),
+            ]  # fmt: skip
+            wait_for(lambda: truths and truths[-1].speed > 1.0, 30.0, "the autopilot to drive")
+            # the robot's DiagnosticArray reaches the teleop across the link as its status
+            wait_for(lambda: progress and progress[-1].robot_state is not None, 10.0,
+                     "the teleop to hear the robot's state")  # fmt: skip
+            assert progress[-1].robot_state.value == "driving"
+            assert progress[-1].commands_sent > 20
+            for subscriber in watched:
+                subscriber.undeclare()
+    assert stack.returncode in (0, -15), stack.log[-3000:]
