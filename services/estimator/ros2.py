@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -26,9 +25,6 @@ from protocols.keys import robot_key
 from protocols.messages import LandmarkMap, Odometry, PoseEstimate
 from protocols.ros2 import (
     TOPICS,
-    Entity,
-    fully_qualified,
-    liveliness_token,
     parse_topic_key,
     topic_key,
 )
@@ -42,7 +38,7 @@ from services.ros2.convert import (
     steer_for,
     twist_of,
 )
-from services.ros2.wire import Attachment, PublisherSessions, decode_ros, encode_ros, entity_gid
+from services.ros2.wire import Attachment, NodeEntities, PublisherSessions, decode_ros, encode_ros
 
 __all__ = ["PATH_POSES", "RosEstimator"]
 
@@ -79,8 +75,7 @@ class RosEstimator:
         self._odometry_gid: dict[str, bytes] = {}
         self._robot_session: dict[str, int] = {}
         self._last_stamp: dict[str, float] = {}
-        self._known: dict[str, dict[str, bytes]] = {}  # robot → its publishers' GIDs
-        self._sent: dict[tuple[str, str], int] = {}
+        self._known: dict[str, NodeEntities] = {}  # robot → its estimator node's entities
         self._tokens: list[Any] = []
 
     # -- in ------------------------------------------------------------------------------
@@ -148,32 +143,10 @@ class RosEstimator:
         """A robot first heard: its estimator node and topics join the ROS graph."""
         if robot in self._known:
             return
-        gids: dict[str, bytes] = {}
-        node = liveliness_token(self.domain, self._zid, len(self._known) * 16, 0, Entity.NODE,
-                                robot, "estimator")  # fmt: skip
-        self._tokens.append(self._declare(node))
-        roles = [
-            ("odom", Entity.SUBSCRIPTION),
-            ("scan", Entity.SUBSCRIPTION),
-            ("pose", Entity.PUBLISHER),
-            ("map", Entity.PUBLISHER),
-            ("path", Entity.PUBLISHER),
-        ]
-        for i, (role, kind) in enumerate(roles, start=1):
-            topic = TOPICS[role]
-            token = liveliness_token(
-                self.domain,
-                self._zid,
-                len(self._known) * 16,
-                i,
-                kind,
-                robot,
-                "estimator",
-                (fully_qualified(robot, topic.name), topic),
-            )
-            self._tokens.append(self._declare(token))
-            gids[role] = entity_gid(token)
-        self._known[robot] = gids
+        graph = NodeEntities(self.domain, self._zid, 16 * len(self._known), robot, "estimator",
+                             ("pose", "map", "path"), ("odom", "scan"))  # fmt: skip
+        self._tokens += [self._declare(token) for token in graph.tokens]
+        self._known[robot] = graph
 
     # -- out -----------------------------------------------------------------------------
     def publish(self, key: str, payload: bytes) -> None:
@@ -196,10 +169,8 @@ class RosEstimator:
     def _send(self, robot: str, role: str, message: Any) -> None:
         self._meet(robot)
         topic = TOPICS[role]
-        count = self._sent[(robot, role)] = self._sent.get((robot, role), 0) + 1
-        attachment = Attachment(count, time.time_ns(), self._known[robot][role]).encode()
         self._put(topic_key(self.domain, robot, topic.name, topic.type),
-                  encode_ros(message, topic.type), attachment)  # fmt: skip
+                  encode_ros(message, topic.type), self._known[robot].attachment(role))  # fmt: skip
 
     def close(self) -> None:
         for token in self._tokens:

@@ -19,7 +19,6 @@ Graph: a liveliness token for the node ``/r1/robot`` and for each publisher and 
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -31,9 +30,6 @@ from protocols.keys import truth_key
 from protocols.messages import GroundTruth, LandmarkScan, MotionCommand, Odometry
 from protocols.ros2 import (
     TOPICS,
-    Entity,
-    fully_qualified,
-    liveliness_token,
     subscription_key,
     topic_key,
 )
@@ -47,10 +43,10 @@ from services.ros2.convert import (
 )
 from services.ros2.wire import (
     Attachment,
+    NodeEntities,
     PublisherSessions,
     decode_ros,
     encode_ros,
-    entity_gid,
 )
 
 __all__ = ["Outgoing", "RosRobot"]
@@ -70,17 +66,10 @@ class RosRobot:
         self.listen_keys = {
             r: subscription_key(domain, ns, TOPICS[r].name, TOPICS[r].type) for r in _IN
         }
-        self.tokens = [liveliness_token(domain, zid, node_id, node_id, Entity.NODE, ns, "robot")]
-        self._gids: dict[str, bytes] = {}
-        for i, role in enumerate((*_OUT, *_IN), start=1):
-            kind = Entity.SUBSCRIPTION if role in _IN else Entity.PUBLISHER
-            named = (fully_qualified(ns, TOPICS[role].name), TOPICS[role])
-            token = liveliness_token(domain, zid, node_id, node_id + i, kind, ns, "robot", named)
-            self.tokens.append(token)
-            self._gids[role] = entity_gid(token)
+        self.graph = NodeEntities(domain, zid, node_id, ns, "robot", _OUT, _IN)
+        self.tokens = self.graph.tokens
         self.listens = [(self.listen_keys["cmd"], self.on_twist),
                         (self.listen_keys["estop"], self.on_estop)]  # fmt: skip
-        self._sent = dict.fromkeys(_OUT, 0)
         # the newest publisher on cmd_vel takes the robot (after its second message, as a new
         # session of ours does); an older one is then refused as out of order
         self.session_of = PublisherSessions()
@@ -130,21 +119,21 @@ class RosRobot:
         return self.node.offer(command, now)
 
     # -- out -----------------------------------------------------------------------------
-    def _attach(self, role: str) -> bytes:
-        self._sent[role] += 1
-        return Attachment(self._sent[role], time.time_ns(), self._gids[role]).encode()
-
     def step(self, now: float) -> list[Outgoing]:
         """One control period: the robot's telemetry as ROS 2 messages (and the truth)."""
         out: list[Outgoing] = []
         for key, message in self.node.telemetry(now):
             if isinstance(message, Odometry):
                 out.append(
-                    (self.publish_keys["odom"], self._odometry(message), self._attach("odom"))
+                    (
+                        self.publish_keys["odom"],
+                        self._odometry(message),
+                        self.graph.attachment("odom"),
+                    )
                 )
             elif isinstance(message, LandmarkScan):
                 made = encode_ros(scan_message(message, self._frames[1]), TOPICS["scan"].type)
-                out.append((self.publish_keys["scan"], made, self._attach("scan")))
+                out.append((self.publish_keys["scan"], made, self.graph.attachment("scan")))
             elif isinstance(message, GroundTruth):
                 out.append((truth_key(self.node.robot_id), encode(message), None))
             else:  # pragma: no cover - telemetry makes only these
@@ -155,7 +144,7 @@ class RosRobot:
         status = self.node.status_message(now)
         made = diagnostics_from_status(status, self.node.robot.time)
         payload = encode_ros(made, TOPICS["status"].type)
-        return self.publish_keys["status"], payload, self._attach("status")
+        return self.publish_keys["status"], payload, self.graph.attachment("status")
 
     def _odometry(self, odometry: Odometry) -> bytes:
         """The pose dead-reckoned from the measured controls (its covariance grows as the

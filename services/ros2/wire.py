@@ -15,10 +15,19 @@ from typing import Any
 import zenoh.ext
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from protocols.ros2 import MSG_DIR, ROS_TYPES, RosType
+from protocols.ros2 import (
+    MSG_DIR,
+    ROS_TYPES,
+    TOPICS,
+    Entity,
+    RosType,
+    fully_qualified,
+    liveliness_token,
+)
 
 __all__ = [
     "Attachment",
+    "NodeEntities",
     "PublisherSessions",
     "decode_ros",
     "encode_ros",
@@ -123,3 +132,38 @@ class PublisherSessions:
             if len(self._sessions) > self._limit:
                 del self._sessions[min(self._sessions, key=self._sessions.__getitem__)]
         return session
+
+
+class NodeEntities:
+    """A node of ours in the ROS graph: its liveliness tokens (the node's, and one per
+    publisher and subscription, roles of ``protocols.ros2.TOPICS``), each entity's GID, and
+    the attachment of each publisher's next sample."""
+
+    def __init__(
+        self,
+        domain: int,
+        zid: str,
+        node_id: int,
+        namespace: str,
+        node: str,
+        publishes: tuple[str, ...],
+        subscribes: tuple[str, ...],
+    ) -> None:
+        self.tokens = [liveliness_token(domain, zid, node_id, node_id, Entity.NODE, namespace,
+                                        node)]  # fmt: skip
+        self.gids: dict[str, bytes] = {}
+        for i, role in enumerate((*publishes, *subscribes), start=1):
+            kind = Entity.PUBLISHER if role in publishes else Entity.SUBSCRIPTION
+            named = (fully_qualified(namespace, TOPICS[role].name), TOPICS[role])
+            token = liveliness_token(domain, zid, node_id, node_id + i, kind, namespace, node,
+                                     named)  # fmt: skip
+            self.tokens.append(token)
+            self.gids[role] = entity_gid(token)
+        self._sent = dict.fromkeys(publishes, 0)
+
+    def attachment(self, role: str, source_time_ns: int | None = None) -> bytes:
+        """The next sample of publisher ``role``: its sequence number (from 1), the source
+        time (now, unless given), its GID."""
+        self._sent[role] += 1
+        stamp = time.time_ns() if source_time_ns is None else source_time_ns
+        return Attachment(self._sent[role], stamp, self.gids[role]).encode()

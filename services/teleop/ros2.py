@@ -19,14 +19,11 @@ from protocols.codec import encode
 from protocols.messages import MotionCommand, TeleopStatus
 from protocols.ros2 import (
     TOPICS,
-    Entity,
-    fully_qualified,
-    liveliness_token,
     subscription_key,
     topic_key,
 )
 from services.ros2.convert import status_from_diagnostics, twist_message
-from services.ros2.wire import Attachment, decode_ros, encode_ros, entity_gid, ros_class
+from services.ros2.wire import NodeEntities, decode_ros, encode_ros, ros_class
 from services.teleop.node import TeleopNode
 
 __all__ = ["RosTeleop"]
@@ -44,15 +41,8 @@ class RosTeleop:
         self.keys = {r: topic_key(domain, ns, TOPICS[r].name, TOPICS[r].type) for r in _OUT}
         self.listen = {r: subscription_key(domain, ns, TOPICS[r].name, TOPICS[r].type)
                        for r in _IN}  # fmt: skip
-        self.tokens = [liveliness_token(domain, zid, node_id, node_id, Entity.NODE, ns, "teleop")]
-        self._gids: dict[str, bytes] = {}
-        for i, role in enumerate((*_OUT, *_IN), start=1):
-            kind = Entity.PUBLISHER if role in _OUT else Entity.SUBSCRIPTION
-            named = (fully_qualified(ns, TOPICS[role].name), TOPICS[role])
-            token = liveliness_token(domain, zid, node_id, node_id + i, kind, ns, "teleop", named)
-            self.tokens.append(token)
-            self._gids[role] = entity_gid(token)
-        self._sent = dict.fromkeys(_OUT, 0)
+        self.graph = NodeEntities(domain, zid, node_id, ns, "teleop", _OUT, _IN)
+        self.tokens = self.graph.tokens
 
     def tick(self, now: float, wall: float) -> list[tuple[str, bytes, bytes | None]]:
         out: list[tuple[str, bytes, bytes | None]] = []
@@ -73,9 +63,7 @@ class RosTeleop:
         return [self._put("cmd", encode_ros(twist, TOPICS["cmd"].type), stamp)]
 
     def _put(self, role: str, payload: bytes, stamp: int) -> tuple[str, bytes, bytes | None]:
-        self._sent[role] += 1
-        attachment = Attachment(self._sent[role], stamp, self._gids[role]).encode()
-        return self.keys[role], payload, attachment
+        return self.keys[role], payload, self.graph.attachment(role, stamp)
 
     def on_status(self, payload: bytes, wall: float) -> None:
         try:

@@ -10,6 +10,7 @@ import math
 import threading
 import time
 
+import httpx2
 import pytest
 import zenoh
 import zenoh.ext
@@ -209,8 +210,12 @@ def test_the_estimator_in_ros2_mode_estimates_the_ros2_robot_and_publishes_ros2(
         assert len(path.poses) > 10
         seqs = [zenoh.ext.z_deserialize(FIELDS, p.attachment)[0] for p in seen["pose"]]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none lost, in order
-        stats = __import__("httpx2").get(f"http://127.0.0.1:{port}/robots/r1/stats").json()
-        assert stats["messages"]["odom"]["applied"] > 100 and stats["messages"]["odom"]["lost"] == 0
+        def odometry_counts():
+            stats = httpx2.get(f"http://127.0.0.1:{port}/robots/r1/stats", timeout=5.0).json()
+            return stats["messages"]["odom"]
+
+        wait_for(lambda: odometry_counts()["applied"] > 100, 10.0, "100 odometry messages")
+        assert odometry_counts()["lost"] == 0  # every rmw_zenoh sequence number in turn
         tokens = {str(r.ok.key_expr) for r in robot_client.liveliness().get("@ros2_lv/0/**")}
         assert any(t.endswith("/NN/%/%r1/estimator") for t in tokens)
     finally:
