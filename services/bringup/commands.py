@@ -75,14 +75,7 @@ def children(
     tls = Path(str(key_dir)) / "tls" if secure else None
     with_tls: dict[str, Any] = {"zenoh_tls": tls} if tls else {}
     connect: dict[str, Any] = {"zenoh_connect": [hub], **with_tls}
-    fleet = {"robots": settings.robots} if settings.robots > 1 else {}
-    common = {"robot_id": settings.robot_id, "scenario": settings.scenario, **fleet}
-    ros = settings.protocol is Protocol.ROS2
-    speaking = {"protocol": settings.protocol, "ros_domain": settings.ros_domain} if ros else {}
-    if settings.clock_offset_bound is not None:
-        common["clock_offset_bound"] = settings.clock_offset_bound
-    elif ros:  # one machine's clock (ROS2_CLOCK_BOUND)
-        common["clock_offset_bound"] = ROS2_CLOCK_BOUND
+    common, speaking = _common(settings)
     teleop = child_settings(
         TeleopSettings,
         **common,
@@ -144,6 +137,21 @@ def children(
         *_recorders(settings, connect),
         *robots,
     ]
+
+
+def _common(settings: UpSettings) -> tuple[dict[str, Any], dict[str, Any]]:
+    """What the robot and the teleop share (their robots, course and clocks' bound), and
+    what every protocol-speaking child takes in ROS 2 mode."""
+    fleet = {"robots": settings.robots} if settings.robots > 1 else {}
+    common: dict[str, Any] = {"robot_id": settings.robot_id, "scenario": settings.scenario,
+                              **fleet}  # fmt: skip
+    ros = settings.protocol is Protocol.ROS2
+    speaking = {"protocol": settings.protocol, "ros_domain": settings.ros_domain} if ros else {}
+    if settings.clock_offset_bound is not None:
+        common["clock_offset_bound"] = settings.clock_offset_bound
+    elif ros:  # one machine's clock (ROS2_CLOCK_BOUND)
+        common["clock_offset_bound"] = ROS2_CLOCK_BOUND
+    return common, speaking
 
 
 def _recorders(

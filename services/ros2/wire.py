@@ -12,7 +12,6 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import zenoh.ext
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from protocols.ros2 import (
@@ -79,9 +78,6 @@ def entity_gid(token: str) -> bytes:
     return hashlib.blake2b(token.encode(), digest_size=16).digest()
 
 
-_FIELDS = tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes]
-
-
 @dataclass(frozen=True)
 class Attachment:
     """What ``rmw_zenoh`` attaches to every sample (it drops a sample without one)."""
@@ -91,6 +87,8 @@ class Attachment:
     gid: bytes  # the publisher's, 16 bytes
 
     def encode(self) -> bytes:
+        import zenoh.ext  # where used: a command's --help imports no Zenoh
+
         if len(self.gid) != 16:
             raise ValueError(f"a GID has 16 bytes, not {len(self.gid)}")
         made = zenoh.ext.z_serialize(
@@ -101,9 +99,13 @@ class Attachment:
     @classmethod
     def decode(cls, raw: bytes) -> Attachment:
         """A ValueError if ``raw`` is not (int64, int64, 16 bytes)."""
+        import zenoh
+        import zenoh.ext
+
+        fields = tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes]
         try:
             decoded: tuple[int, int, bytes] = zenoh.ext.z_deserialize(
-                _FIELDS,  # type: ignore[arg-type]  # a tuple type: zenoh's stub wants a class
+                fields,  # type: ignore[arg-type]  # a tuple type: zenoh's stub wants a class
                 zenoh.ZBytes(raw),
             )
             seq, stamp, gid = decoded
