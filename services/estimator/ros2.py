@@ -74,7 +74,8 @@ class RosEstimator:
         self._sessions = PublisherSessions(limit=4096)
         self._odometry_gid: dict[str, bytes] = {}
         self._robot_session: dict[str, int] = {}
-        self._last_stamp: dict[str, float] = {}
+        # robot → its newest odometry: session, sequence number, stamp, period
+        self._last_odometry: dict[str, tuple[int, int, float, float]] = {}
         self._known: dict[str, NodeEntities] = {}  # robot → its estimator node's entities
         self._tokens: list[Any] = []
 
@@ -101,9 +102,6 @@ class RosEstimator:
         message = decode_ros(payload, TOPICS["odom"].type)
         speed, turn = twist_of(message.twist.twist)
         stamp = seconds_of(message.header.stamp)
-        previous = self._last_stamp.get(robot)
-        self._last_stamp[robot] = stamp
-        dt = stamp - previous if previous is not None and 0.0 < stamp - previous <= 10.0 else None
         odometry = Odometry(
             robot_id=robot,
             session=session,
@@ -111,10 +109,25 @@ class RosEstimator:
             stamp=stamp,
             speed=speed,
             steer=steer_for(speed, turn, self._wheelbase, math.pi / 2),
-            dt=self._period if dt is None else dt,
+            dt=self._period_of(robot, session, meta.seq, stamp),
             turn_rate=turn,
         )
         return robot_key(robot, "odom"), encode(odometry)
+
+    def _period_of(self, robot: str, session: int, seq: int, stamp: float) -> float:
+        """The period an odometry message covers: the time since the robot's previous one,
+        shared evenly with the messages lost between them (the core bridges each lost one
+        with this period, as ours carry it); the previous period, or the scenario's, when
+        the stamps say nothing (the first message, a restart, a late or repeated one)."""
+        last = self._last_odometry.get(robot)
+        period = self._period if last is None else last[3]
+        if last is not None and last[0] == session and seq > last[1]:
+            span = (stamp - last[2]) / (seq - last[1])
+            if 0.0 < span <= 10.0:
+                period = span
+        if last is None or last[0] != session or seq > last[1]:
+            self._last_odometry[robot] = (session, seq, stamp, period)
+        return period
 
     def _session(self, robot: str, odometry_gid: bytes | None) -> int:
         """One session per robot, as its telemetry has in our protocol (its odometry and its
