@@ -210,6 +210,7 @@ def test_the_estimator_in_ros2_mode_estimates_the_ros2_robot_and_publishes_ros2(
         assert len(path.poses) > 10
         seqs = [zenoh.ext.z_deserialize(FIELDS, p.attachment)[0] for p in seen["pose"]]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none lost, in order
+
         def odometry_counts():
             stats = httpx2.get(f"http://127.0.0.1:{port}/robots/r1/stats", timeout=5.0).json()
             return stats["messages"]["odom"]
