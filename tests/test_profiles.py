@@ -89,7 +89,9 @@ def test_a_diff_drive_profile_is_refused_on_the_simulator_only():
     assert estimator_models(SCENARIO, mrclam, "r1", turn_rates=True).takes_turn_rate
 
 
-@pytest.mark.parametrize("bench", ["slam", "nees", "scale", "live", "fleet"])
+@pytest.mark.parametrize(
+    "bench", ["slam", "nees", "scale", "live", "fleet", "record", "chaos", "view"]
+)
 def test_every_simulated_bench_takes_a_profile_and_refuses_one_it_cannot_feed(bench, capsys):
     from services.common.cli import build_parser, main
 

@@ -31,12 +31,14 @@ from typing import Any
 
 import httpx2
 
+from pcsa_link.io import load_scenario
 from protocols.codec import DecodeError, decode
 from protocols.keys import robot_key, truth_key
 from protocols.messages import GroundTruth, RobotStatus
 from services.bench.chaos_cases import zenoh_cases
 from services.bench.page import write_outputs
-from services.bench.stack import RunningStack, running_up
+from services.bench.stack import RunningStack, profile_args, running_up
+from services.common.options import add_profile_option, simulated_profile
 
 __all__ = ["add_chaos_bench_parser", "run_bench_chaos"]
 
@@ -143,6 +145,7 @@ def add_chaos_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--scenario", default="yard-loop", help="(default: %(default)s)")
+    add_profile_option(parser)
     parser.add_argument(
         "--examples",
         type=int,
@@ -169,7 +172,8 @@ def add_chaos_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
 def run_bench_chaos(args: argparse.Namespace) -> int:
     if args.examples < 1 or args.rounds < 1 or args.settle <= 0:
         raise ValueError("--examples ≥ 1, --rounds ≥ 1 and --settle > 0 are needed")
-    with running_up(["--scenario", args.scenario]) as stack:
+    simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
+    with running_up(["--scenario", args.scenario, *profile_args(args.robot_profile)]) as stack:
         data = _phases(args, stack)
     text = stack.log
     data["died"] = text.count(" exited with ")

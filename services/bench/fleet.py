@@ -37,7 +37,7 @@ import httpx2
 from pcsa_link.io import load_scenario
 from services.bench.page import write_outputs
 from services.bench.record import message_stream
-from services.bench.stack import RunningStack, running_up, wrk_load
+from services.bench.stack import RunningStack, profile_args, running_up, wrk_load
 from services.common.options import add_profile_option, simulated_profile
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
@@ -114,7 +114,7 @@ def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
         args.algorithm,
         "--time-scale",
         "1",
-        *(["--robot-profile", args.robot_profile] if args.robot_profile else []),
+        *profile_args(args.robot_profile),
     ]
 
 
@@ -215,7 +215,9 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
     (the first 10 s only), as a live estimator of one robot at 1× idles between messages."""
 
     seconds = min(args.warmup + args.seconds, 10.0) if pace else args.warmup + args.seconds
-    stream, simulated = message_stream(args.scenario, seconds, args.algorithm, args.particles)
+    stream, simulated = message_stream(
+        args.scenario, seconds, args.algorithm, args.particles, args.robot_profile
+    )
 
     period = load_scenario(args.scenario).control_period
     ground = [(k, p) for k, p in stream if "/robot/" in k and not k.endswith("/cmd")]

@@ -47,7 +47,7 @@ from protocols.envelope import EnvelopeError, split
 from protocols.keys import robot_key, truth_key
 from protocols.messages import GroundTruth, MotionCommand, RobotStatus
 from services.bench.page import write_outputs
-from services.bench.stack import running_up, wrk_load
+from services.bench.stack import profile_args, running_up, wrk_load
 from services.bench.transport import transport_latency
 from services.common.options import add_profile_option, simulated_profile
 from services.security.provisioning import init_keys
@@ -185,7 +185,7 @@ def _one_repeat(
         "--seed",
         str(index),
         *clock,
-        *(["--robot-profile", args.robot_profile] if args.robot_profile else []),
+        *profile_args(args.robot_profile),
     ]
     with running_up(options, secure) as stack:
         truths = _Truths()

@@ -22,10 +22,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pcsa_link.io import load_scenario
 from protocols.codec import encode
 from protocols.keys import robot_key
 from protocols.messages import MotionCommand
 from services.bench.page import write_outputs
+from services.common.options import add_profile_option, simulated_profile
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
 from services.recording.recorder import RecordingSink
@@ -41,16 +43,24 @@ log = logging.getLogger("pcsa_link.bench")
 
 
 def message_stream(
-    scenario: str, seconds: float, algorithm: str, particles: int
+    scenario: str,
+    seconds: float,
+    algorithm: str,
+    particles: int,
+    robot_profile: str | None = None,
 ) -> tuple[list[tuple[str, bytes]], float]:
     """(key, payload) of a simulated live run, in the order a recorder would receive them,
-    and its simulated duration."""
+    and its simulated duration (the estimates from ``robot_profile``'s models, if given)."""
     node = RobotNode(RobotSettings(scenario=scenario, insecure=True), session_id=1)
     pilot = Autopilot(node.scenario)
     stream: list[tuple[str, bytes]] = []
     core = EstimatorCore(
         EstimatorSettings(
-            scenario=scenario, algorithm=algorithm, particles=particles, insecure=True
+            scenario=scenario,
+            algorithm=algorithm,
+            particles=particles,
+            insecure=True,
+            robot_profile=robot_profile,
         ),
         clock=lambda: node.robot.time,  # estimates published at 20 Hz of the run's time
         publish=lambda key, payload: stream.append((key, payload)),
@@ -103,6 +113,7 @@ def add_record_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentP
     parser.add_argument("--algorithm", default="pcsa-fastslam2")
     parser.add_argument("--particles", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=5)
+    add_profile_option(parser)
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--report", type=Path, metavar="FILE")
     parser.set_defaults(handler=run_bench_record)
@@ -111,8 +122,11 @@ def add_record_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentP
 def run_bench_record(args: argparse.Namespace) -> int:
     if args.repeats < 1 or args.seconds <= 0:
         raise ValueError("--repeats ≥ 1 and --seconds > 0 are needed")
+    simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
     log.info("building a %g s run's message stream", args.seconds)
-    stream, duration = message_stream(args.scenario, args.seconds, args.algorithm, args.particles)
+    stream, duration = message_stream(
+        args.scenario, args.seconds, args.algorithm, args.particles, args.robot_profile
+    )
     payload_mb = sum(len(p) for _, p in stream) / 1e6
     record_seconds, replay_seconds = [], []
     file_mb = 0.0
@@ -130,7 +144,7 @@ def run_bench_record(args: argparse.Namespace) -> int:
             )
         settings = EstimatorSettings(
             scenario=args.scenario, algorithm=args.algorithm, particles=args.particles,
-            publish_estimates=False, insecure=True,
+            publish_estimates=False, insecure=True, robot_profile=args.robot_profile,
         )  # fmt: skip
         for repeat in range(args.repeats):
             result = replay_recording(path, settings)
@@ -145,7 +159,7 @@ def run_bench_record(args: argparse.Namespace) -> int:
     data: dict[str, Any] = {
         "config": {
             k: getattr(args, k)
-            for k in ("scenario", "seconds", "algorithm", "particles", "repeats")
+            for k in ("scenario", "seconds", "algorithm", "particles", "repeats", "robot_profile")
         },
         "messages": len(stream),
         "payload_mb": payload_mb,

@@ -26,7 +26,7 @@ from services.security.provisioning import init_keys
 
 log = logging.getLogger("pcsa_link.bench")
 
-__all__ = ["RunningStack", "running_up", "wrk_load"]
+__all__ = ["RunningStack", "profile_args", "running_up", "wrk_load"]
 
 
 @dataclass
@@ -98,6 +98,11 @@ def running_up(args: list[str], secure: bool = True, robots: int = 1) -> Iterato
             stack.log = output.read().decode(errors="replace")
             if keys is not None:
                 shutil.rmtree(keys, ignore_errors=True)
+
+
+def profile_args(robot_profile: str | None) -> list[str]:
+    """``up``'s ``--robot-profile`` option for a bench's, when one is given."""
+    return [] if robot_profile is None else ["--robot-profile", robot_profile]
 
 
 def wrk_load(url: str, seconds: float) -> dict[str, float] | None:

@@ -24,8 +24,10 @@ from typing import Any
 
 import httpx2
 
+from pcsa_link.io import load_scenario
 from services.bench.page import write_outputs
-from services.bench.stack import running_up
+from services.bench.stack import profile_args, running_up
+from services.common.options import add_profile_option, simulated_profile
 from services.common.processes import free_port
 from services.recording.foxglove import SUBPROTOCOL
 
@@ -76,7 +78,8 @@ def _rtf(base: str) -> float:
 
 def _one(args: argparse.Namespace, viewers: bool) -> dict[str, float]:
     fox_port = free_port() if viewers else 0
-    stack_args = ["--scenario", args.scenario, "--time-scale", str(args.time_scale)]
+    stack_args = ["--scenario", args.scenario, "--time-scale", str(args.time_scale),
+                  *profile_args(args.robot_profile)]  # fmt: skip
     with running_up([*stack_args, "--foxglove-port", str(fox_port)]) as stack:
         if not viewers:
             time.sleep(args.warmup + args.seconds)  # the same span, nothing watching
@@ -116,6 +119,7 @@ def _one(args: argparse.Namespace, viewers: bool) -> dict[str, float]:
 def run_bench_view(args: argparse.Namespace) -> int:
     if args.repeats < 1 or args.seconds <= 0 or args.warmup < 0:
         raise ValueError("--repeats ≥ 1, --seconds > 0 and --warmup ≥ 0 are needed")
+    simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
     if not Path(CHROMIUM).exists():
         raise ValueError(f"no Chromium at {CHROMIUM} (make browser installs Debian's)")
     runs: dict[str, list[dict[str, float]]] = {"with": [], "without": []}
@@ -148,6 +152,7 @@ def add_view_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
     parser.add_argument("--seconds", type=float, default=20.0, help="measured time per stack")
     parser.add_argument("--warmup", type=float, default=5.0, help="seconds before measuring")
     parser.add_argument("--scenario", default="bailey-webmap")
+    add_profile_option(parser)
     parser.add_argument("--time-scale", dest="time_scale", type=float, default=1.0)
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--report", type=Path, metavar="FILE")
