@@ -164,18 +164,24 @@ def test_duplicated_and_reordered_commands_are_never_applied_twice_or_out_of_ord
                 (st := s.observer.last(robot_key("r1", "status"))) is not None
                 and st.dropped_duplicate > 50
                 and st.dropped_out_of_order > 20
+                and len(_applied_seqs(s)) > 100
             ),
             30.0,
-            "duplicates and reordered commands to reach the robot",
+            "duplicates and reordered commands to reach the robot, and 100 periods driven",
         )
         uplink = link.stats("uplink")
     assert uplink["duplicated"] > 0 and uplink["reordered"] > 0
-    seqs = [m.cmd_seq for _, m in s.observer.get(truth_key("r1")) if m.cmd_seq is not None]
+    seqs = _applied_seqs(s)
     assert len(seqs) > 100
     assert all(a <= b for a, b in itertools.pairwise(seqs)), "a command went backwards"
     status = s.observer.last(robot_key("r1", "status"))
     teleop = s.observer.last(teleop_key("r1"))
     assert status.commands_applied <= teleop.commands_sent
+
+
+def _applied_seqs(s):
+    """The command in effect in each control period the simulator reported, in order."""
+    return [m.cmd_seq for _, m in s.observer.get(truth_key("r1")) if m.cmd_seq is not None]
 
 
 def _garbage():

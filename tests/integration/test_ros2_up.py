@@ -74,10 +74,10 @@ def test_the_teleop_in_ros2_mode_drives_the_course_and_hears_the_robot_s_diagnos
             ]  # fmt: skip
             wait_for(lambda: truths and truths[-1].speed > 1.0, 30.0, "the autopilot to drive")
             # the robot's DiagnosticArray reaches the teleop across the link as its status
-            wait_for(lambda: progress and progress[-1].robot_state is not None, 10.0,
+            wait_for(lambda: progress and progress[-1].robot_state is not None
+                     and progress[-1].commands_sent > 20, 10.0,
                      "the teleop to hear the robot's state")  # fmt: skip
             assert progress[-1].robot_state.value == "driving"
-            assert progress[-1].commands_sent > 20
             for subscriber in watched:
                 subscriber.undeclare()
     assert stack.returncode in (0, -15), stack.log[-3000:]
