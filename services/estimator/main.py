@@ -20,6 +20,7 @@ from services.estimator.queries import serve_queries
 from services.estimator.ros2 import RosEstimator
 from services.estimator.settings import EstimatorSettings
 from services.estimator.shard import FleetMembership, ShardRouter
+from services.estimator.snapshot import TrajectoryView
 from services.estimator.worker import EstimatorService
 
 __all__ = ["main"]
@@ -130,6 +131,6 @@ def _subscribe(
     return made
 
 
-def _trajectory(service: EstimatorService, robot: str) -> list[tuple[float, float, float, float]]:
+def _trajectory(service: EstimatorService, robot: str) -> TrajectoryView:
     snapshot = service.core.snapshots.get(robot)
-    return [] if snapshot is None else list(snapshot.trajectory)
+    return TrajectoryView() if snapshot is None else snapshot.trajectory

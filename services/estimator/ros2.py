@@ -15,6 +15,7 @@ Out: ``estimate/pose`` (``PoseWithCovarianceStamped``), ``estimate/map`` (``Mark
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from protocols.ros2 import (
     topic_key,
 )
 from services.common.shell import MalformedLog
+from services.estimator.snapshot import TrajectoryView
 from services.ros2.convert import (
     markers_from_map,
     path_message,
@@ -60,7 +62,7 @@ class RosEstimator:
         period: float,
         put: Put,
         declare_token: Callable[[str], Any],
-        trajectory: Callable[[str], list[tuple[float, float, float, float]]],
+        trajectory: Callable[[str], TrajectoryView],
         malformed: MalformedLog,
     ) -> None:
         self.domain = domain
@@ -97,8 +99,8 @@ class RosEstimator:
         session = self._session(robot, meta.gid if kind == "odom" else None)
         self._meet(robot)
         if kind == "scan":
-            scan = scan_from_ros(decode_ros(payload, TOPICS["scan"].type), robot, session)
-            return robot_key(robot, "scan"), encode(scan.model_copy(update={"seq": meta.seq}))
+            scan = scan_from_ros(decode_ros(payload, TOPICS["scan"].type), robot, session, meta.seq)
+            return robot_key(robot, "scan"), encode(scan)
         message = decode_ros(payload, TOPICS["odom"].type)
         speed, turn = twist_of(message.twist.twist)
         stamp = seconds_of(message.header.stamp)
@@ -175,9 +177,10 @@ class RosEstimator:
         elif kind == "map":
             landmarks = decode(payload, LandmarkMap)
             self._send(robot, "map", markers_from_map(landmarks, "map"))
-            poses = self._trajectory(robot)
+            poses = self._trajectory(robot)  # a view: thinned as it is read, not copied whole
             step = max(1, math.ceil(len(poses) / PATH_POSES))
-            self._send(robot, "path", path_message(poses[::step], landmarks.stamp, "map"))
+            thinned = list(itertools.islice(poses, 0, None, step))
+            self._send(robot, "path", path_message(thinned, landmarks.stamp, "map"))
 
     def _send(self, robot: str, role: str, message: Any) -> None:
         self._meet(robot)

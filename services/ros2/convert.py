@@ -154,12 +154,15 @@ def scan_message(scan: LandmarkScan, frame: str) -> Any:
     )
 
 
-def scan_from_ros(message: Any, robot_id: str, session: int) -> LandmarkScan:
-    """Our ``LandmarkScan`` (validated: a bad range or bearing is a ValueError)."""
+def scan_from_ros(
+    message: Any, robot_id: str, session: int, seq: int | None = None
+) -> LandmarkScan:
+    """Our ``LandmarkScan``, numbered ``seq`` (the attachment's) or else by the message's own
+    ``seq`` (validated: a bad number, range or bearing is a ValueError)."""
     return LandmarkScan(
         robot_id=robot_id,
         session=session,
-        seq=int(message.seq),
+        seq=int(message.seq) if seq is None else seq,
         stamp=seconds_of(message.header.stamp),
         observations=[
             Observation(

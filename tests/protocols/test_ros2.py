@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import zenoh
 import zenoh.ext
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from protocols.messages import (
     Landmark,
@@ -25,7 +24,6 @@ from protocols.messages import (
 )
 from protocols.ros2 import (
     HUMBLE_HASH,
-    MSG_DIR,
     ROS_TYPES,
     TOPICS,
     Entity,
@@ -38,17 +36,6 @@ from protocols.ros2 import (
 )
 from services.ros2 import convert
 from services.ros2.wire import Attachment, decode_ros, encode_ros, entity_gid
-
-
-@pytest.fixture(scope="module")
-def theirs():
-    """A type store of rosbags' own, with our types parsed from the .msg files by rosbags."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    ours = {}
-    for path in sorted((MSG_DIR / "pcsa_link_msgs" / "msg").glob("*.msg")):
-        ours.update(get_types_from_msg(path.read_text(), f"pcsa_link_msgs/msg/{path.stem}"))
-    store.register(ours)
-    return store
 
 
 @pytest.mark.parametrize("name", sorted(ROS_TYPES))

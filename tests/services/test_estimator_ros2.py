@@ -10,25 +10,15 @@ import math
 import numpy as np
 import pytest
 import zenoh.ext
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from protocols.codec import decode
 from protocols.messages import LandmarkScan, Odometry
-from protocols.ros2 import MSG_DIR, TOPICS, topic_key
+from protocols.ros2 import TOPICS, topic_key
 from services.common.shell import MalformedLog
 from services.estimator.ros2 import RosEstimator
+from services.estimator.snapshot import TrajectoryView
 
 PERIOD, WHEELBASE = 0.025, 4.0
-
-
-@pytest.fixture(scope="module")
-def theirs():
-    store = get_typestore(Stores.ROS2_JAZZY)
-    ours = {}
-    for path in sorted((MSG_DIR / "pcsa_link_msgs" / "msg").glob("*.msg")):
-        ours.update(get_types_from_msg(path.read_text(), f"pcsa_link_msgs/msg/{path.stem}"))
-    store.register(ours)
-    return store
 
 
 class _Token:
@@ -40,7 +30,7 @@ class _Token:
 def face():
     tokens = []
     made = RosEstimator(0, "z1", WHEELBASE, PERIOD, lambda *a: None,
-                        lambda t: tokens.append(t) or _Token(), lambda r: [],
+                        lambda t: tokens.append(t) or _Token(), lambda r: TrajectoryView(),
                         MalformedLog(logging.getLogger("test")))  # fmt: skip
     made.tokens_declared = tokens
     return made
@@ -114,6 +104,14 @@ def test_a_robot_has_one_session_for_its_scans_and_odometry_until_it_restarts(th
     assert any(t.endswith("/NN/%/%r1/estimator") for t in face.tokens_declared)
 
 
+def t_scan(theirs):
+    t = theirs.types
+    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=0),
+                                      frame_id="r1")  # fmt: skip
+    scan = t["pcsa_link_msgs/msg/LandmarkScan"](header=header, seq=0, observations=[])
+    return bytes(theirs.serialize_cdr(scan, "pcsa_link_msgs/msg/LandmarkScan"))
+
+
 def test_what_it_cannot_read_is_counted_and_dropped(theirs, face):
     assert face.on_sample(ODOM, _odom(theirs, 1.0), None) is None  # no attachment
     assert face.on_sample(ODOM, b"\x00\x01\x00\x00\x05", _attachment(1, GID)) is None
@@ -122,4 +120,6 @@ def test_what_it_cannot_read_is_counted_and_dropped(theirs, face):
     assert face.on_sample(ODOM, bad_speed, _attachment(1, GID)) is None
     other = topic_key(0, "r1", "cmd_vel", TOPICS["cmd"].type)
     assert face.on_sample(other, b"", _attachment(1, GID)) is None
-    assert sum(face.malformed.counts.values()) == 5
+    empty = t_scan(theirs)
+    assert face.on_sample(SCAN, empty, _attachment(-1, GID)) is None  # a negative number
+    assert sum(face.malformed.counts.values()) == 6
