@@ -117,9 +117,13 @@ class RobotNode:
 
     def release(self, now: float, session: int, stamp: float, max_age: float = 0.5) -> Verdict:
         """A re-arm outside the command stream (ROS 2 mode's ``estop`` false), stamped by its
-        sender's clock: refused if provably older than ``max_age``."""
+        sender's clock: refused if its stamp contradicts what is known of that clock (as a
+        command's is, ``offer``), or if it is provably older than ``max_age``."""
         with self.lock:
-            _, age = self.clock(session).arrival(now, stamp)
+            sample, age = self.clock(session).arrival(now, stamp)
+            if sample is Sample.IMPLAUSIBLE:
+                self.gate.counts.implausible += 1
+                return Verdict.IMPLAUSIBLE
             if age.low > max_age or math.isinf(age.high):
                 self.gate.counts.stale += 1
                 return Verdict.STALE

@@ -58,6 +58,22 @@ def test_robot_node_counts_malformed_and_foreign_commands():
     assert decode(node.status(0.0), RobotStatus).malformed == 2
 
 
+def test_a_re_arm_outside_the_commands_is_refused_from_the_future_or_the_past():
+    from pcsa_link.world.robot import SafetyState, Verdict
+
+    node = RobotNode(
+        RobotSettings(scenario="yard-loop", insecure=True, clock_offset_bound=0.1), session_id=5
+    )
+    now = 1000.0
+    node.on_command(command(0, now, estop=True), now)
+    assert node.gate.state is SafetyState.ESTOP
+    assert node.release(now, session=7, stamp=now + 1e9) is Verdict.IMPLAUSIBLE
+    assert node.release(now, session=8, stamp=now - 5.0) is Verdict.STALE
+    assert node.gate.state is SafetyState.ESTOP  # neither released the latch
+    assert node.release(now + 0.01, session=9, stamp=now) is Verdict.APPLIED
+    assert node.gate.state is SafetyState.HOLDING
+
+
 def test_robot_brakes_after_the_timeout_on_the_wall_clock():
     node = RobotNode(
         RobotSettings(scenario="yard-loop", time_scale=4.0, insecure=True, clock_offset_bound=0.0),
