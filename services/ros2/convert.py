@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from protocols.messages import (
+    GroundTruth,
     LandmarkMap,
     LandmarkScan,
     Observation,
@@ -36,11 +37,13 @@ from protocols.messages import (
 from services.ros2.wire import ros_class
 
 __all__ = [
+    "COUNTERS",
     "UNKNOWN_VARIANCE",
     "diagnostics_from_status",
     "markers_from_map",
     "odometry_message",
     "path_message",
+    "planar_of",
     "pose_message",
     "scan_from_ros",
     "scan_message",
@@ -48,6 +51,7 @@ __all__ = [
     "status_from_diagnostics",
     "steer_for",
     "time_of",
+    "truth_message",
     "twist_message",
     "twist_of",
 ]
@@ -184,6 +188,19 @@ def pose_message(pose: PoseEstimate, frame: str) -> Any:
     )
 
 
+def planar_of(pose: Any) -> tuple[float, float, float]:
+    """(x, y, heading) of a ``geometry_msgs/Pose`` turned about z only."""
+    q = pose.orientation
+    return float(pose.position.x), float(pose.position.y), 2.0 * math.atan2(q.z, q.w)
+
+
+def truth_message(truth: GroundTruth, frame: str) -> Any:
+    """The simulator's true pose as a ``geometry_msgs/PoseStamped`` (for a recording)."""
+    return ros_class("geometry_msgs/msg/PoseStamped")(
+        header=_header(truth.stamp, frame), pose=_pose(truth.x, truth.y, truth.heading)
+    )
+
+
 def path_message(poses: Sequence[Sequence[float]], seconds: float, frame: str) -> Any:
     """``nav_msgs/Path`` of (t, x, y, heading) rows."""
     stamped = ros_class("geometry_msgs/msg/PoseStamped")
@@ -241,6 +258,11 @@ def _empty_bytes() -> Any:
 
 
 _LEVEL = {RobotState.DRIVING: 0, RobotState.HOLDING: 1}  # a latch (comms lost, e-stop): 2
+# the status's counters, each a key-value pair of the DiagnosticStatus
+COUNTERS = ("commands_received", "commands_applied", "dropped_duplicate",
+            "dropped_out_of_order", "dropped_stale", "dropped_latched", "dropped_implausible",
+            "dropped_unauthenticated", "dropped_unsynced", "commands_undecided",
+            "malformed")  # fmt: skip
 
 
 def diagnostics_from_status(status: RobotStatus, seconds: float) -> Any:
@@ -249,11 +271,7 @@ def diagnostics_from_status(status: RobotStatus, seconds: float) -> Any:
     pair = ros_class("diagnostic_msgs/msg/KeyValue")
     values = {
         "state": status.state.value,
-        "commands_received": status.commands_received,
-        "commands_applied": status.commands_applied,
-        "dropped_stale": status.dropped_stale,
-        "dropped_unauthenticated": status.dropped_unauthenticated,
-        "malformed": status.malformed,
+        **{name: getattr(status, name) for name in COUNTERS},
         "link_quality": f"{status.link_quality:.3f}",
         "last_cmd_seq": "" if status.last_cmd_seq is None else status.last_cmd_seq,
     }
@@ -278,8 +296,8 @@ def status_from_diagnostics(message: Any, robot_id: str, wall: float) -> RobotSt
         raise ValueError(f"no {robot_id}/safety entry in the DiagnosticArray")
     values = {kv.key: kv.value for kv in entry.values}
     try:
-        counts = {name: int(values[name]) for name in ("commands_received", "commands_applied",
-                                                       "dropped_stale", "malformed")}  # fmt: skip
+        # a counter it lacks (an older robot's, another driver's) reads as 0
+        counts = {name: int(values.get(name, 0)) for name in COUNTERS}
         last = values.get("last_cmd_seq", "")
         return RobotStatus(
             robot_id=robot_id,

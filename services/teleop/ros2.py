@@ -22,7 +22,7 @@ from protocols.ros2 import (
     subscription_key,
     topic_key,
 )
-from services.ros2.convert import status_from_diagnostics, twist_message
+from services.ros2.convert import planar_of, status_from_diagnostics, twist_message
 from services.ros2.wire import NodeEntities, decode_ros, encode_ros, ros_class
 from services.teleop.node import TeleopNode
 
@@ -81,5 +81,4 @@ class RosTeleop:
         except ValueError as error:
             self.node.malformed.drop("estimate", str(error))
             return
-        q = pose.orientation
-        self.node.set_pose(pose.position.x, pose.position.y, 2.0 * math.atan2(q.z, q.w))
+        self.node.set_pose(*planar_of(pose))
