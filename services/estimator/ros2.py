@@ -5,8 +5,9 @@ ROS 2 messages under the robot's namespace.
 In:  ``<domain>/<robot>/odom`` (``nav_msgs/Odometry``: its twist is the measured speed and turn
      rate; the bicycle's steering angle is asin(ω·B/V), the period the time since the robot's
      previous message) and ``<domain>/<robot>/landmarks`` (``pcsa_link_msgs/LandmarkScan``),
-     any type hash; the attachment's sequence number is the message's, each publisher a
-     session. Malformed samples are counted (``malformed``) and dropped.
+     any type hash; the attachment's sequence number less one is the message's (rmw_zenoh
+     counts from 1, ours from 0); one session per robot. Malformed samples are counted
+     (``malformed``) and dropped.
 Out: ``estimate/pose`` (``PoseWithCovarianceStamped``), ``estimate/map`` (``MarkerArray``) and,
      with each map, ``estimate/path`` (``nav_msgs/Path``, at most ``PATH_POSES`` poses), in the
      ``map`` frame, each with ``rmw_zenoh``'s attachment; a liveliness token for the node
@@ -95,11 +96,12 @@ class RosEstimator:
         if attachment is None:
             raise ValueError("no rmw_zenoh attachment (rmw_zenoh drops such a sample too)")
         meta = Attachment.decode(attachment)
+        seq = meta.seq - 1  # rmw_zenoh counts from 1, our telemetry from 0 (a start)
         kind = _IN[topic]
         session = self._session(robot, meta.gid if kind == "odom" else None)
         self._meet(robot)
         if kind == "scan":
-            scan = scan_from_ros(decode_ros(payload, TOPICS["scan"].type), robot, session, meta.seq)
+            scan = scan_from_ros(decode_ros(payload, TOPICS["scan"].type), robot, session, seq)
             return robot_key(robot, "scan"), encode(scan)
         message = decode_ros(payload, TOPICS["odom"].type)
         speed, turn = twist_of(message.twist.twist)
@@ -107,11 +109,11 @@ class RosEstimator:
         odometry = Odometry(
             robot_id=robot,
             session=session,
-            seq=meta.seq,
+            seq=seq,
             stamp=stamp,
             speed=speed,
             steer=steer_for(speed, turn, self._wheelbase, math.pi / 2),
-            dt=self._period_of(robot, session, meta.seq, stamp),
+            dt=self._period_of(robot, session, seq, stamp),
             turn_rate=turn,
         )
         return robot_key(robot, "odom"), encode(odometry)

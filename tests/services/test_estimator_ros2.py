@@ -79,7 +79,8 @@ def test_each_period_is_the_time_since_the_robot_s_previous_odometry(theirs, fac
     assert second.dt == pytest.approx(0.040)
     # two lost: the core predicts once per lost one with this period, then once with this
     third = _decoded(face, ODOM, _odom(theirs, 1.160), 5)
-    assert third.dt == pytest.approx(0.040) and third.seq == 5
+    assert third.dt == pytest.approx(0.040)
+    assert (first.seq, third.seq) == (0, 4)  # rmw_zenoh counts from 1, our telemetry from 0
     late = _decoded(face, ODOM, _odom(theirs, 1.100), 4)  # late: the stamps say nothing
     assert late.dt == pytest.approx(0.040)
     # the twist's turn rate is the bicycle's steering angle and the diff-drive's turn rate
@@ -96,7 +97,7 @@ def test_a_robot_has_one_session_for_its_scans_and_odometry_until_it_restarts(th
         header=header, seq=0, observations=[seen]), "pcsa_link_msgs/msg/LandmarkScan"))  # fmt: skip
     scanned = _decoded(face, SCAN, scan, 1, gid=b"\x05" * 16)  # its scans' publisher first
     odometry = _decoded(face, ODOM, _odom(theirs, 1.0), 1)
-    assert scanned.session == odometry.session and scanned.seq == 1
+    assert scanned.session == odometry.session and scanned.seq == 0
     assert _decoded(face, SCAN, scan, 2, gid=b"\x05" * 16).session == odometry.session
     restarted = _decoded(face, ODOM, _odom(theirs, 0.025), 1, gid=NEW_GID)
     assert restarted.session > odometry.session  # a newer start of the robot
@@ -122,4 +123,5 @@ def test_what_it_cannot_read_is_counted_and_dropped(theirs, face):
     assert face.on_sample(other, b"", _attachment(1, GID)) is None
     empty = t_scan(theirs)
     assert face.on_sample(SCAN, empty, _attachment(-1, GID)) is None  # a negative number
-    assert sum(face.malformed.counts.values()) == 6
+    assert face.on_sample(SCAN, empty, _attachment(0, GID)) is None  # rmw_zenoh's start at 1
+    assert sum(face.malformed.counts.values()) == 7
