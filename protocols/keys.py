@@ -30,6 +30,7 @@ __all__ = [
     "estimate_query_key",
     "link_stats_key",
     "parse_robot_key",
+    "parse_truth_key",
     "robot_id_of",
     "robot_key",
     "shard_key",
@@ -101,6 +102,14 @@ def parse_robot_key(key: str) -> tuple[str, str] | None:
     ``pcsa/{id}/ground/{kind}``), else None."""
     match = _ROBOT_KEY.match(key)
     return (match.group(1), match.group(2)) if match else None
+
+
+def parse_truth_key(key: str) -> str | None:
+    """The robot id of a ``pcsa/{id}/truth/pose`` key, else None."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == "pcsa" and parts[2:] == ["truth", "pose"]:
+        return parts[1] if _ROBOT_ID.match(parts[1]) else None
+    return None
 
 
 def link_stats_key(direction: str) -> str:

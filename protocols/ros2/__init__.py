@@ -46,6 +46,7 @@ __all__ = [
     "subscription_key",
     "topic_key",
     "topic_pattern",
+    "type_name_of",
 ]
 
 ADMIN_SPACE = "@ros2_lv"
@@ -179,6 +180,14 @@ def parse_topic_key(key: str) -> tuple[int, str, str, str] | None:
     if len(parts) < 4 or not parts[0].isdigit() or "::dds_::" not in parts[-2]:
         return None
     return int(parts[0]), "/" + "/".join(parts[1:-2]), parts[-2], parts[-1]
+
+
+def type_name_of(dds_name: str) -> str | None:
+    """``pkg/msg/Name`` of a key's DDS type name ``pkg::msg::dds_::Name_``, or None."""
+    parts = dds_name.split("::")
+    if len(parts) != 4 or parts[2] != "dds_" or not parts[3].endswith("_") or len(parts[3]) < 2:
+        return None
+    return f"{parts[0]}/{parts[1]}/{parts[3][:-1]}"
 
 
 def _mangle(name: str) -> str:

@@ -91,7 +91,9 @@ def _pump(name: str, stream: IO[str], out: IO[str], lock: threading.Lock) -> Non
 
 
 def _recording(directory: Path, since: float) -> bool:
-    return any(p.stat().st_mtime >= since - 1 for p in directory.glob("*.mcap"))
+    """Whether the recorder has started a file: an MCAP recording, or a ROS 2 bag's."""
+    files = [*directory.glob("*.mcap"), *directory.glob("*/*.mcap")]
+    return any(p.stat().st_mtime >= since - 1 for p in files)
 
 
 def _ready(ready: Callable[[], bool], child: _Child, what: str) -> None:

@@ -22,10 +22,14 @@ recorded so far.
 Chunks of ``chunk_size`` bytes, compressed; every ``flush_every`` seconds the open chunk is
 written out and fsynced, so a SIGKILL loses at most that long. SIGINT and SIGTERM finish the
 file with its index. ``rotate_bytes`` / ``rotate_seconds`` start a new file.
+
+In ROS 2 mode (``--protocol ros2``) it records the ROS domain's topics as a rosbag2 bag
+instead (``services.recording.rosbag``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import platform
@@ -46,8 +50,10 @@ from protocols.messages import (
     Message,
     MotionCommand,
 )
+from services.common.settings import Protocol
 from services.common.shell import MalformedLog, stop_event
 from services.recording.foxglove_channels import FoxgloveDerivation, schema_of
+from services.recording.rosbag import RosbagSink
 from services.recording.settings import RecorderSettings
 
 __all__ = ["STATS_KEY", "RecordingSink", "main"]
@@ -114,7 +120,10 @@ class RecordingSink:
         log.info("recording to %s", path)
         return self._recorder
 
-    def write(self, key: str, payload: bytes, log_time: int) -> None:
+    def write(
+        self, key: str, payload: bytes, log_time: int, attachment: bytes | None = None
+    ) -> None:
+        """One sample (``attachment``: Zenoh's, which our messages do not use)."""
         model = model_for_key(key)
         if model is None:
             try:
@@ -221,7 +230,7 @@ def run_metadata(settings: RecorderSettings) -> dict[str, dict[str, str]]:
             "eclipse-zenoh": version("eclipse-zenoh"),
             "mcap": version("mcap"),
             "started": datetime.now(UTC).isoformat(),
-            "keys": json.dumps(settings.keys),
+            "keys": json.dumps(settings.recorded_keys()),
         }
     }
     estimator = _fetch(settings.estimator_url, "/config", settings.estimator_token)
@@ -237,8 +246,12 @@ def main(settings: RecorderSettings) -> int:
     import zenoh
 
     stop = stop_event()
-    sink = RecordingSink(settings, run_metadata(settings))
-    inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+    sink: RecordingSink | RosbagSink
+    if settings.protocol is Protocol.ROS2:
+        sink = RosbagSink(settings, run_metadata(settings))
+    else:
+        sink = RecordingSink(settings, run_metadata(settings))
+    inbox: queue.SimpleQueue[tuple[str, bytes, int, bytes | None]] = queue.SimpleQueue()
 
     received = [0]
 
@@ -246,7 +259,8 @@ def main(settings: RecorderSettings) -> int:
         key = str(sample.key_expr)
         if key != STATS_KEY:
             received[0] += 1
-            inbox.put((key, sample.payload.to_bytes(), time.time_ns()))
+            attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+            inbox.put((key, sample.payload.to_bytes(), time.time_ns(), attachment))
 
     def on_stats(query: zenoh.Query) -> None:
         query.reply(
@@ -262,18 +276,16 @@ def main(settings: RecorderSettings) -> int:
         )
 
     with settings.open_session() as session:
-        subscribers: list[Any] = [session.declare_subscriber(k, on_sample) for k in settings.keys]
+        keys = settings.recorded_keys()
+        subscribers: list[Any] = [session.declare_subscriber(k, on_sample) for k in keys]
         subscribers.append(session.declare_queryable(STATS_KEY, on_stats))
         sink.open()
-        log.info("recording %s into %s", ", ".join(settings.keys), settings.output)
+        log.info("recording %s into %s", ", ".join(keys), settings.output)
         next_flush = time.monotonic() + settings.flush_every
         try:
             while not stop.is_set():
-                try:
-                    key, payload, log_time = inbox.get(timeout=0.05)
-                    sink.write(key, payload, log_time)
-                except queue.Empty:
-                    pass
+                with contextlib.suppress(queue.Empty):
+                    sink.write(*inbox.get(timeout=0.05))
                 if time.monotonic() >= next_flush:
                     sink.flush()
                     sink.maybe_rotate()

@@ -16,10 +16,8 @@ from __future__ import annotations
 import argparse
 import fnmatch
 import logging
-import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,105 +47,18 @@ from services.common.settings import zenoh_client_config
 from services.common.shell import Publishers, stop_event
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
-from services.estimator.tracks import gate_summary
+from services.recording.outcome import ReplayResult, RobotReplay, feed, result_of, stamp_key
+from services.recording.rosbag import bag_metadata, is_rosbag, replay_rosbag
 
 __all__ = ["ReplayResult", "add_recording_parsers", "export_recording", "replay_recording"]
 
 log = logging.getLogger("pcsa_link.replay")
 
 
-def _key(stamp: float) -> float:
-    return round(stamp, 6)
-
-
-@dataclass
-class RobotReplay:
-    robot_id: str
-    estimates: list[tuple[float, float, float, float]] = field(default_factory=list)
-    snapshots: dict[float, list[tuple[float, float, float]]] = field(default_factory=dict)
-    truth: dict[float, tuple[float, float, float]] = field(default_factory=dict)
-    live: list[PoseEstimate] = field(default_factory=list)
-
-    def errors(self) -> np.ndarray:
-        """Position errors against the truth at the same stamps (a simulated robot's truth
-        shares its odometry's); where no stamp matches (a real robot's ground truth runs on
-        its own clock, Vicon's), against the truth interpolated to each estimate inside it."""
-        pairs = [
-            (x - self.truth[_key(t)][0], y - self.truth[_key(t)][1])
-            for t, x, y, _ in self.estimates
-            if _key(t) in self.truth
-        ]
-        if not pairs and len(self.truth) > 1 and self.estimates:
-            stamps = np.array(sorted(self.truth))
-            true = np.array([self.truth[t][:2] for t in stamps])
-            est = np.array([e[:3] for e in self.estimates])
-            inside = est[(est[:, 0] >= stamps[0]) & (est[:, 0] <= stamps[-1])]
-            pairs = list(
-                zip(
-                    inside[:, 1] - np.interp(inside[:, 0], stamps, true[:, 0]),
-                    inside[:, 2] - np.interp(inside[:, 0], stamps, true[:, 1]),
-                    strict=True,
-                )
-            )
-        delta = np.array(pairs, dtype=np.float64).reshape(-1, 2)
-        errors: np.ndarray = np.hypot(delta[:, 0], delta[:, 1])
-        return errors
-
-    def reproduced(self) -> tuple[int, int]:
-        """(live estimates found bit for bit among the replay's, live estimates)."""
-        found = 0
-        for pose in self.live:
-            candidates = self.snapshots.get(_key(pose.stamp), [])
-            if (pose.x, pose.y, pose.heading) in candidates:
-                found += 1
-        return found, len(self.live)
-
-
-@dataclass
-class ReplayResult:
-    settings: dict[str, Any]
-    robots: dict[str, RobotReplay]
-    seconds: float
-    simulated_seconds: float
-    messages: int
-    stats: dict[str, dict[str, Any]]
-    # per robot: observations the known-landmark gate refused, and the landmarks it suspects
-    gate: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.simulated_seconds / self.seconds if self.seconds > 0 else math.inf
-
-    def summary(self) -> dict[str, Any]:
-        robots = {}
-        for robot_id, replay in self.robots.items():
-            errors = replay.errors()
-            found, live = replay.reproduced()
-            robots[robot_id] = {
-                "estimates": len(replay.estimates),
-                "compared_with_truth": int(errors.size),
-                "mean_error": float(errors.mean()) if errors.size else None,
-                "rmse": float(np.sqrt(np.mean(errors**2))) if errors.size else None,
-                "max_error": float(errors.max()) if errors.size else None,
-                "final_error": float(errors[-1]) if errors.size else None,
-                "live_estimates": live,
-                "live_reproduced": found,
-                "stats": self.stats.get(robot_id, {}),
-                **self.gate.get(robot_id, {}),
-            }
-        return {
-            "settings": self.settings,
-            "messages": self.messages,
-            "seconds": self.seconds,
-            "simulated_seconds": self.simulated_seconds,
-            "real_time_factor": self.real_time_factor,
-            "robots": robots,
-        }
-
-
 def live_settings(path: Path) -> dict[str, str]:
     """The estimator settings the recording's metadata holds (empty if it holds none)."""
-    return recording_metadata(path).get("estimator", {})
+    metadata = bag_metadata(path) if is_rosbag(path) else recording_metadata(path)
+    return metadata.get("estimator", {})
 
 
 def ground_side(path: Path) -> str:
@@ -169,13 +80,16 @@ def replay_recording(
     clock: Callable[[], float] = time.perf_counter,
     progress: bool = False,
 ) -> ReplayResult:
+    """Our recording's telemetry (or a ROS 2 bag's: ``replay_rosbag``) through the
+    estimator's core, as fast as it goes."""
+    if is_rosbag(path):
+        return replay_rosbag(path, settings, clock=clock, progress=progress)
     total = recording_summary(path)["messages"]
     side = ground_side(path)
     log_time = [0]
     core = EstimatorCore(settings, clock=clock, wall=lambda: log_time[0] / 1e9)
     robots: dict[str, RobotReplay] = {}
     messages = 0
-    filter_seconds = 0.0
     start = clock()
     for message in tqdm(read_recording(path), total=total, disable=not progress, unit="msg"):
         robot_id = robot_id_of(message.topic)
@@ -187,39 +101,21 @@ def replay_recording(
         parsed = parse_robot_key(message.topic)
         if parsed is not None and parsed[1] in ("odom", "scan") and _on_ground(message.topic, side):
             log_time[0] = message.log_time
-            before = clock()
-            core.process(message.topic, message.data)
-            filter_seconds += clock() - before
+            feed(core, replay, message.topic, message.data, odometry=parsed[1] == "odom")
             messages += 1
-            track = core.robots.get(robot_id)
-            if track is None or track.pose is None:
-                continue
-            pose = track.pose
-            replay.snapshots.setdefault(_key(pose.stamp), []).append((pose.x, pose.y, pose.heading))
-            if parsed[1] == "odom":
-                replay.estimates.append((pose.stamp, pose.x, pose.y, pose.heading))
         elif message.topic.endswith("/truth/pose"):
             try:
                 truth = decode(message.data, GroundTruth)
             except DecodeError:
                 continue
-            replay.truth[_key(truth.stamp)] = (truth.x, truth.y, truth.heading)
+            replay.truth[stamp_key(truth.stamp)] = (truth.x, truth.y, truth.heading)
         elif message.topic.endswith("/estimate/pose"):
             try:
-                replay.live.append(decode(message.data, PoseEstimate))
+                live = decode(message.data, PoseEstimate)
             except DecodeError:
                 continue
-    seconds = clock() - start
-    simulated = max((track.simulated_seconds for track in core.robots.values()), default=0.0)
-    return ReplayResult(
-        settings=settings.identity(),
-        robots={r: v for r, v in robots.items() if v.estimates or v.truth},
-        seconds=seconds,
-        simulated_seconds=simulated,
-        messages=messages,
-        stats={rid: s.stats.model_dump() for rid, s in core.snapshots.items()},
-        gate={rid: gate_summary(t.landmarks) for rid, t in core.robots.items() if t.landmarks},
-    )
+            replay.live.append((live.stamp, live.x, live.y, live.heading))
+    return result_of(core, settings, robots, clock() - start, messages)
 
 
 def publish_realtime(path: Path, connect: list[str], patterns: list[str], speed: float) -> int:
@@ -315,6 +211,11 @@ def export_recording(path: Path, out: Path) -> dict[str, int]:
 
 def _run_replay(args: argparse.Namespace) -> int:
     path = Path(args.file)
+    if args.realtime and is_rosbag(path):
+        raise ValueError(
+            f"{path} is a ROS 2 bag: play it onto a ROS 2 network with `ros2 bag play`; "
+            "--realtime publishes our recordings"
+        )
     if args.realtime:
         publish_realtime(path, args.connect or ["tcp/127.0.0.1:7447"], args.only or [],
                          args.speed)  # fmt: skip
@@ -389,6 +290,9 @@ def _run_recover(args: argparse.Namespace) -> int:
 
 
 def _run_export(args: argparse.Namespace) -> int:
+    if is_rosbag(Path(args.file)):
+        raise ValueError(f"{args.file} is a ROS 2 bag: export reads our recordings (rosbags "
+                         "and ros2 bag read bags)")  # fmt: skip
     written = export_recording(Path(args.file), Path(args.out))
     for name, count in written.items():
         print(f"{Path(args.out) / name}: {count} rows")

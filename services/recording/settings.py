@@ -8,12 +8,13 @@ from typing import ClassVar, Literal
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.common.settings import ZenohSettings, read_secret
+from protocols.ros2 import TOPICS, topic_pattern
+from services.common.settings import Protocol, ProtocolSettings, ZenohSettings, read_secret
 
 __all__ = ["FoxgloveSettings", "RecorderSettings"]
 
 
-class RecorderSettings(ZenohSettings):
+class RecorderSettings(ProtocolSettings, ZenohSettings):
     model_config = SettingsConfigDict(env_prefix="PCSA_RECORDER_", extra="forbid")
     section: ClassVar[str] = "recorder"
 
@@ -22,7 +23,11 @@ class RecorderSettings(ZenohSettings):
 
     output: Path = Field(Path("recordings"), description="directory of the files")
     name: str = Field("pcsa-{time}", description="file name; {time} and {index} are filled in")
-    keys: list[str] = Field(default_factory=lambda: ["pcsa/**"])
+    keys: list[str] | None = Field(
+        None,
+        description="key expressions to record (default: pcsa/**; in ROS 2 mode every "
+        "robot's topics in the ROS domain, and the simulator's truth, pcsa/*/truth/pose)",
+    )
     chunk_size: int = Field(256 * 1024, ge=1024, description="bytes per chunk")
     compression: Literal["zstd", "lz4", "none"] = "zstd"
     flush_every: float = Field(1.0, gt=0.0, le=60.0, description="s between flushes")
@@ -37,6 +42,24 @@ class RecorderSettings(ZenohSettings):
         None, description="the estimator's read token, from this file (for its /config)"
     )
     link_url: str | None = Field(None, description="to record the link profiles")
+
+    @model_validator(mode="after")
+    def _ros2(self) -> RecorderSettings:
+        if self.protocol is Protocol.ROS2 and self.compression == "lz4":
+            raise ValueError(
+                "compression: a ROS 2 recording is a rosbag2 bag, which rosbags writes with "
+                "zstd or none; lz4 is not available there"
+            )
+        return self
+
+    def recorded_keys(self) -> list[str]:
+        """The key expressions this recorder subscribes to."""
+        if self.keys is not None:
+            return self.keys
+        if self.protocol is Protocol.ROS2:  # what the access rules let a recorder read
+            return [*(topic_pattern(self.ros_domain, "*", role) for role in TOPICS),
+                    "pcsa/*/truth/pose"]  # fmt: skip
+        return ["pcsa/**"]
 
     @model_validator(mode="after")
     def _read_token_file(self) -> RecorderSettings:

@@ -58,11 +58,15 @@ def test_a_plain_zenoh_twist_drives_the_robot_across_the_link_in_ros2_mode():
     assert not [line for line in stack.log.splitlines() if line.startswith("teleop")]  # none
 
 
-def test_the_teleop_in_ros2_mode_drives_the_course_and_hears_the_robot_s_diagnostics():
+def test_the_teleop_in_ros2_mode_drives_the_course_and_hears_the_robot_s_diagnostics(tmp_path):
+    """… and the run is recorded as a rosbag2 bag, which rosbags' own reader opens and reads
+    whole, and which ``replay`` runs through the estimator again."""
     from protocols.keys import teleop_key
     from protocols.messages import TeleopStatus
 
-    with running_up(["--scenario", "yard-loop", "--protocol", "ros2"]) as stack:
+    record = tmp_path / "bags"
+    args = ["--scenario", "yard-loop", "--protocol", "ros2", "--record", str(record)]
+    with running_up(args) as stack:
         config = zenoh.Config.from_json5(stack.zenoh_config("observer"))
         with zenoh.open(config) as session:
             truths, progress = [], []
@@ -78,6 +82,59 @@ def test_the_teleop_in_ros2_mode_drives_the_course_and_hears_the_robot_s_diagnos
                      and progress[-1].commands_sent > 20, 10.0,
                      "the teleop to hear the robot's state")  # fmt: skip
             assert progress[-1].robot_state.value == "driving"
+            # enough for the estimator to publish poses, maps and paths into the bag
+            wait_for(lambda: truths[-1].stamp > 15.0, 30.0, "15 s of the course")
             for subscriber in watched:
                 subscriber.undeclare()
     assert stack.returncode in (0, -15), stack.log[-3000:]
+    _check_bag(record)
+
+
+def _check_bag(record):
+    """The bag as ROS 2 tools would see it: rosbags' reader, not ours."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from services.estimator.settings import EstimatorSettings
+    from services.recording.replay import live_settings, replay_recording
+
+    (bag,) = [p for p in record.iterdir() if p.is_dir()]
+    assert (bag / "metadata.yaml").exists() and len(list(bag.glob("*.mcap"))) == 1
+    expected = {
+        "/r1/odom": "nav_msgs/msg/Odometry",
+        "/r1/landmarks": "pcsa_link_msgs/msg/LandmarkScan",
+        "/r1/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+        "/r1/cmd_vel": "geometry_msgs/msg/Twist",
+        "/r1/estimate/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "/r1/estimate/map": "visualization_msgs/msg/MarkerArray",
+        "/r1/estimate/path": "nav_msgs/msg/Path",
+        "/r1/truth/pose": "geometry_msgs/msg/PoseStamped",
+    }
+    for opened in (bag, next(bag.glob("*.mcap"))):  # the directory, and the file alone
+        with Reader(opened) as plain:
+            assert all(c.ext.serialization_format == "cdr" for c in plain.connections)
+            assert {c.msgdef.format.name for c in plain.connections} == {"MSG"}  # ros2msg
+        # rosbags' AnyReader starts from Jazzy's types and learns ours from the bag's schemas
+        with AnyReader([opened], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            topics = {c.topic: c.msgtype for c in reader.connections}
+            assert expected.items() <= topics.items(), topics
+            read = 0
+            for connection, _, data in reader.messages():
+                reader.deserialize(data, connection.msgtype)  # every message, whole
+                read += 1
+            assert read == reader.message_count > 100
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            assert counts["/r1/odom"] > 100 and counts["/r1/estimate/pose"] > 10
+    assert live_settings(bag)["algorithm"]  # the estimator's settings ride in custom_data
+    recorded = live_settings(bag)
+    settings = EstimatorSettings(
+        **{k: recorded[k] for k in EstimatorSettings.IDENTITY_FIELDS if k in recorded},
+        protocol="ros2", publish_estimates=False, insecure=True,
+    )  # fmt: skip
+    result = replay_recording(bag, settings).summary()["robots"]["r1"]
+    assert result["estimates"] > 100 and result["compared_with_truth"] > 100
+    assert result["mean_error"] < 3.0
+    # the live estimates, found again among the replay's (x and y, bit for bit)
+    assert result["live_estimates"] > 10
+    assert result["live_reproduced"] == result["live_estimates"], result
