@@ -6,7 +6,8 @@
 #
 # Settings are PCSA_<SERVICE>_* environment variables (see `pcsa-link <service> --help`);
 # the defaults below can be changed from the shell or a .env file (PCSA_SCENARIO,
-# PCSA_ALGORITHM, PCSA_TIME_SCALE, PCSA_UPLINK, PCSA_DOWNLINK). The APIs are published on
+# PCSA_ALGORITHM, PCSA_TIME_SCALE, PCSA_UPLINK, PCSA_DOWNLINK, and for ROS 2 mode
+# PCSA_PROTOCOL=ros2 with PCSA_CLOCK_OFFSET_BOUND=0.1 and PCSA_ROS_DOMAIN). The APIs are published on
 # the host's loopback only. ZENOH_IMAGE replaces the Zenoh router image; where no registry is
 # reachable, ci/compose.local-hub.yml puts pcsa-link's own hub in its place.
 
@@ -41,6 +42,21 @@ x-zenoh-client: &zenoh-client
   PCSA_RECORDER_ZENOH_TLS: /keys/tls
   PCSA_FOXGLOVE_ZENOH_CONNECT: '["tls/zenoh:7447"]'
   PCSA_FOXGLOVE_ZENOH_TLS: /keys/tls
+  # the protocol (PCSA_PROTOCOL=ros2: ROS 2's messages on rmw_zenoh's keys, docs/ros2.md),
+  # which needs the robot's and the teleop's clocks' bound (PCSA_CLOCK_OFFSET_BOUND=0.1 for
+  # containers on one host's clock); `null` leaves it unset, as our protocol learns it
+  PCSA_LINK_PROTOCOL: ${PCSA_PROTOCOL:-pcsa}
+  PCSA_ROBOT_PROTOCOL: ${PCSA_PROTOCOL:-pcsa}
+  PCSA_TELEOP_PROTOCOL: ${PCSA_PROTOCOL:-pcsa}
+  PCSA_ESTIMATOR_PROTOCOL: ${PCSA_PROTOCOL:-pcsa}
+  PCSA_RECORDER_PROTOCOL: ${PCSA_PROTOCOL:-pcsa}
+  PCSA_LINK_ROS_DOMAIN: ${PCSA_ROS_DOMAIN:-0}
+  PCSA_ROBOT_ROS_DOMAIN: ${PCSA_ROS_DOMAIN:-0}
+  PCSA_TELEOP_ROS_DOMAIN: ${PCSA_ROS_DOMAIN:-0}
+  PCSA_ESTIMATOR_ROS_DOMAIN: ${PCSA_ROS_DOMAIN:-0}
+  PCSA_RECORDER_ROS_DOMAIN: ${PCSA_ROS_DOMAIN:-0}
+  PCSA_ROBOT_CLOCK_OFFSET_BOUND: ${PCSA_CLOCK_OFFSET_BOUND:-null}
+  PCSA_TELEOP_CLOCK_OFFSET_BOUND: ${PCSA_CLOCK_OFFSET_BOUND:-null}
 
 services:
   zenoh:

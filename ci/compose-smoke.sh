@@ -16,6 +16,8 @@
 #   link      a lossy downlink set through the link API shows up in its stats
 #   down      `docker compose down`: every container gone, in seconds (init: true)
 #   recording the recorder's file in its volume is complete and holds the run
+#   ros2      PCSA_PROTOCOL=ros2: the teleop drives the robot over ROS 2 messages, the
+#             estimate moves, and the recorder's rosbag2 bag opens in rosbags' reader
 #   two-sites docker-compose.two-sites.yml: a fleet of 4 on the robot network, the ground side
 #             on a second ground router meshed with the link's (mutual TLS); the front serves
 #             every robot, two shards split them, no ground service reaches the robots' router
@@ -54,7 +56,7 @@ compose_ready() { docker info > /dev/null 2>&1 && docker compose version > /dev/
 fail() {
   echo "compose smoke FAILED at step '$STEP': $*" >&2
   case $STEP in
-    up|health|tls|pose|restart|link|down)
+    up|health|tls|pose|restart|link|down|ros2)
       "${COMPOSE[@]}" ps -a >&2 || true
       "${COMPOSE[@]}" logs --no-color 2>&1 | tail -n 80 >&2 || true ;;
     two-sites)
@@ -255,6 +257,44 @@ odom = summary["topics"].get("pcsa/r1/robot/odom", 0)  # as the link delivered i
 print(f"recording {files[0].name}: {summary['messages']} messages, {odom} odometry")
 sys.exit(0 if odom > 0 else 1)
 PY
+step ros2
+# the same compose file in ROS 2 mode: the robot obeys the teleop's Twists on rmw_zenoh's
+# keys, the estimator reads the robot's Odometry, and the recorder writes a rosbag2 bag
+mkdir -p "$RECORDINGS/ros2"
+PCSA_PROTOCOL=ros2 PCSA_CLOCK_OFFSET_BOUND=0.1 PCSA_RECORDINGS=$RECORDINGS/ros2 \
+  "${COMPOSE[@]}" up -d --wait --wait-timeout 300 > "$CACHE/compose-ros2.log" 2>&1 \
+  || { tail -n 60 "$CACHE/compose-ros2.log" >&2; fail "PCSA_PROTOCOL=ros2 docker compose up"; }
+$PY - "$API" <<'PY' || fail "the robot did not move in ROS 2 mode"
+import json, math, sys, time, urllib.request
+def pose():
+    with urllib.request.urlopen(sys.argv[1] + "/robots/r1/pose", timeout=5) as response:
+        return json.loads(response.read())
+deadline, first = time.monotonic() + 90, None
+while True:
+    try:
+        now = pose()
+        first = first or now
+        if now["stamp"] > first["stamp"] and math.hypot(now["x"] - first["x"], now["y"] - first["y"]) > 1.0:
+            break
+    except OSError:
+        pass
+    if time.monotonic() > deadline:
+        sys.exit(f"after 90 s: {first} then {now if first else None}")
+    time.sleep(0.5)
+print(f"ros2: the estimate moved from ({first['x']:.1f}, {first['y']:.1f}) to ({now['x']:.1f}, {now['y']:.1f})")
+PY
+"${COMPOSE[@]}" down -v -t 10 > /dev/null 2>&1 || fail "docker compose down (ROS 2 mode)"
+$PY - "$RECORDINGS/ros2" <<'PY' || fail "no complete rosbag2 bag in the recorder's volume"
+import sys
+from pathlib import Path
+from rosbags.rosbag2 import Reader
+(bag,) = [p for p in Path(sys.argv[1]).iterdir() if p.is_dir()]
+with Reader(bag) as reader:  # rosbags' reader: metadata.yaml and the MCAP file
+    counts = {c.topic: c.msgcount for c in reader.connections}
+print(f"ros2: bag {bag.name}: {sum(counts.values())} messages, {counts.get('/r1/odom', 0)} odometry")
+sys.exit(0 if counts.get("/r1/odom", 0) > 0 and counts.get("/r1/cmd_vel", 0) > 0 else 1)
+PY
+
 step two-sites
 export PCSA_ROBOTS=4
 "${TWO_SITES[@]}" up -d --wait --wait-timeout 300 > "$CACHE/compose-two-sites.log" 2>&1 \

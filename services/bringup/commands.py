@@ -25,7 +25,6 @@ from services.common.settings import Protocol
 from services.estimator.settings import EstimatorSettings
 from services.front.settings import FrontSettings
 from services.hub.settings import HubSettings
-from services.link.routes import ros2_routes
 from services.link.settings import LinkSettings
 from services.recording.settings import FoxgloveSettings, RecorderSettings
 from services.robot.settings import RobotSettings
@@ -167,6 +166,7 @@ def _recorders(
             # where it reads the settings a replay needs
             estimator_url=f"http://127.0.0.1:{_estimator_port(settings)}",
             link_url=f"http://127.0.0.1:{settings.link_port}",
+            **_common(settings)[1],  # in ROS 2 mode a rosbag2 bag of the domain's topics
         )
         made.append(("recorder", "record", recorder))
     if settings.foxglove_port:
@@ -188,8 +188,7 @@ def _link(settings: UpSettings, sides: dict[str, Any]) -> BaseSettings:
         uplink=settings.uplink,
         downlink=settings.downlink,
         cors_origins=[f"http://{h}:{settings.api_port}" for h in hosts],
-        **({"route": list(ros2_routes(settings.ros_domain))}
-           if settings.protocol is Protocol.ROS2 else {}),
+        **_common(settings)[1],  # in ROS 2 mode it carries the domain's topics and graph
         **sides,
     )  # fmt: skip
 

@@ -152,9 +152,13 @@ class HTTPSettings(BaseModel):
 
 class ServiceSettings(BaseSettings):
     """Settings read from options, ``PCSA_<SERVICE>_*`` and the ``PCSA_CONFIG`` file. Floats
-    must be finite (``nan`` and ``inf`` are refused with the field named)."""
+    must be finite (``nan`` and ``inf`` are refused with the field named). An environment
+    variable set to ``null`` leaves an optional field unset."""
 
-    model_config = SettingsConfigDict(extra="forbid", allow_inf_nan=False)
+    # "null" in an environment variable is None: how a compose file leaves one unset
+    model_config = SettingsConfigDict(
+        extra="forbid", allow_inf_nan=False, env_parse_none_str="null"
+    )
     section: ClassVar[str] = ""
 
     @classmethod

@@ -12,12 +12,14 @@ from pydantic_settings import SettingsConfigDict
 from services.common.settings import (
     HTTPSettings,
     LinkPresetName,
+    Protocol,
+    ProtocolSettings,
     ServiceSettings,
     TokenSettings,
     open_zenoh,
     zenoh_client_config,
 )
-from services.link.routes import DEFAULT_ROUTES, parse_route
+from services.link.routes import DEFAULT_ROUTES, parse_route, ros2_routes
 
 __all__ = ["SIDES", "LinkSettings"]
 
@@ -32,12 +34,13 @@ def _route(spec: str) -> str:
 RouteSpec = Annotated[str, AfterValidator(_route)]
 
 
-class LinkSettings(ServiceSettings, TokenSettings, HTTPSettings):
+class LinkSettings(ProtocolSettings, ServiceSettings, TokenSettings, HTTPSettings):
     """The link service's configuration (see ``services.common.settings``): ``PCSA_LINK_*``.
 
     The link is a radio between two Zenoh networks, the ground's (``--ground-connect``) and
     the robot's (``--robot-connect``): the only path between them, for any application,
-    every key unchanged, along the ``--route`` key expressions (``routes.py``)."""
+    every key unchanged, along the ``--route`` key expressions (``routes.py``), and with
+    ``--protocol ros2`` along ROS 2 mode's too (``ros2_routes`` of ``--ros-domain``)."""
 
     model_config = SettingsConfigDict(env_prefix="PCSA_LINK_", extra="forbid")
     section: ClassVar[str] = "link"
@@ -104,6 +107,11 @@ class LinkSettings(ServiceSettings, TokenSettings, HTTPSettings):
             elif not getattr(self, f"{side}_connect"):
                 raise ValueError(f"{side}_connect: give the {side} network's endpoints")
         return self
+
+    def routes(self) -> list[str]:
+        """What crosses: ``route``, and in ROS 2 mode the ROS domain's topics and graph."""
+        extra = ros2_routes(self.ros_domain) if self.protocol is Protocol.ROS2 else ()
+        return [*self.route, *(spec for spec in extra if spec not in self.route)]
 
     def side_config(self, side: str) -> Any:
         """The Zenoh config of the link's session on ``side`` (``ground`` or ``robot``)."""

@@ -107,5 +107,5 @@ class LinkState:
 
     @classmethod
     def from_settings(cls, settings: LinkSettings, clock: Callable[[], float]) -> LinkState:
-        routes = tuple(parse_route(spec) for spec in settings.route)
+        routes = tuple(parse_route(spec) for spec in settings.routes())
         return cls(preset(settings.uplink), preset(settings.downlink), clock, routes)

@@ -42,6 +42,20 @@ def test_the_state_holds_the_configured_routes_and_their_own_profiles():
     assert state.route_emulators[1].profile == preset("lte")  # its own from the start
 
 
+def test_in_ros2_mode_the_link_also_carries_the_domain_s_topics_and_graph():
+    from services.link.routes import ros2_routes
+
+    settings = LinkSettings(**SIDES, protocol="ros2", ros_domain=4)
+    state = LinkState.from_settings(settings, lambda: 0.0)
+    specs = [r.spec for r in state.routes]
+    assert specs[: len(DEFAULT_ROUTES)] == list(DEFAULT_ROUTES)
+    added = [spec for spec in ros2_routes(4) if spec not in DEFAULT_ROUTES]
+    assert specs[len(DEFAULT_ROUTES) :] == added  # each once (the truth's is in both)
+    assert "uplink=4/*/cmd_vel/geometry_msgs::msg::dds_::Twist_/*" in specs
+    assert "downlink=@ros2_lv/4/**" in specs
+    assert LinkSettings(**SIDES, ros_domain=4).routes() == list(DEFAULT_ROUTES)  # ours alone
+
+
 def test_a_route_meets_its_own_profile_else_its_directions():
     settings = LinkSettings(**SIDES, route=["uplink=a/**", "uplink=b/**"])
     state = LinkState.from_settings(settings, lambda: 0.0)
