@@ -127,6 +127,16 @@ class UpSettings(ServiceSettings):
         return self
 
     @model_validator(mode="after")
+    def _done_needs_a_course(self) -> UpSettings:
+        """The course is the teleop's: with none, nothing would ever end the stack."""
+        if self.exit_when_done and self.teleop == "none" and self.play is None:
+            raise ValueError(
+                "exit_when_done: with teleop = none nobody drives the course, so it is never "
+                "done; leave out one of the two"
+            )
+        return self
+
+    @model_validator(mode="after")
     def _profile_fits(self) -> UpSettings:
         """A profile the simulator cannot feed (a differential-drive robot's) stops here."""
         if self.robot_profile is not None and self.play is None:

@@ -23,6 +23,15 @@ TWO = ["link", "--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/12
         ([*TWO, "--route", "uplink:wifi-bad=a"], {}, "route.0", "unknown link preset"),
         ([*TWO, "--route", "uplink"], {}, "route.0", "DIRECTION[:PROFILE]=KEYEXPR"),
         (["link", "--robot-config", "/nowhere.json5"], {}, "robot_config", "is not a file"),
+        (["up", "--teleop", "none", "--exit-when-done"], {}, "exit_when_done", "never done"),
+        (["record", "--protocol", "ros2", "--compression", "lz4"], {}, "compression", "rosbag2"),
+        (["robot", "--protocol", "ros2", "--insecure"], {}, "clock_offset_bound", "no echo"),
+        (
+            ["robot", "--insecure"],
+            {"PCSA_ROBOT_CLOCK_OFFSET_BOUND": "soon"},
+            "clock_offset_bound",
+            "valid number",
+        ),
     ],
 )
 def test_a_bad_setting_exits_2_naming_the_field(argv, env, field, reason, monkeypatch, capsys):
@@ -108,3 +117,14 @@ def test_a_stop_signal_taken_by_a_native_thread_still_stops_the_service():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=20
     )
     assert result.returncode == 0 and "stopped" in result.stdout, result.stderr
+
+
+def test_null_in_the_environment_leaves_an_optional_setting_unset(monkeypatch):
+    """How the compose file leaves the clocks' bound unset unless PCSA_CLOCK_OFFSET_BOUND is
+    given (ROS 2 mode needs it)."""
+    from services.robot.settings import RobotSettings
+
+    monkeypatch.setenv("PCSA_ROBOT_CLOCK_OFFSET_BOUND", "null")
+    assert RobotSettings(insecure=True).clock_offset_bound is None
+    monkeypatch.setenv("PCSA_ROBOT_CLOCK_OFFSET_BOUND", "0.1")
+    assert RobotSettings(insecure=True).clock_offset_bound == 0.1
