@@ -58,6 +58,7 @@ results-link: install
 results-live: install
 	$(BIN)/pcsa-link bench live --security both --clock both --repeats 6 --json docs/results/live.json --report docs/results-live.md
 	$(BIN)/pcsa-link bench live --algorithm isam2 --json docs/results/live-isam2.json --report docs/results-live-isam2.md
+	$(BIN)/pcsa-link bench live --protocol both --repeats 6 --json docs/results/live-ros2.json --report docs/results-live-ros2.md
 
 # What watching costs: the live map in Chromium and a Foxglove client attached against not
 # (needs Debian's chromium: make browser installs it; run on an idle machine).

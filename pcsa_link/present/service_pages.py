@@ -115,7 +115,44 @@ def live_markdown(
     lines.append("")
     lines += _clock_section(data)
     lines += _security_section(data)
+    lines += _protocol_section(data)
     return "\n".join(lines)
+
+
+def _protocol_section(data: dict[str, Any]) -> list[str]:
+    """ROS 2 mode against ours, when ``bench live --protocol both`` measured both."""
+    if "ros2_median" not in data:
+        return []
+    ours, ros = data["median"], data["ros2_median"]
+    rows = [
+        ("command accepted p50 (ms)", "transport_ms_p50"),
+        ("command accepted p99 (ms)", "transport_ms_p99"),
+        ("command driven p50 (ms)", "applied_ms_p50"),
+        ("estimator real-time factor (×)", "estimator_rtf"),
+        ("estimator update p50 (ms)", "update_ms_p50"),
+    ]
+    paired = _paired(data, "ros2_repeats", rows)
+    return [
+        "## ROS 2 mode against ours",
+        "",
+        "Each repeat also started the stack with `--protocol ros2`: the teleop's Twists and "
+        "the robot's Odometry, scans and diagnostics as CDR on `rmw_zenoh`'s keys with its "
+        "attachment, and the estimate back as ROS 2 messages. Mutual TLS and access control "
+        "are on in both; ROS 2 mode carries no signatures, and its clocks are bounded by "
+        "`up` (0.1 s) rather than learnt, so its robot's clock is not shifted. Medians; the "
+        "paired difference (ours − ROS 2) with its 95% confidence interval and the paired "
+        "t-test's p. The aim is ROS 2 mode within 10 % of ours.",
+        "",
+        "| measure | ours | ROS 2 mode | ROS 2 / ours | paired difference | p |",
+        "|---|---|---|---|---|---|",
+        *[
+            f"| {label} | {ours[k]:.2f} | {ros[k]:.2f} | {ros[k] / ours[k]:.2f} | "
+            f"{paired[k].difference.mean:+.2f} ± {paired[k].difference.half_width:.2f} | "
+            f"{paired[k].t_pvalue:.2g} |"
+            for label, k in rows
+        ],
+        "",
+    ]
 
 
 def _clock_section(data: dict[str, Any]) -> list[str]:

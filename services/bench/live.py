@@ -31,7 +31,6 @@ import logging
 import math
 import signal
 import statistics
-import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass
@@ -42,16 +41,14 @@ import httpx2
 import numpy as np
 
 from pcsa_link.io import load_scenario
-from protocols.codec import DecodeError, decode, encode
+from protocols.codec import DecodeError, decode
 from protocols.envelope import EnvelopeError, split
 from protocols.keys import robot_key, truth_key
-from protocols.messages import GroundTruth, MotionCommand, RobotStatus
+from protocols.messages import GroundTruth, RobotStatus
 from services.bench.page import write_outputs
 from services.bench.stack import profile_args, running_up, wrk_load
-from services.bench.transport import transport_latency
+from services.bench.transport import security_costs
 from services.common.options import add_profile_option, simulated_profile
-from services.security.provisioning import init_keys
-from services.security.signing import Signer, Verifier
 
 __all__ = ["LiveRepeat", "add_live_bench_parser", "run_bench_live"]
 
@@ -162,32 +159,36 @@ def _clock_figures(truths: _Truths, shift: float | None, true_delay: float) -> d
     return figures
 
 
+def _up_options(
+    args: argparse.Namespace, index: int, shift: float, learn: bool, ros2: bool
+) -> list[str]:
+    """``up``'s options for one repeat: the robot's clock shifted and learnt, trusted, or ROS
+    2 mode's (bounded by up)."""
+    clock = (["--robot-clock-shift", str(shift)] if learn and shift else []) + (
+        ["--protocol", "ros2"] if ros2 else [] if learn else ["--clock-offset-bound", "0"]
+    )
+    return [
+        *("--scenario", args.scenario, "--algorithm", args.algorithm),
+        *("--particles", str(args.particles), "--time-scale", str(args.time_scale)),
+        *("--seed", str(index), *clock, *profile_args(args.robot_profile)),
+    ]
+
+
 def _one_repeat(
-    args: argparse.Namespace, index: int, secure: bool = True, learn: bool = True
+    args: argparse.Namespace,
+    index: int,
+    secure: bool = True,
+    learn: bool = True,
+    ros2: bool = False,
 ) -> LiveRepeat:
     """One stack; ``learn``: the robot's clock shifted and its offset learnt, else the robot
-    told the clocks agree (no shift)."""
+    told the clocks agree (no shift); ``ros2``: in ROS 2 mode, whose clocks ``up`` bounds
+    (0.1 s: nothing to learn from, no shift)."""
     import zenoh
 
+    learn = learn and not ros2
     shift = args.robot_clock_shift if learn else 0.0
-    clock = (["--robot-clock-shift", str(shift)] if learn and shift else []) + (
-        [] if learn else ["--clock-offset-bound", "0"]
-    )
-    options = [
-        "--scenario",
-        args.scenario,
-        "--algorithm",
-        args.algorithm,
-        "--particles",
-        str(args.particles),
-        "--time-scale",
-        str(args.time_scale),
-        "--seed",
-        str(index),
-        *clock,
-        *profile_args(args.robot_profile),
-    ]
-    with running_up(options, secure) as stack:
+    with running_up(_up_options(args, index, shift, learn, ros2), secure) as stack:
         truths = _Truths()
         with zenoh.open(zenoh.Config.from_json5(stack.zenoh_config())) as session:
             subscriber: Any = session.declare_subscriber(truth_key("r1"), truths.on)
@@ -297,61 +298,23 @@ def add_live_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPar
         help="with --security both: commands per block through the hub alone, plain TCP "
         "against mutual TLS and access control, 3 blocks each (0: not measured)",
     )
+    parser.add_argument(
+        "--protocol",
+        choices=["pcsa", "ros2", "both"],
+        default="pcsa",
+        help="our messages (the default), ROS 2's on rmw_zenoh's keys (unsigned, TLS and "
+        "access control on, the clocks bounded by up), or both side by side",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--report", type=Path, metavar="FILE")
     parser.set_defaults(handler=run_bench_live)
 
 
-def signing_cost(repeats: int = 2000) -> dict[str, float]:
-    """Median µs to sign and to verify one typical command, over ``repeats`` of each."""
-
-    with tempfile.TemporaryDirectory() as directory:
-        init_keys(Path(directory), [])
-        signer, verifier = (
-            Signer.load(Path(directory), "operator"),
-            Verifier.load(Path(directory), "operator"),
-        )
-    message = encode(
-        MotionCommand(robot_id="r1", session=1, seq=1, stamp=1.7e9, speed=3.0, steer=0.1)
-    )
-    sealed = signer.seal(message)
-    sign, verify = [], []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        signer.seal(message)
-        middle = time.perf_counter()
-        verifier.open(sealed)
-        sign.append(middle - start)
-        verify.append(time.perf_counter() - middle)
-    return {
-        "sign_us": statistics.median(sign) * 1e6,
-        "verify_us": statistics.median(verify) * 1e6,
-        "bytes_added": len(sealed) - len(message),
-    }
-
-
-def _security_costs(args: argparse.Namespace) -> dict[str, Any]:
-    """The hub alone, TLS against TCP (with --security both), and the signatures' cost."""
-    out: dict[str, Any] = {}
-    if args.security == "both" and args.hub_commands > 0:
-        log.info("the hub alone: plain TCP against mutual TLS and access control")
-        out["transport"] = transport_latency(args.hub_commands)
-        print(
-            "hub alone, command p50/p99 (ms): "
-            + ", ".join(
-                f"{name} {out['transport'][name]['p50']:.3f}/{out['transport'][name]['p99']:.3f}"
-                for name in ("tls", "tcp")
-            )
-        )
-    if args.security != "off":
-        out["signing"] = signing_cost()
-        print("signing: " + json.dumps({k: round(v, 2) for k, v in out["signing"].items()}))
-    return out
-
-
-def _print_repeat(r: LiveRepeat, index: int, secure: bool, learn: bool) -> None:
+def _print_repeat(
+    r: LiveRepeat, index: int, secure: bool, learn: bool, protocol: str = "ours"
+) -> None:
     print(
-        f"repeat {index + 1} (security {'on' if secure else 'off'}, clocks "
+        f"repeat {index + 1} ({protocol}, security {'on' if secure else 'off'}, clocks "
         f"{'learnt' if learn else 'trusted'}): command accepted "
         f"p50 {r.transport_ms_p50:.2f} ms p99 {r.transport_ms_p99:.2f} ms, driven p50 "
         f"{r.applied_ms_p50:.2f} ms p99 {r.applied_ms_p99:.2f} ms ({r.commands} "
@@ -380,10 +343,18 @@ def run_bench_live(args: argparse.Namespace) -> int:
     repeats: list[LiveRepeat] = []
     insecure_repeats: list[LiveRepeat] = []
     trusted_repeats: list[LiveRepeat] = []
+    ros2_repeats: list[LiveRepeat] = []
     modes = {"on": [True], "off": [False], "both": [True, False]}[args.security]
     clocks = {"learn": [True], "trust": [False], "both": [True, False]}[args.clock]
     runs = [(s, learn) for s in modes for learn in clocks if learn == clocks[0] or s == modes[0]]
     for index in range(args.repeats):
+        if args.protocol != "pcsa":  # ROS 2 mode's run (first, or alone with ros2)
+            log.info("repeat %d of %d in ROS 2 mode: starting the stack", index + 1, args.repeats)
+            r = _one_repeat(args, index, modes[0], ros2=True)
+            (ros2_repeats if args.protocol == "both" else repeats).append(r)
+            _print_repeat(r, index, modes[0], False, "ROS 2")
+            if args.protocol == "ros2":
+                continue
         for secure, learn in runs:
             log.info(
                 "repeat %d of %d, security %s, clocks %s: starting the stack",
@@ -421,18 +392,25 @@ def run_bench_live(args: argparse.Namespace) -> int:
         )
     }
     config["security"], config["clock"] = args.security, args.clock
+    config["protocol"] = args.protocol
     data: dict[str, Any] = {
         "config": config,
         "repeats": [asdict(r) for r in repeats],
         "median": median,
     }
-    for name, extra in (("insecure", insecure_repeats), ("trusted", trusted_repeats)):
+    extras = (("insecure", insecure_repeats), ("trusted", trusted_repeats), ("ros2", ros2_repeats))
+    for name, extra in extras:
         if extra:
             data[f"{name}_repeats"] = [asdict(r) for r in extra]
             data[f"{name}_median"] = {
                 field: statistics.median(float(getattr(r, field)) for r in extra)
                 for field in asdict(extra[0])
             }
-    data.update(_security_costs(args))
+    if ros2_repeats:
+        ros = data["ros2_median"]
+        print("ROS 2 mode against ours (medians): " + ", ".join(
+            f"{k} {ros[k]:.2f} / {median[k]:.2f} = {ros[k] / median[k]:.2f}×"
+            for k in ("transport_ms_p50", "applied_ms_p50", "estimator_rtf")))  # fmt: skip
+    data.update(security_costs(args.security, args.hub_commands))
     write_outputs(args, data, render="pcsa_link.present.service_pages:live_markdown")
     return 0

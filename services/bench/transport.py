@@ -1,4 +1,5 @@
-"""What the hub's security costs a command, apart from everything else the stack runs.
+"""What security costs a command, apart from everything else the stack runs: the hub's
+(``transport_latency``) and the signatures' (``signing_cost``).
 
 ``transport_latency`` starts our two hubs (``pcsa-link hub``, the ground network's and the
 robot network's, each its own process) once on plain TCP and once with mutual TLS and access
@@ -15,6 +16,7 @@ callback: two hub traversals and one re-publish, all that ``bench live`` measure
 from __future__ import annotations
 
 import json
+import logging
 import statistics
 import subprocess
 import sys
@@ -24,11 +26,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+from protocols.codec import encode
+from protocols.messages import MotionCommand
 from services.common.processes import free_port, stop_processes
 from services.common.settings import zenoh_client_config
 from services.security.provisioning import init_keys
+from services.security.signing import Signer, Verifier
 
-__all__ = ["transport_latency"]
+__all__ = ["security_costs", "signing_cost", "transport_latency"]
+
+log = logging.getLogger("pcsa_link.bench")
 
 _CMD = "pcsa/r1/robot/cmd"  # one key on both networks
 
@@ -131,3 +138,51 @@ def transport_latency(messages: int = 600, rate: float = 50.0, blocks: int = 3) 
 def _quantiles(values: list[float]) -> dict[str, float]:
     cuts = statistics.quantiles(values, n=100)
     return {"p50": cuts[49], "p99": cuts[98], "n": float(len(values))}
+
+
+def signing_cost(repeats: int = 2000) -> dict[str, float]:
+    """Median µs to sign and to verify one typical command, over ``repeats`` of each."""
+
+    with tempfile.TemporaryDirectory() as directory:
+        init_keys(Path(directory), [])
+        signer, verifier = (
+            Signer.load(Path(directory), "operator"),
+            Verifier.load(Path(directory), "operator"),
+        )
+    message = encode(
+        MotionCommand(robot_id="r1", session=1, seq=1, stamp=1.7e9, speed=3.0, steer=0.1)
+    )
+    sealed = signer.seal(message)
+    sign, verify = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        signer.seal(message)
+        middle = time.perf_counter()
+        verifier.open(sealed)
+        sign.append(middle - start)
+        verify.append(time.perf_counter() - middle)
+    return {
+        "sign_us": statistics.median(sign) * 1e6,
+        "verify_us": statistics.median(verify) * 1e6,
+        "bytes_added": len(sealed) - len(message),
+    }
+
+
+def security_costs(security: str, hub_commands: int) -> dict[str, Any]:
+    """``bench live --security``'s extras: the hub alone, TLS against TCP (``both``), and the
+    signatures' cost (unless ``off``)."""
+    out: dict[str, Any] = {}
+    if security == "both" and hub_commands > 0:
+        log.info("the hub alone: plain TCP against mutual TLS and access control")
+        out["transport"] = transport_latency(hub_commands)
+        print(
+            "hub alone, command p50/p99 (ms): "
+            + ", ".join(
+                f"{name} {out['transport'][name]['p50']:.3f}/{out['transport'][name]['p99']:.3f}"
+                for name in ("tls", "tcp")
+            )
+        )
+    if security != "off":
+        out["signing"] = signing_cost()
+        print("signing: " + json.dumps({k: round(v, 2) for k, v in out["signing"].items()}))
+    return out

@@ -65,6 +65,8 @@ def test_bench_live_measures_a_running_stack(tmp_path):
             "1",
             "--clock",
             "both",
+            "--protocol",
+            "both",
             "--json",
             str(tmp_path / "l.json"),
             "--report",
@@ -84,6 +86,11 @@ def test_bench_live_measures_a_running_stack(tmp_path):
     assert trusted["clock_shift_s"] == 0.0 and trusted["offset_error_ms"] is None  # NaN: none
     assert trusted["commands"] > 40
     assert "## Time across the link" in (tmp_path / "l.md").read_text()
+    # and once in ROS 2 mode: the teleop's Twists drove it, its estimator kept up
+    ros2 = data["ros2_repeats"][0]
+    assert ros2["commands"] > 40 and ros2["estimator_rtf"] > 0 and ros2["clock_shift_s"] == 0
+    assert data["config"]["protocol"] == "both" and "ros2_median" in data
+    assert "## ROS 2 mode against ours" in (tmp_path / "l.md").read_text()
     hub = data["transport"]  # the hub alone, both ways, 3 blocks of 30 commands each
     assert hub["tls"]["n"] == hub["tcp"]["n"] == 90 and 0 < hub["tls"]["p50"] < 1000
     assert repeat["commands"] > 40  # 40 commands/s for 2 s
