@@ -168,6 +168,21 @@ class Observer:
 
         return on
 
+    def watch(self, where, key, stored_as, convert):
+        """Also keep, under ``stored_as``, what ``convert`` makes of each payload on ``key``
+        (ROS 2 mode's messages as ours, so one test reads both protocols)."""
+        self.messages.setdefault(stored_as, [])
+
+        def on(sample):
+            try:
+                message = convert(sample.payload.to_bytes())
+            except ValueError:
+                return
+            with self.lock:
+                self.messages[stored_as].append((time.monotonic(), message))
+
+        self.subscribers.append(where.declare_subscriber(key, on))
+
     def get(self, key):
         with self.lock:
             return list(self.messages[key])
@@ -193,8 +208,12 @@ class Stack:
         robot_args=(),
         estimator_args=(),
         keys=None,
+        protocol="pcsa",
     ):
         self.hub, self.robot_hub = hub, robot_hub
+        # ROS 2 mode: every service speaks it, the clocks bounded as up bounds them
+        self.protocol = ["--protocol", protocol] if protocol != "pcsa" else []
+        clocks = ["--clock-offset-bound", "0.1"] if protocol != "pcsa" else []
         # signed commands and telemetry, as a deployment runs them (--insecure: keys=False)
         self.security = ["--insecure"] if keys is False else ["--keys", str(keys or KEYS)]
         self.scenario = scenario
@@ -202,8 +221,9 @@ class Stack:
         self.link_url = f"http://127.0.0.1:{free_port()}"
         self.api_url = f"http://127.0.0.1:{free_port()}"
         self.services = {}
-        self.robot_args, self.teleop_args = list(robot_args), list(teleop_args)
-        self.estimator_args = list(estimator_args)
+        self.robot_args = [*self.protocol, *clocks, *robot_args]
+        self.teleop_args = [*self.protocol, *clocks, *teleop_args]
+        self.estimator_args = [*self.protocol, *estimator_args]
         self.observer = Observer(
             session,
             [
@@ -214,7 +234,10 @@ class Stack:
             robot_session,
             [(robot_key("r1", "cmd"), MotionCommand)],  # what the link delivered to the robot
         )
-        link = ["link", "--port", self.link_url.rsplit(":", 1)[1], *link_args(hub, robot_hub)]
+        if protocol != "pcsa":
+            _watch_ros2(self.observer, session, robot_session)
+        link = ["link", "--port", self.link_url.rsplit(":", 1)[1], *link_args(hub, robot_hub),
+                *self.protocol]  # fmt: skip
         self.services["link"] = Service(link, None)
         self.start_estimator()
         self._wait_healthy("link", self.link_url)
@@ -291,6 +314,24 @@ class Stack:
                 self.services[name].stop()
         for subscriber in self.observer.subscribers:
             subscriber.undeclare()
+
+
+def _watch_ros2(observer, ground, robot):
+    """ROS 2 mode's status (the robot's DiagnosticArray, on the ground network) and commands
+    (the Twists the link delivered, on the robot's), kept where our protocol's are."""
+    from protocols.ros2 import TOPICS, subscription_key
+    from services.ros2.convert import status_from_diagnostics
+    from services.ros2.wire import decode_ros
+
+    def status(payload):
+        message = decode_ros(payload, TOPICS["status"].type)
+        return status_from_diagnostics(message, "r1", time.time())
+
+    diagnostics = subscription_key(0, "r1", "diagnostics", TOPICS["status"].type)
+    observer.watch(ground, diagnostics, robot_key("r1", "status"), status)
+    twists = subscription_key(0, "r1", "cmd_vel", TOPICS["cmd"].type)
+    observer.watch(robot, twists, robot_key("r1", "cmd"),
+                   lambda payload: decode_ros(payload, TOPICS["cmd"].type))  # fmt: skip
 
 
 @pytest.fixture

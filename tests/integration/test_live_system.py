@@ -1,4 +1,5 @@
-"""The whole live system over real Zenoh on loopback: link, robot, teleop, estimator processes.
+"""The whole live system over real Zenoh on loopback: link, robot, teleop, estimator processes
+(the safety tests in ROS 2 mode too: ``PROTOCOLS``).
 
 The course is ``yard-loop`` (about 150 m, 49 simulated seconds) at 4× real time, the
 estimator runs PCSA-FastSLAM 2.0 with 50 particles. Stated error bounds (docs/live.md):
@@ -25,6 +26,8 @@ from tests.integration.conftest import wait_for
 pytestmark = pytest.mark.integration
 
 COURSE_WALL_SECONDS = 49.0 / 4.0
+# the safety tests run in both protocols: ours, and ROS 2 mode's Twists and diagnostics
+PROTOCOLS = ["pcsa", "ros2"]
 
 
 def follow(stack, timeout):
@@ -85,9 +88,10 @@ def test_course_completes_over_20_percent_uplink_loss_and_100_ms_latency(stack):
     assert status.dropped_stale == 0
 
 
-def test_uplink_outage_stops_the_robot_within_the_timeout_and_it_resumes(stack):
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+def test_uplink_outage_stops_the_robot_within_the_timeout_and_it_resumes(stack, protocol):
     timeout = 0.5
-    s = stack(teleop_args=["--no-auto-rearm"])
+    s = stack(teleop_args=["--no-auto-rearm"], protocol=protocol)
     s.drive()
     with LinkControl(s.link_url) as link:
         wait_for(lambda: link.stats("uplink")["delivered"] > 200, 10.0, "commands flowing")
@@ -148,8 +152,9 @@ def test_bursty_downlink_loss_estimator_keeps_serving_counts_and_stays_bounded(s
     assert stats["messages"]["scan"]["lost"] > 0
 
 
-def test_duplicated_and_reordered_commands_are_never_applied_twice_or_out_of_order(stack):
-    s = stack()
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+def test_duplicated_and_reordered_commands_are_never_applied_twice_or_out_of_order(stack, protocol):
+    s = stack(protocol=protocol)
     with LinkControl(s.link_url) as link:
         link.set(
             uplink={
@@ -273,8 +278,9 @@ def test_autopilot_can_drive_from_the_estimate_instead_of_the_truth(stack):
     assert max(errors(pairs)) <= 1.5
 
 
-def test_the_autopilot_of_up_rearms_after_comms_lost_once_the_link_is_back(stack):
-    s = stack(teleop_args=["--auto-rearm"])
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+def test_the_autopilot_of_up_rearms_after_comms_lost_once_the_link_is_back(stack, protocol):
+    s = stack(teleop_args=["--auto-rearm"], protocol=protocol)
     s.drive()
     with LinkControl(s.link_url) as link:
         wait_for(lambda: link.stats("uplink")["delivered"] > 200, 10.0, "commands flowing")
