@@ -179,3 +179,15 @@ def test_the_recording_parts_metadata_is_json_in_custom_data(tmp_path):
     text = (tmp_path / "part0" / "metadata.yaml").read_text()
     assert "custom_data" in text and "pcsa-link.link" in text
     assert bag_metadata(tmp_path / "part0")["link"] == {"a": "1"}
+
+
+def test_a_rotated_recording_is_one_whole_bag_per_part(tmp_path, theirs):
+    sink = RosbagSink(_settings(tmp_path, rotate_seconds=1e-9), {})
+    sink.write(ODOM, _odometry(theirs, 1), 1, _attachment(1))
+    sink.maybe_rotate()  # older than a nanosecond: the bag is closed whole
+    sink.write(ODOM, _odometry(theirs, 2), 2, _attachment(2))
+    sink.close()
+    assert [p.name for p in sink.files] == ["bag", "bag-1"]
+    for part in sink.files:
+        assert [m.topic for m in read_bag(part)] == ["/r1/odom"]
+    assert bag_metadata(sink.files[1])["recording"] == {"part": "1"}
