@@ -28,6 +28,8 @@ estimator's ROS 2 face and core (``replay_rosbag``).
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import json
 import logging
 import math
@@ -81,6 +83,8 @@ BAG_VERSION: Literal[9] = 9  # rosbag2's metadata version (Jazzy writes 9)
 CUSTOM_PREFIX = "pcsa-link."  # custom_data keys of the run's metadata sections
 TRUTH_TOPIC = "truth/pose"  # under the robot's namespace, a geometry_msgs/PoseStamped
 TRUTH_TYPE = "geometry_msgs/msg/PoseStamped"
+REORDER_WINDOW = 64  # a robot's messages a replay holds back to restore its order (≈ 1.4 s)
+RESTART_GAP = 5.0  # s: a stamp this far behind the robot's newest is a restart
 _ZERO = QosTime(0, 0)
 # what our publishers offer (rmw_zenoh's default profile: reliable, volatile, keep last 10)
 _OFFERED = [
@@ -326,29 +330,36 @@ def in_robot_order(
     messages: Iterable[BagMessage],
 ) -> Iterator[tuple[BagMessage, float | None]]:
     """The bag's messages with the stamps of the odometry and scans, each robot's in the order
-    it sent them: its odometry, then the scan of the same stamp. The two come from two
-    publishers, between which Zenoh keeps no order, so the recorder may have heard them the
-    other way round; the estimator applies them alike either way, but the estimate it publishes
-    between them differs. Other messages pass through as they come."""
-    held: dict[str, tuple[BagMessage, float | None]] = {}  # robot → a scan not yet passed on
+    it sent them: by stamp, a period's odometry before its scan. The two come from two
+    publishers, between which Zenoh keeps no order, and the recorder and the estimator each
+    hear them in their own: a scan can come in after the next odometry, or before its own.
+    So each robot's are held back, up to ``REORDER_WINDOW`` of them, and let go in the robot's
+    order; a stamp far behind the newest (``RESTART_GAP``) is the robot's restart, which lets
+    go of all held first. Other messages pass through as they come."""
+    held: dict[str, list[tuple[float, int, int, BagMessage]]] = {}
+    newest: dict[str, float] = {}
+    arrival = itertools.count()
     for message in messages:
         robot, _, name = message.topic.strip("/").partition("/")
-        if name not in ("odom", "landmarks"):
+        stamp = stamp_of(message) if name in ("odom", "landmarks") else None
+        if stamp is None:
             yield message, None
             continue
-        stamp = stamp_of(message)
-        scan = held.pop(robot, None)
-        if name == "odom" and scan is not None and scan[1] == stamp:
-            yield message, stamp  # the odometry the robot sent first
-            yield scan
-            continue
-        if scan is not None:
-            yield scan
-        if name == "landmarks":
-            held[robot] = (message, stamp)
-        else:
-            yield message, stamp
-    yield from held.values()
+        heap = held.setdefault(robot, [])
+        if stamp < newest.get(robot, stamp) - RESTART_GAP:
+            while heap:
+                first = heapq.heappop(heap)
+                yield first[3], first[0]
+            newest[robot] = stamp
+        newest[robot] = max(newest.get(robot, stamp), stamp)
+        heapq.heappush(heap, (stamp, 0 if name == "odom" else 1, next(arrival), message))
+        if len(heap) > REORDER_WINDOW:
+            first = heapq.heappop(heap)
+            yield first[3], first[0]
+    for heap in held.values():
+        while heap:
+            first = heapq.heappop(heap)
+            yield first[3], first[0]
 
 
 def replay_rosbag(

@@ -20,7 +20,6 @@ from services.recording.rosbag import (
     RosbagSink,
     SampleRebuilder,
     bag_metadata,
-    in_robot_order,
     is_rosbag,
     read_bag,
 )
@@ -144,11 +143,13 @@ def test_a_replay_infers_the_sequence_numbers_a_bag_does_not_keep():
     assert key == topic_key(0, "r2", "odom", TOPICS["odom"].type)
 
 
-def test_a_scan_heard_before_its_odometry_is_put_back_after_it(theirs, monkeypatch):
+def test_a_replay_puts_each_robot_s_telemetry_back_in_the_order_it_was_sent(monkeypatch):
     import services.recording.rosbag as rosbag
 
     stamps = {}
     monkeypatch.setattr(rosbag, "stamp_of", lambda m: stamps[id(m)])
+    monkeypatch.setattr(rosbag, "REORDER_WINDOW", 4)
+    monkeypatch.setattr(rosbag, "RESTART_GAP", 1.0)
 
     def made(topic, stamp):
         message = BagMessage(topic, "x", 0, b"")
@@ -157,19 +158,28 @@ def test_a_scan_heard_before_its_odometry_is_put_back_after_it(theirs, monkeypat
 
     heard = [
         made("/r1/odom", 1.0),
-        made("/r1/landmarks", 1.0),
-        made("/r1/landmarks", 1.2),  # heard first …
-        made("/r1/truth/pose", 0.0),
-        made("/r1/odom", 1.2),  # … though sent after this
-        made("/r1/landmarks", 1.4),  # a scan whose odometry the recorder missed
+        made("/r1/landmarks", 1.2),  # heard before its odometry …
+        made("/r1/odom", 1.2),
+        made("/r1/odom", 1.4),
+        made("/r1/landmarks", 1.0),  # … and one heard after the next odometry
+        made("/r1/truth/pose", 0.0),  # passes through at once
+        made("/r2/odom", 1.0),  # another robot's: its own order
         made("/r1/odom", 1.6),
-        made("/r1/landmarks", 1.8),  # the last
+        made("/r1/odom", 1.8),
+        made("/r1/odom", 0.025),  # the robot restarted: what was held goes first
+        made("/r1/landmarks", 0.025),
     ]
-    order = [(m.topic.rsplit("/", 1)[-1], s) for m, s in in_robot_order(heard)]
-    assert order == [
-        ("odom", 1.0), ("landmarks", 1.0), ("pose", None), ("odom", 1.2), ("landmarks", 1.2),
-        ("landmarks", 1.4), ("odom", 1.6), ("landmarks", 1.8),
+    out = [(m.topic, s) for m, s in rosbag.in_robot_order(heard)]
+    assert [o for o in out if o[0] == "/r1/truth/pose"] == [("/r1/truth/pose", None)]
+    robot1 = [(topic.rsplit("/", 1)[-1], s) for topic, s in out if topic.startswith("/r1/o")
+              or topic.startswith("/r1/l")]  # fmt: skip
+    assert robot1 == [
+        ("odom", 1.0), ("landmarks", 1.0), ("odom", 1.2), ("landmarks", 1.2), ("odom", 1.4),
+        ("odom", 1.6), ("odom", 1.8), ("odom", 0.025), ("landmarks", 0.025),
     ]  # fmt: skip
+    assert ("/r2/odom", 1.0) in out and len(out) == len(heard)
+    # the window bounds what is held: with 4, the first odometry is let go by the fifth
+    assert out.index(("/r1/odom", 1.0)) < out.index(("/r1/truth/pose", None))
 
 
 def test_the_recording_parts_metadata_is_json_in_custom_data(tmp_path):
