@@ -8,7 +8,8 @@ recorded ground truth. The algorithm, particle count and seed default to the liv
 (from the recording's metadata) and can be changed, so one recording compares algorithms. With
 the live settings every estimate the live estimator published is reproduced exactly; the
 command checks and says so. ``--realtime`` publishes the recording back onto Zenoh instead,
-at its original pace.
+at its original pace. A ROS 2 bag (``record --protocol ros2``) replays through the estimator's
+ROS 2 face instead (``services.recording.rosbag``).
 """
 
 from __future__ import annotations
@@ -307,7 +308,9 @@ def add_recording_parsers(subparsers: argparse._SubParsersAction[argparse.Argume
         help="feed a recording's telemetry into a filter offline and score it, or republish it",
         description=(__doc__ or "").split("\n\n", 1)[1],
     )
-    replay.add_argument("file", metavar="FILE.mcap")
+    replay.add_argument(
+        "file", metavar="FILE.mcap", help="our recording, or a ROS 2 bag (its directory or .mcap)"
+    )
     replay.add_argument("--algorithm", help="default: the live estimator's")
     replay.add_argument("--particles", type=int, help="default: the live estimator's")
     replay.add_argument("--seed", type=int, help="default: the live estimator's")
