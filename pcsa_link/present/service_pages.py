@@ -143,6 +143,10 @@ def _protocol_section(data: dict[str, Any]) -> list[str]:
         "paired difference (ours − ROS 2) with its 95% confidence interval and the paired "
         "t-test's p. The aim is ROS 2 mode within 10 % of ours.",
         "",
+        '"Driven" adds the wait for the robot\'s next control tick, whose phase against the '
+        "teleop's is set as each stack starts (0 to one control period): it varies between "
+        "the repeats of either protocol more than between the protocols.",
+        "",
         "| measure | ours | ROS 2 mode | ROS 2 / ours | paired difference | p |",
         "|---|---|---|---|---|---|",
         *[
