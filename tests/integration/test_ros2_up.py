@@ -163,3 +163,46 @@ def _check_bag(record, in_order):
         assert result["live_reproduced"] == result["live_estimates"], result
     else:  # the estimates before it heard a message late, at least
         assert result["live_reproduced"] > 0, result
+
+
+def test_a_fleet_in_ros2_mode_is_two_namespaces_and_the_graph_crosses_the_link():
+    """Two robots, each its own namespace and its own identity: the autopilot drives both over
+    ROS 2, the estimator publishes each one's pose under its namespace, and the robots' nodes
+    (declared on the robot network) are in the ground network's ROS graph: what `ros2 node
+    list` there would read."""
+    from protocols.ros2 import graph_key
+
+    with running_up(["--scenario", "yard-loop", "--protocol", "ros2", "--robots", "2"],
+                    robots=2) as stack:  # fmt: skip
+        config = zenoh.Config.from_json5(stack.zenoh_config("observer"))
+        with zenoh.open(config) as session:
+            truths = {"r1": [], "r2": []}
+            poses = {"r1": [], "r2": []}
+            watched = [
+                *(session.declare_subscriber(truth_key(r), lambda s, r=r: truths[r].append(
+                    decode(s.payload.to_bytes(), GroundTruth))) for r in truths),
+                *(session.declare_subscriber(
+                    subscription_key(0, r, "estimate/pose", TOPICS["pose"].type),
+                    poses[r].append) for r in poses),
+            ]  # fmt: skip
+            wait_for(lambda: all(t and t[-1].speed > 1.0 for t in truths.values()), 30.0,
+                     "the autopilot to drive both robots")  # fmt: skip
+            wait_for(lambda: all(len(p) > 5 for p in poses.values()), 20.0, "both estimates")
+            for robot in poses:  # each estimate under its own namespace, near its own robot
+                pose = STORE.deserialize_cdr(poses[robot][-1].payload.to_bytes(),
+                                             TOPICS["pose"].type.name).pose.pose  # fmt: skip
+                truth = truths[robot][-1]
+                assert math.hypot(pose.position.x - truth.x, pose.position.y - truth.y) < 3.0
+
+            def nodes():
+                """namespace/name of each node token: @ros2_lv/<domain>/<zid>/<node id>/
+                <entity id>/NN/<enclave>/<namespace>/<name>"""
+                replies = session.liveliness().get(graph_key(0), timeout=5.0)
+                parts = [str(r.ok.key_expr).split("/") for r in replies if r.ok is not None]
+                return {f"{p[7]}/{p[8]}" for p in parts if len(p) >= 9 and p[5] == "NN"}
+
+            wait_for(lambda: {"%r1/robot", "%r2/robot", "%r1/estimator"} <= nodes(), 10.0,
+                     "the robots' nodes in the ground network's graph")  # fmt: skip
+            for subscriber in watched:
+                subscriber.undeclare()
+    assert stack.returncode in (0, -15), stack.log[-3000:]
