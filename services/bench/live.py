@@ -19,6 +19,9 @@ Zenoh hub from here and, after a warm-up, measures for ``--seconds``:
   ground truth measured. ``--clock both`` runs each repeat once learning the offset and once
   with the robot told the clocks agree (no shift, ``--clock-offset-bound 0``: today's
   behaviour without the estimate), for the command latency with and without it.
+- ROS 2 mode: ``--protocol both`` also starts each repeat's stack with ``--protocol ros2``
+  (Twists, Odometry and the estimate on ``rmw_zenoh``'s keys, unsigned, the clocks bounded by
+  ``up``), for the command latency and the estimator's real-time factor side by side.
 
 Every figure is the median over the repeats; the page lists each repeat too.
 """

@@ -176,13 +176,7 @@ class RecordingSink:
         recorder = self._recorder
         if recorder is None:
             return
-        too_big = self.settings.rotate_bytes is not None and (
-            recorder.size() >= self.settings.rotate_bytes
-        )
-        too_old = self.settings.rotate_seconds is not None and (
-            time.monotonic() - self._opened_at >= self.settings.rotate_seconds
-        )
-        if too_big or too_old:
+        if self.settings.rotation_due(recorder.size(), time.monotonic() - self._opened_at):
             recorder.close()
             log.info("closed %s (%d messages)", recorder.path, recorder.messages)
             self._recorder = None

@@ -196,13 +196,7 @@ class RosbagSink:
     def maybe_rotate(self) -> None:
         if self._writer is None:
             return
-        too_big = self.settings.rotate_bytes is not None and (
-            self._size() >= self.settings.rotate_bytes
-        )
-        too_old = self.settings.rotate_seconds is not None and (
-            time.monotonic() - self._opened_at >= self.settings.rotate_seconds
-        )
-        if too_big or too_old:
+        if self.settings.rotation_due(self._size(), time.monotonic() - self._opened_at):
             self.close()
 
     def close(self) -> None:

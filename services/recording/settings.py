@@ -52,6 +52,12 @@ class RecorderSettings(ProtocolSettings, ZenohSettings):
             )
         return self
 
+    def rotation_due(self, size: int, age: float) -> bool:
+        """Whether a file (or bag) of ``size`` bytes, open ``age`` s, is to be closed."""
+        too_big = self.rotate_bytes is not None and size >= self.rotate_bytes
+        too_old = self.rotate_seconds is not None and age >= self.rotate_seconds
+        return too_big or too_old
+
     def recorded_keys(self) -> list[str]:
         """The key expressions this recorder subscribes to."""
         if self.keys is not None:
