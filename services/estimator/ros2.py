@@ -43,12 +43,13 @@ from services.ros2.convert import (
 )
 from services.ros2.wire import Attachment, NodeEntities, PublisherSessions, decode_ros, encode_ros
 
-__all__ = ["PATH_POSES", "RosEstimator"]
+__all__ = ["PATH_POSES", "TELEMETRY_TOPICS", "RosEstimator"]
 
 log = logging.getLogger("pcsa_link.estimator")
 
 PATH_POSES = 2000  # a Path longer than this is thinned to it
-_IN = {"odom": "odom", "landmarks": "scan"}  # ROS topic → our telemetry kind
+# a robot's ROS topic the estimator reads → our telemetry kind (and its role in TOPICS)
+TELEMETRY_TOPICS = {"odom": "odom", "landmarks": "scan"}
 Put = Callable[[str, bytes, bytes | None], None]
 
 
@@ -90,14 +91,14 @@ class RosEstimator:
             raise ValueError(f"not an rmw_zenoh topic key: {key!r}")
         _, name, _, _ = parsed
         robot, _, topic = name.strip("/").partition("/")
-        if topic not in _IN:
+        if topic not in TELEMETRY_TOPICS:
             raise ValueError(f"not a robot's odom or landmarks: {name!r}")
         robot_key(robot, "odom")  # a ValueError names a robot id our keys cannot carry
         if attachment is None:
             raise ValueError("no rmw_zenoh attachment (rmw_zenoh drops such a sample too)")
         meta = Attachment.decode(attachment)
         seq = meta.seq - 1  # rmw_zenoh counts from 1, our telemetry from 0 (a start)
-        kind = _IN[topic]
+        kind = TELEMETRY_TOPICS[topic]
         session = self._session(robot, meta.gid if kind == "odom" else None)
         self._meet(robot)
         if kind == "scan":

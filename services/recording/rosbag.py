@@ -58,7 +58,7 @@ from protocols.messages import GroundTruth
 from protocols.ros2 import TOPICS, parse_topic_key, topic_key, type_name_of
 from services.common.shell import MalformedLog
 from services.estimator.core import EstimatorCore
-from services.estimator.ros2 import RosEstimator
+from services.estimator.ros2 import TELEMETRY_TOPICS, RosEstimator
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import TrajectoryView
 from services.recording.outcome import ReplayResult, RobotReplay, feed, result_of, stamp_key
@@ -284,7 +284,7 @@ class SampleRebuilder:
 
     def sample(self, message: BagMessage, stamp: float) -> tuple[str, bytes, bytes] | None:
         robot, _, name = message.topic.strip("/").partition("/")
-        role = {"odom": "odom", "landmarks": "scan"}.get(name)
+        role = TELEMETRY_TOPICS.get(name)
         if role is None or not robot:
             return None
         seq, last_stamp = self._last.get(message.topic, (0, math.nan))
@@ -314,9 +314,8 @@ def pose_of(message: BagMessage) -> tuple[float, float, float, float] | None:
         decoded = type_store().deserialize_cdr(message.data, message.type_name)
     except Exception:  # rosbags raises struct.error, IndexError, …
         return None
-    pose = (
-        decoded.pose.pose if message.type_name.endswith("WithCovarianceStamped") else (decoded.pose)
-    )
+    with_covariance = message.type_name.endswith("WithCovarianceStamped")
+    pose = decoded.pose.pose if with_covariance else decoded.pose
     return (seconds_of(decoded.header.stamp), *planar_of(pose))
 
 
@@ -335,25 +334,29 @@ def in_robot_order(
     arrival = itertools.count()
     for message in messages:
         robot, _, name = message.topic.strip("/").partition("/")
-        stamp = stamp_of(message) if name in ("odom", "landmarks") else None
+        stamp = stamp_of(message) if name in TELEMETRY_TOPICS else None
         if stamp is None:
             yield message, None
             continue
         heap = held.setdefault(robot, [])
-        if stamp < newest.get(robot, stamp) - RESTART_GAP:
-            while heap:
-                first = heapq.heappop(heap)
-                yield first[3], first[0]
+        if stamp < newest.get(robot, stamp) - RESTART_GAP:  # a restart: its stamps begin again
+            yield from _let_go(heap, 0)
             newest[robot] = stamp
-        newest[robot] = max(newest.get(robot, stamp), stamp)
+        else:
+            newest[robot] = max(newest.get(robot, stamp), stamp)
         heapq.heappush(heap, (stamp, 0 if name == "odom" else 1, next(arrival), message))
-        if len(heap) > REORDER_WINDOW:
-            first = heapq.heappop(heap)
-            yield first[3], first[0]
+        yield from _let_go(heap, REORDER_WINDOW)
     for heap in held.values():
-        while heap:
-            first = heapq.heappop(heap)
-            yield first[3], first[0]
+        yield from _let_go(heap, 0)
+
+
+def _let_go(
+    heap: list[tuple[float, int, int, BagMessage]], keep: int
+) -> Iterator[tuple[BagMessage, float | None]]:
+    """The held messages, earliest first, until ``keep`` are left."""
+    while len(heap) > keep:
+        stamp, _, _, message = heapq.heappop(heap)
+        yield message, stamp
 
 
 def replay_rosbag(
@@ -381,7 +384,7 @@ def replay_rosbag(
     for message, stamp in in_robot_order(messages_in):
         robot_id, _, name = message.topic.strip("/").partition("/")
         replay = robots.get(robot_id) or robots.setdefault(robot_id, RobotReplay(robot_id))
-        if name in ("odom", "landmarks"):
+        if name in TELEMETRY_TOPICS:
             sample = None if stamp is None else rebuild.sample(message, stamp)
             translated = None if sample is None else face.on_sample(*sample)
             if translated is None:
