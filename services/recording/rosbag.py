@@ -309,7 +309,10 @@ def stamp_of(message: BagMessage) -> float | None:
 
 
 def pose_of(message: BagMessage) -> tuple[float, float, float, float] | None:
-    """(stamp, x, y, heading) of a recorded truth or estimate pose, else None."""
+    """(stamp, x, y, heading) of a recorded truth or estimate pose, else None (a message of
+    another type on its topic included)."""
+    if message.type_name not in (TRUTH_TYPE, TOPICS["pose"].type.name):
+        return None
     try:
         decoded = type_store().deserialize_cdr(message.data, message.type_name)
     except Exception:  # rosbags raises struct.error, IndexError, …
@@ -385,7 +388,11 @@ def replay_rosbag(
         robot_id, _, name = message.topic.strip("/").partition("/")
         replay = robots.get(robot_id) or robots.setdefault(robot_id, RobotReplay(robot_id))
         if name in TELEMETRY_TOPICS:
-            sample = None if stamp is None else rebuild.sample(message, stamp)
+            try:
+                sample = None if stamp is None else rebuild.sample(message, stamp)
+            except ValueError as error:  # a topic no rmw_zenoh key can carry: counted, dropped
+                core.malformed.drop(name, str(error))
+                continue
             translated = None if sample is None else face.on_sample(*sample)
             if translated is None:
                 continue

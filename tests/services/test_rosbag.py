@@ -201,3 +201,24 @@ def test_a_rotated_recording_is_one_whole_bag_per_part(tmp_path, theirs):
     for part in sink.files:
         assert [m.topic for m in read_bag(part)] == ["/r1/odom"]
     assert bag_metadata(sink.files[1])["recording"] == {"part": "1"}
+
+
+def test_a_hostile_bag_is_replayed_with_what_is_wrong_counted_not_fatal(tmp_path, theirs):
+    """A bag made by rosbags' own writer, not ours: a topic no ROS name can carry, odometry
+    on a landmarks topic and on the truth's, stamps far ahead and negative."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from services.estimator.settings import EstimatorSettings
+    from services.recording.rosbag import replay_rosbag
+
+    with Writer(tmp_path / "hostile", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic in ["/r 1/odom", "/odom", "/r1/odom", "/r1/landmarks", "/r1/truth/pose"]:
+            connection = writer.add_connection(topic, "nav_msgs/msg/Odometry", typestore=theirs)
+            for index, sec in enumerate([1, 2**31 - 1, -5, 3]):
+                writer.write(connection, index + 1, _odometry(theirs, sec))
+    settings = EstimatorSettings(insecure=True, protocol="ros2", publish_estimates=False)
+    result = replay_rosbag(tmp_path / "hostile", settings).summary()
+    odometry = result["robots"]["r1"]["stats"]["messages"]["odom"]
+    assert odometry["received"] == 3 and odometry["applied"] == 1  # the far and the negative
+    assert odometry["implausible"] == 2  # stamps refused as the core refuses them live
+    assert result["robots"]["r1"]["compared_with_truth"] == 0  # no PoseStamped truth in it
