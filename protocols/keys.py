@@ -13,6 +13,7 @@ a key is one key on both (``services/link/routes.py``'s default routes).
 | ``pcsa/{id}/estimate/api/{what}`` | an estimator shard answers queries | never |
 | ``pcsa/_link/{uplink,downlink}/stats`` | link, once a second | never |
 | ``pcsa/_estimators/{shard}`` | an estimator shard's liveliness token | never |
+| ``pcsa/_checkpoints/{id}`` | an estimator shard: a robot's checkpoint, signed; queried | never |
 """
 
 from __future__ import annotations
@@ -20,26 +21,31 @@ from __future__ import annotations
 import re
 
 __all__ = [
+    "CHECKPOINTS",
     "DOWNLINK_KINDS",
     "KEY_CHUNK",
     "QUERIES",
     "ROBOT_ID_PATTERN",
     "SHARDS",
     "UPLINK_KINDS",
+    "checkpoint_key",
     "estimate_key",
     "estimate_query_key",
     "link_stats_key",
     "parse_robot_key",
     "parse_truth_key",
     "robot_id_of",
+    "robot_id_of_checkpoint",
     "robot_key",
     "shard_key",
+    "shard_names",
     "teleop_key",
     "truth_key",
 ]
 
 UPLINK_KINDS = ("cmd",)
 SHARDS = "pcsa/_estimators"
+CHECKPOINTS = "pcsa/_checkpoints"
 QUERIES = ("pose", "map", "trajectory", "stats", "particles")
 DOWNLINK_KINDS = ("odom", "scan", "status")
 KEY_CHUNK = r"[A-Za-z0-9_-]{1,64}"  # a robot id or a shard name: one chunk of a key expression
@@ -84,9 +90,25 @@ def estimate_query_key(robot_id: str, what: str) -> str:
     return f"pcsa/{_check(robot_id)}/estimate/api/{what}"
 
 
+def shard_names(count: int) -> list[str]:
+    """The names ``up`` gives a fleet's ``count`` estimator shards."""
+    return [f"estimator-{i + 1}" for i in range(count)]
+
+
 def shard_key(shard: str) -> str:
     """An estimator shard's liveliness token (``*``: every shard's)."""
     return f"{SHARDS}/{_check(shard)}"
+
+
+def checkpoint_key(robot_id: str) -> str:
+    """Where the shards exchange a robot's checkpoint (``*``: every robot's)."""
+    return f"{CHECKPOINTS}/{_check(robot_id)}"
+
+
+def robot_id_of_checkpoint(key: str) -> str | None:
+    """The robot id of a ``pcsa/_checkpoints/{id}`` key, else None."""
+    robot_id = key.removeprefix(CHECKPOINTS + "/")
+    return robot_id if robot_id != key and _ROBOT_ID.match(robot_id) else None
 
 
 def robot_id_of(key: str) -> str | None:

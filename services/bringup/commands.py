@@ -18,6 +18,7 @@ from typing import Any
 
 from pydantic_settings import BaseSettings
 
+from protocols.keys import shard_names
 from services.bringup.play import played_profile, played_recordings
 from services.bringup.settings import UpSettings
 from services.common.cli import child_settings, settings_arguments
@@ -206,16 +207,14 @@ def _estimators(settings: UpSettings, extra: dict[str, Any]) -> list[tuple[str, 
         return [
             ("estimator", "estimator", _estimator(settings, settings.api_port, {**fleet, **extra}))
         ]
-    return [
-        (
-            f"estimator-{i + 1}",
-            "estimator",
-            _estimator(
-                settings, shard_port(settings, i), {**fleet, "shard": f"estimator-{i + 1}", **extra}
-            ),
-        )
-        for i in range(settings.shards)
-    ]
+    out = []
+    for i, name in enumerate(shard_names(settings.shards)):
+        own = dict(extra)
+        if own.get("state_dir") is not None:  # no disk shared: checkpoints go over Zenoh
+            own["state_dir"] = Path(own["state_dir"]) / name
+        shard = _estimator(settings, shard_port(settings, i), {**fleet, "shard": name, **own})
+        out.append((name, "estimator", shard))
+    return out
 
 
 def _fronts(settings: UpSettings, connect: dict[str, Any]) -> list[tuple[str, str, BaseSettings]]:

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import IO
 
 from pcsa_link.world.fleet import fleet_ids
+from protocols.keys import shard_names
 from services.bringup.commands import restartable, service_commands, shard_port
 from services.bringup.play import played_recordings
 from services.bringup.settings import UpSettings
@@ -152,7 +153,8 @@ class _Stack:
         keys = settings.keys
         if keys is None and not settings.insecure:  # secure by default, with no set-up
             keys = run_dir / "keys"
-            init_keys(keys, robot_ids(settings))
+            shards = shard_names(settings.shards) if settings.shards > 1 else []
+            init_keys(keys, robot_ids(settings), shards=shards)
         state = settings.state_dir or run_dir / "state"
         self.secure = keys is not None and not settings.insecure
         self.commands = dict(service_commands(settings, state, keys))

@@ -71,6 +71,15 @@ class Trajectory(BaseModel):
     poses: list[tuple[float, float, float, float]]
 
 
+class CheckpointStats(BaseModel):
+    """A shard's checkpoint exchange with the others (``services.estimator.exchange``)."""
+
+    sent: int
+    accepted: int
+    refused: dict[str, int]  # by cause: bad_signature, unknown_key, wrong_signer, older …
+    held: int  # robots whose newest checkpoint it holds (and answers a starting shard with)
+
+
 class ServiceStats(BaseModel):
     robots: list[str]
     malformed: dict[str, int]
@@ -83,6 +92,7 @@ class ServiceStats(BaseModel):
     shard: str | None = None  # this estimator's shard name (None: not sharded)
     shards: list[str] = []  # the shards alive that split the fleet, this one included
     backlog_dropped: int = 0  # other shards' robots' telemetry past the backlog's bounds
+    checkpoints: CheckpointStats | None = None  # a shard's: sent to, kept from the others
 
 
 class Identity(BaseModel):
@@ -318,6 +328,11 @@ def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
         shard=core.settings.shard,
         shards=[] if service.router is None else sorted(service.router.live()),
         backlog_dropped=0 if service.router is None else service.router.backlog_dropped,
+        checkpoints=(
+            None
+            if service.exchange is None
+            else CheckpointStats.model_validate(service.exchange.stats())
+        ),
     )
 
 

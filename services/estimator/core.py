@@ -89,6 +89,7 @@ class EstimatorCore:
         )
         self.unauthenticated: dict[str, int] = {}  # telemetry refused, by cause
         self._last_checkpoint = clock()
+        self.on_checkpoint: Callable[[bytes], None] | None = None  # told each one written
         # not sharded: every robot of the state directory resumes now; a shard resumes a
         # robot when it starts serving it (``track``)
         if settings.state_dir is not None and settings.shard is None:
@@ -431,10 +432,12 @@ class EstimatorCore:
 
     def _write(self, robot_id: str, track: RobotTrack) -> None:
         assert self.settings.state_dir is not None
-        write_checkpoint(
+        data = write_checkpoint(
             self.settings.state_dir,
             self.settings.identity(),
             robot_id,
             track.estimator,
             self.settings.shard,
         )
+        if data is not None and self.on_checkpoint is not None:
+            self.on_checkpoint(data)  # a shard's: to the other shards (``exchange``)

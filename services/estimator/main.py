@@ -16,12 +16,14 @@ from services.common.settings import Protocol
 from services.common.shell import MalformedLog, Publishers, stop_event
 from services.estimator.api import create_app
 from services.estimator.core import EstimatorCore
+from services.estimator.exchange import CheckpointExchange
 from services.estimator.queries import serve_queries
 from services.estimator.ros2 import RosEstimator
 from services.estimator.settings import EstimatorSettings
 from services.estimator.shard import FleetMembership, ShardRouter
 from services.estimator.snapshot import TrajectoryView
 from services.estimator.worker import EstimatorService
+from services.security.signing import Signer, Verifier, shard_identity
 
 __all__ = ["main"]
 
@@ -48,6 +50,7 @@ def main(settings: EstimatorSettings) -> int:
         if ros is not None:
             ros.malformed = core.malformed  # one count of what was dropped
         service = EstimatorService(core, router)
+        exchange = service.exchange = None if router is None else _exchange(session, settings, core)
         membership = (
             None if router is None else FleetMembership(session, router, settings.shard_warmup)
         )
@@ -78,9 +81,27 @@ def main(settings: EstimatorSettings) -> int:
                 ros.close()
             if membership is not None:
                 membership.close()
+            if exchange is not None:
+                exchange.close()
             service.stop()  # a no-op when the lifespan has stopped it
             log.info("estimator: stopped")
     return 0
+
+
+def _exchange(session: Any, settings: EstimatorSettings, core: EstimatorCore) -> CheckpointExchange:
+    """A shard's checkpoints to and from the other shards (``services.estimator.exchange``):
+    those they hold fetched first, then each one it writes sent."""
+    assert settings.shard is not None and settings.state_dir is not None
+    signer = verifier = None
+    if settings.keys is not None:
+        signer = Signer.load(settings.keys, shard_identity(settings.shard))
+        verifier = Verifier.load(settings.keys, "shard-")
+    exchange = CheckpointExchange(
+        session, settings.shard, settings.state_dir, settings.identity(), signer, verifier
+    )
+    exchange.fetch()
+    core.on_checkpoint = exchange.publish
+    return exchange
 
 
 def _ros_face(

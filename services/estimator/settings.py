@@ -20,6 +20,7 @@ from services.common.settings import (
     TokenSettings,
     WritableDirectory,
 )
+from services.security.signing import shard_identity
 
 __all__ = ["EstimatorSettings"]
 
@@ -84,7 +85,8 @@ class EstimatorSettings(ProtocolSettings, SignedSettings, TokenSettings, HTTPSet
         None,
         pattern=ROBOT_ID_PATTERN,  # a shard's name is a key chunk, as a robot id is
         description="serve a share of the fleet as this shard: the shards alive split the "
-        "robots among them (Zenoh liveliness), and take over a dead one's from state_dir",
+        "robots among them (Zenoh liveliness), exchange signed checkpoints over Zenoh and "
+        "take over a dead one's robots from them",
     )
     shard_warmup: float = Field(
         3.0,
@@ -116,11 +118,19 @@ class EstimatorSettings(ProtocolSettings, SignedSettings, TokenSettings, HTTPSet
         return self
 
     @model_validator(mode="after")
-    def _shards_share_state(self) -> EstimatorSettings:
-        if self.shard is not None and self.state_dir is None:
+    def _shard_has_state_and_key(self) -> EstimatorSettings:
+        if self.shard is None:
+            return self
+        if self.state_dir is None:
             raise ValueError(
-                "state_dir: a shard needs the state directory the shards share, to take over "
-                "a dead shard's robots from their checkpoints"
+                "state_dir: a shard needs a state directory of its own, where it keeps the "
+                "checkpoints the shards exchange, to take over a dead shard's robots"
+            )
+        key = None if self.keys is None else self.keys / f"{shard_identity(self.shard)}.key"
+        if key is not None and not key.is_file():
+            raise ValueError(
+                f"keys: no {key.name} in {self.keys}, to sign the checkpoints this shard "
+                f"sends (pcsa-link keys init {self.keys} --shards K makes estimator-1…K's)"
             )
         return self
 

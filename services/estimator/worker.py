@@ -16,6 +16,7 @@ import time
 
 from protocols.keys import parse_robot_key
 from services.estimator.core import EstimatorCore
+from services.estimator.exchange import CheckpointExchange
 from services.estimator.shard import ShardRouter
 
 __all__ = ["EstimatorService", "WorkerState"]
@@ -47,6 +48,7 @@ class EstimatorService:
         self.queued_bytes = 0
         self._bytes_lock = threading.Lock()
         self.worker_errors = 0
+        self.exchange: CheckpointExchange | None = None  # a shard's, for its stats
         self.last_error: str | None = None
         self._state = WorkerState.NOT_STARTED
         self._thread = threading.Thread(target=self._run, name="estimator", daemon=True)

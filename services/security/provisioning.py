@@ -4,6 +4,7 @@ A key directory holds one key pair per identity:
 
     operator.key / operator.pub      signs motion commands (the teleop)
     robot-{id}.key / robot-{id}.pub  signs the robot's telemetry (odometry, scans)
+    shard-{name}.key / .pub          an estimator shard's: signs the checkpoints it sends
     tls/                             the CA and a certificate per service (``tls.py``)
     zenohd.json5                     the ground network's Zenoh router config using them
                                      (mutual TLS, access control): ``zenohd -c`` or
@@ -26,11 +27,14 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from pcsa_link.world.fleet import fleet_ids
+from protocols.keys import shard_names
 from services.security.files import write_file
-from services.security.signing import OPERATOR, robot_identity
+from services.security.signing import OPERATOR, robot_identity, shard_identity
 from services.security.tls import make_tls, write_router_config
 
-__all__ = ["add_keys_parser", "init_keys"]
+__all__ = ["DEFAULT_SHARDS", "add_keys_parser", "init_keys"]
+
+DEFAULT_SHARDS = 4  # key pairs made for estimator-1 … -4 unless told
 
 
 def init_keys(
@@ -39,15 +43,19 @@ def init_keys(
     overwrite: bool = False,
     hub_listen: str = "tls/0.0.0.0:7447",
     ground_hub_connect: str | None = None,
+    shards: list[str] | None = None,
 ) -> list[Path]:
-    """An operator key pair and one per robot in ``directory`` (made 0700), the certificates,
-    and both networks' hub configs listening on ``hub_listen``; with ``ground_hub_connect``, also
-    ``zenohd-ground.json5``: a second site's hub, listening likewise and meshed with the hub
-    at that endpoint. The files made."""
+    """An operator key pair, one per robot and one per estimator shard (``shards``, default
+    ``estimator-1`` … ``-4``: they sign the checkpoints they exchange) in ``directory`` (made
+    0700), the certificates, and both networks' hub configs listening on ``hub_listen``; with
+    ``ground_hub_connect``, also ``zenohd-ground.json5``: a second site's hub, listening
+    likewise and meshed with the hub at that endpoint. The files made."""
     directory.mkdir(parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
     made = []
-    for identity in [OPERATOR, *(robot_identity(r) for r in robots)]:
+    shards = shard_names(DEFAULT_SHARDS) if shards is None else shards
+    identities = [OPERATOR, *map(robot_identity, robots), *map(shard_identity, shards)]
+    for identity in identities:
         private, public = directory / f"{identity}.key", directory / f"{identity}.pub"
         if private.exists() and not overwrite:
             continue
@@ -99,6 +107,13 @@ def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPars
         help="also write zenohd-ground.json5: a second site's hub meshed with the hub at "
         "ENDPOINT (e.g. tls/zenoh:7447)",
     )
+    init.add_argument(
+        "--shards",
+        type=int,
+        default=DEFAULT_SHARDS,
+        metavar="K",
+        help=f"key pairs for the estimator shards estimator-1…K (default: {DEFAULT_SHARDS})",
+    )
     init.add_argument("--overwrite", action="store_true", help="replace existing key pairs")
     init.add_argument(
         "--hub-listen",
@@ -111,8 +126,15 @@ def add_keys_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentPars
         robots = [r.strip() for r in args.robots.split(",") if r.strip()]
         if args.fleet is not None:
             robots = fleet_ids(args.fleet)
+        if args.shards < 0:
+            raise ValueError("--shards: must be 0 or more")
         made = init_keys(
-            args.directory, robots, args.overwrite, args.hub_listen, args.ground_hub_connect
+            args.directory,
+            robots,
+            args.overwrite,
+            args.hub_listen,
+            args.ground_hub_connect,
+            shard_names(args.shards),
         )
         print(
             f"{len(made)} files written in {args.directory} (keys, certificates, the hubs' "

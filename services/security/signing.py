@@ -1,5 +1,5 @@
-"""Signed commands and telemetry: Ed25519 signing and verification with the keys of a key
-directory (``provisioning.py`` makes one).
+"""Signed commands, telemetry and shards' checkpoints: Ed25519 signing and verification with
+the keys of a key directory (``provisioning.py`` makes one).
 
 ``Signer.seal(message_bytes)`` frames the codec's bytes in a ``protocols.envelope``;
 ``Verifier.open(payload)`` returns the key id and the message bytes, or raises
@@ -18,13 +18,18 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 
 from protocols.envelope import EnvelopeError, frame, split
 
-__all__ = ["OPERATOR", "Rejected", "Signer", "Verifier", "robot_identity"]
+__all__ = ["OPERATOR", "Rejected", "Signer", "Verifier", "robot_identity", "shard_identity"]
 
 OPERATOR = "operator"
 
 
 def robot_identity(robot_id: str) -> str:
     return f"robot-{robot_id}"
+
+
+def shard_identity(shard: str) -> str:
+    """An estimator shard's signing identity: it signs the checkpoints it sends."""
+    return f"shard-{shard}"
 
 
 class Rejected(ValueError):

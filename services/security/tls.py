@@ -16,7 +16,8 @@ the ground network's admits every identity but the robots'. A robot key is one k
     operator        publishes pcsa/*/robot/cmd and its progress, reads status, truth, estimate
     estimator       reads the ground-side telemetry (and a simulated robot's truth, for its live
                     map), publishes pcsa/*/estimate/*, answers pcsa/*/estimate/api/* for the
-                    front, declares and watches shard tokens on pcsa/_estimators/*
+                    front, declares and watches shard tokens on pcsa/_estimators/*, and
+                    puts, reads, answers and asks the shards' checkpoints (pcsa/_checkpoints/*)
     api             the pose API front: reads estimate poses, asks the shards, watches tokens
     recorder        reads everything, answers its stats query
     observer        reads everything, may query (tests, benchmarks, a viewer)
@@ -72,6 +73,7 @@ RECORDER_STATS = "pcsa/_recorder/stats"
 # robot's id. Liveliness: may declare tokens on, and watch, these keys.
 SHARD_TOKENS = "pcsa/_estimators/*"
 ESTIMATE_QUERIES = "pcsa/*/estimate/api/*"
+CHECKPOINTS = "pcsa/_checkpoints/*"  # the shards' checkpoints, signed (exchange.py)
 
 
 # ROS 2 mode's topics, any domain and robot ({id}: one robot's), and the ROS graph's tokens
@@ -120,10 +122,10 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
     # the telemetry on one subscriber (in order); the simulator's truth for the live map;
     # a shard's token, the others' watched; its robots' answers for the pose API front
     "estimator": (
-        ["pcsa/*/estimate/*", *_ros("*", "pose", "map", "path")],
-        ["pcsa/*/robot/*", "pcsa/*/truth/pose", *_ros("*", "odom", "scan")],
-        [ESTIMATE_QUERIES],
-        [],
+        ["pcsa/*/estimate/*", *_ros("*", "pose", "map", "path"), CHECKPOINTS],
+        ["pcsa/*/robot/*", "pcsa/*/truth/pose", *_ros("*", "odom", "scan"), CHECKPOINTS],
+        [ESTIMATE_QUERIES, CHECKPOINTS],
+        [CHECKPOINTS],  # a shard starting asks the others for theirs
         [SHARD_TOKENS, ROS_GRAPH],
     ),
     "api": ([], ["pcsa/*/estimate/pose"], [], [ESTIMATE_QUERIES], [SHARD_TOKENS]),

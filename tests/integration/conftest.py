@@ -89,11 +89,12 @@ class Service:
     """A ``pcsa-link`` subcommand as a process; its output goes to a file (a pipe nobody
     reads would fill up and block the service)."""
 
-    def __init__(self, args: list[str], health_url: str | None):
+    def __init__(self, args: list[str], health_url: str | None, prefix: list[str] = ()):
+        """``prefix``: what runs the process (``ip netns exec NAME``, say)."""
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (lives as long as self)
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "services.common.cli", *args],
+            [*prefix, sys.executable, "-m", "services.common.cli", *args],
             stdout=self.log,
             stderr=subprocess.STDOUT,
             text=True,

@@ -1,5 +1,6 @@
 """A fleet over Zenoh, real processes: one simulator hosting N robots, one teleop, one link, two
-estimator shards sharing a state directory, and the pose API front; the robots on the robot
+estimator shards (each with a state directory of its own, no path shared; in one test each in a
+network namespace of its own), and the pose API front; the robots on the robot
 network's hub, the ground side on the ground network's, the link the only path between them;
 or with the ground network on two meshed sites (the link on one's hub, the ground services on
 the other's: every message also crosses the router-to-router hop), with mutual TLS and access
@@ -24,8 +25,10 @@ from protocols.keys import estimate_key, robot_key, teleop_key, truth_key
 from protocols.messages import GroundTruth, PoseEstimate, RobotStatus, TeleopStatus
 from services.common.processes import free_port
 from services.common.settings import zenoh_client_config
+from services.estimator.checkpoint import checkpoint_path, read_header
 from services.security.provisioning import init_keys
 from services.security.tls import write_router_config
+from tests.integration import netns
 from tests.integration.conftest import Observer, Service, wait_for
 
 FLEET = 8
@@ -43,10 +46,10 @@ def _remove_fleet_keys():
 COURSE_WALL_SECONDS = 49.0 / 2.0  # yard-loop at 2×
 
 
-def _router(listen, connect=()):
+def _router(listen, connect=(), also=()):
     config = {
         "mode": "router",
-        "listen": {"endpoints": [listen]},
+        "listen": {"endpoints": [listen, *also]},
         "connect": {"endpoints": list(connect)},
         "scouting": {"multicast": {"enabled": False}},
     }
@@ -58,10 +61,11 @@ def _client(endpoint, tls=None):
 
 
 @contextmanager
-def _two_networks():
-    """(robot network's hub, ground network's hub, a session on the ground's): plain TCP."""
+def _two_networks(also=()):
+    """(robot network's hub, ground network's hub, a session on the ground's): plain TCP;
+    the ground's hub also listens on ``also``."""
     robot_side, ground_side = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
-    with _router(robot_side), _router(ground_side), _client(ground_side) as session:
+    with _router(robot_side), _router(ground_side, also=also), _client(ground_side) as session:
         yield robot_side, ground_side, session
 
 
@@ -80,8 +84,13 @@ class Fleet:
         time_scale=2.0,
         tls=None,
         link_ground=None,
+        places=None,
     ):
+        """``places``: shard → (its network namespace, the ground hub's endpoint from there),
+        for the shards that run in one."""
         self.robots = fleet_ids(robots)
+        self.places = places or {}
+        self.hosts = {s: space.ip for s, (space, _) in self.places.items()}
         self.sides = {"robot": robot_side, "ground": ground_side}
         self.tls = ["--zenoh-tls", str(tls)] if tls else []
         link = ["--ground-connect", link_ground or ground_side, "--robot-connect", robot_side]
@@ -90,7 +99,7 @@ class Fleet:
         self.state_dir = state_dir
         self.services = {}
         self.ports = {name: free_port() for name in ["link", "api", *SHARDS]}
-        common = ["--scenario", "yard-loop", "--keys", str(KEYS)]
+        common = self.common = ["--scenario", "yard-loop", "--keys", str(KEYS)]
         self.observer = Observer(
             session,
             [(truth_key(r), GroundTruth) for r in self.robots]
@@ -114,13 +123,23 @@ class Fleet:
         connect = ["--zenoh-connect", self.sides[side], *self.tls]
         self.services[name] = Service([*args, *connect], url)
 
-    def start_shard(self, shard, common):
+    def start_shard(self, shard, common, state_dir=None):
+        """A shard with a state directory of its own (``state_dir``, default one under the
+        test's directory named after it)."""
+        state_dir = state_dir or self.state_dir / shard
         args = ["estimator", "--port", str(self.ports[shard]), "--particles", "50", *common]
-        args += ["--shard", shard, "--state-dir", str(self.state_dir), "--checkpoint-every", "1"]
-        self._start(shard, "ground", args, "/healthz")
+        args += ["--shard", shard, "--state-dir", str(state_dir), "--checkpoint-every", "1"]
+        if shard not in self.places:
+            self._start(shard, "ground", args, "/healthz")
+            return
+        space, hub = self.places[shard]
+        args += ["--host", space.ip, "--zenoh-connect", hub, *self.tls]
+        url = f"http://{space.ip}:{self.ports[shard]}/healthz"
+        self.services[shard] = Service(args, url, prefix=space.prefix())
 
     def get(self, path, service="api"):
-        return httpx2.get(f"http://127.0.0.1:{self.ports[service]}{path}", timeout=5.0)
+        host = self.hosts.get(service, "127.0.0.1")
+        return httpx2.get(f"http://{host}:{self.ports[service]}{path}", timeout=5.0)
 
     def served_by(self, shard):
         return set(self.get("/stats", shard).json()["robots"])
@@ -249,9 +268,37 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
     assert stats["shard"] == owner("r3", SHARDS) and stats["messages"]["odom"]["lost"] == 0
 
 
-def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet, tmp_path):
-    with _two_networks() as (robot_side, ground_side, session):
-        f = fleet(robot_side, ground_side, session, robots=4)
+@contextmanager
+def _placed(placement):
+    """The ground network, and where each shard runs: all on this host's loopback, or each
+    in a network namespace of its own, reaching the ground hub over its own veth pair only."""
+    if placement == "loopback":
+        with _two_networks() as sides:
+            yield sides, None
+        return
+    why = netns.unavailable()
+    if why is not None:
+        pytest.skip(why)
+    with netns.namespaces(len(SHARDS)) as spaces:
+        port = free_port()
+        hubs = [f"tcp/{space.host_ip}:{port}" for space in spaces]
+        with _two_networks(also=hubs) as sides:
+            yield sides, dict(zip(SHARDS, zip(spaces, hubs, strict=True), strict=True))
+
+
+def _held_checkpoint(directory, robot_id):
+    path = checkpoint_path(directory, robot_id)
+    return read_header(path.read_bytes()) if path.exists() else None
+
+
+@pytest.mark.parametrize("placement", ["loopback", "network namespaces"])
+def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
+    fleet, tmp_path, placement
+):
+    """Each shard keeps its own directory; the survivor holds the dead one's checkpoints only
+    because they came over Zenoh, signed; a replacement with an empty directory fetches them."""
+    with _placed(placement) as ((robot_side, ground_side, session), places):
+        f = fleet(robot_side, ground_side, session, robots=4, places=places)
         victims = {r for r in f.robots if owner(r, SHARDS) == "estimator-2"}
         assert victims and victims != set(f.robots)  # both shards serve some robots
         settled = lambda: (  # noqa: E731
@@ -259,9 +306,18 @@ def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet,
             and f.served_by("estimator-1") == set(f.robots) - victims
         )
         wait_for(settled, 15.0, "the split settled")
+        survivor = tmp_path / "estimator-1"
         wait_for(
-            lambda: (tmp_path / "robots" / f"{min(victims)}.pkl").exists(), 10.0, "a checkpoint"
+            lambda: all(
+                (h := _held_checkpoint(survivor, r)) is not None and h.shard == "estimator-2"
+                for r in victims
+            ),
+            10.0,
+            "estimator-2's checkpoints held by estimator-1",
         )
+        for robot_id in set(f.robots) - victims:  # and the other way round
+            held = _held_checkpoint(tmp_path / "estimator-2", robot_id)
+            assert held is None or held.shard == "estimator-1", held
         before = {r: f.get(f"/robots/{r}/pose").json()["stamp"] for r in victims}
         os.kill(f.services["estimator-2"].process.pid, signal.SIGKILL)
         killed = time.monotonic()
@@ -288,12 +344,26 @@ def test_a_killed_shards_robots_are_taken_over_from_checkpoint_within_5_s(fleet,
             assert stats["backlog_replayed"] > 0, stats
             assert stats["messages"]["odom"]["lost"] == 0, stats
         assert f.get("/shards").json() == ["estimator-1"]
+        exchanged = f.get("/stats", "estimator-1").json()["checkpoints"]
+        assert exchanged["accepted"] >= len(victims) and exchanged["sent"] > 0, exchanged
+        assert set(exchanged["refused"]) <= {"older"}, exchanged  # nothing forged here
         # and the estimates stay good after the takeover
         wait_for(
             lambda: all((e := f.position_error(r)) is not None and e <= 1.5 for r in victims),
             10.0,
             "the taken-over robots' poses within their error",
         )
+        # a replacement for estimator-2 on a machine with an empty disk: it fetches the
+        # checkpoints from estimator-1 and takes its robots back, nothing lost
+        f.services["estimator-2"].stop()
+        f.start_shard("estimator-2", f.common, state_dir=tmp_path / "replacement")
+        wait_for(settled, 20.0, "the replacement serving its robots again")
+        fetched = f.get("/stats", "estimator-2").json()["checkpoints"]
+        assert fetched["accepted"] >= len(f.robots) - len(victims), fetched
+        for robot_id in victims:
+            stats = f.get(f"/robots/{robot_id}/stats").json()
+            assert stats["shard"] == "estimator-2" and stats["restored"], stats
+            assert stats["messages"]["odom"]["lost"] == 0, stats
 
 
 def test_a_robots_own_link_profile_affects_that_robot_only(fleet):

@@ -311,7 +311,7 @@ def test_a_killed_estimator_with_a_state_dir_resumes_its_filter(stack, tmp_path)
         estimator_args=["--state-dir", str(tmp_path), "--checkpoint-every", "0.5"],
     )
     s.drive()
-    wait_for(lambda: (tmp_path / "robots" / "r1.pkl").exists(), 10.0, "a checkpoint")
+    wait_for(lambda: (tmp_path / "robots" / "r1.ckpt").exists(), 10.0, "a checkpoint")
     wait_for(lambda: s.get("/robots/r1/pose").json()["stamp"] > 4.0, 10.0, "4 s filtered")
     os.kill(s.services["estimator"].process.pid, signal.SIGKILL)
     s.services["estimator"].process.wait(timeout=10)

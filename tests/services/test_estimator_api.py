@@ -221,7 +221,7 @@ def test_a_checkpoint_from_other_settings_or_damaged_is_ignored(tmp_path):
         core.process(key, payload)
     core.checkpoint(force=True)
     assert EstimatorCore(settings(state_dir=tmp_path, seed=9)).robots == {}
-    (tmp_path / "robots" / "r1.pkl").write_bytes(b"not a pickle")
+    (tmp_path / "robots" / "r1.ckpt").write_bytes(b"not a pickle")
     assert EstimatorCore(settings(state_dir=tmp_path)).robots == {}
 
 

@@ -78,11 +78,11 @@ def test_stop_writes_no_checkpoint_while_the_worker_is_still_busy(tmp_path):
     service.start()
     service.submit(*telemetry(1)[1][0])
     service.stop(timeout=0.2)
-    assert not (tmp_path / "robots" / "r1.pkl").exists()
+    assert not (tmp_path / "robots" / "r1.ckpt").exists()
     release.set()
     assert service.wait_idle(10.0)
     service.stop()
-    assert (tmp_path / "robots" / "r1.pkl").exists()
+    assert (tmp_path / "robots" / "r1.ckpt").exists()
 
 
 def test_snapshots_are_never_torn_while_the_worker_updates():

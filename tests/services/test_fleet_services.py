@@ -113,7 +113,7 @@ def test_a_shard_hands_over_a_robot_with_its_checkpoint_when_it_is_no_longer_its
     router.change(joined=other)  # r1 is the other's now
     assert service.wait_idle(10.0)
     assert "r1" not in core.robots and "r1" not in core.snapshots
-    assert (tmp_path / "robots" / "r1.pkl").exists()
+    assert (tmp_path / "robots" / "r1.ckpt").exists()
     service.stop()
 
 

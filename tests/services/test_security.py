@@ -53,6 +53,7 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
         "operator.pub",
         "robot-r1.key",
         "robot-r1.pub",
+        *(f"shard-estimator-{k}.{kind}" for k in range(1, 5) for kind in ("key", "pub")),
         "tls",
         "zenohd.json5",
         "zenohd-robot.json5",
