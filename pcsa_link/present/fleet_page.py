@@ -203,6 +203,7 @@ def _failover_section(data: dict[str, Any]) -> list[str]:
     cfg = data["config"]
     lines: list[str] = []
     times = data.get("failover_s") or []
+    kills = data.get("failovers") or []
     lines += ["", "## Failover", ""]
     if times:
         lines.append(
@@ -211,6 +212,25 @@ def _failover_section(data: dict[str, Any]) -> list[str]:
             f"by the other shard ({len(times)} robot takeovers): median "
             f"{statistics.median(times):.2f} s, max {max(times):.2f} s."
         )
-    else:
+    if kills:
+        whole = [k["seconds"] for k in kills if k["seconds"] is not None]
+        lines += [
+            "",
+            "Each shard has a state directory of its own: the survivor resumes the dead "
+            "shard's robots from the checkpoints it received over Zenoh, signed by that shard. "
+            "Per kill, until the last of its robots was estimated again (aim: median ≤ 2 s, "
+            "no odometry lost):",
+            "",
+            "| kill | robots | taken over | seconds | odometry lost |",
+            "|---|---|---|---|---|",
+        ]
+        for i, k in enumerate(kills, 1):
+            seconds = "—" if k["seconds"] is None else f"{k['seconds']:.2f}"
+            lost = "—" if k["odom_lost"] is None else str(k["odom_lost"])
+            taken = k["robots"] - k["not_taken_over"]
+            lines.append(f"| {i} | {k['robots']} | {taken} | {seconds} | {lost} |")
+        if whole:
+            lines += ["", f"Median over the kills: {statistics.median(whole):.2f} s."]
+    if not times and not kills:
         lines.append("Not measured (`--failovers 0`).")
     return lines

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import multiprocessing
 import os
 import signal
@@ -164,9 +165,14 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
     }
 
 
-def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> list[float]:
-    """Seconds from estimator-2's death to each of its robots' next estimate, per kill."""
-    times: list[float] = []
+def _odom_lost(client: httpx2.Client, robots: list[str]) -> int:
+    return sum(client.get(f"/robots/{r}/stats").json()["messages"]["odom"]["lost"] for r in robots)
+
+
+def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Per SIGKILL of estimator-2: seconds from its death to each of its robots' next
+    estimate by the shard that took it over, and the odometry its robots lost meanwhile."""
+    kills: list[dict[str, Any]] = []
     ids = [f"r{k}" for k in range(1, robots + 1)]
     with httpx2.Client(base_url=stack.base, timeout=5.0) as client:
         for attempt in range(args.failovers):
@@ -175,8 +181,9 @@ def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> lis
             victims = [r for r, s in shards.items() if s == "estimator-2"]
             pid = next(p for p, n in _processes(stack.process.pid).items() if n == "estimator-2")  # type: ignore[union-attr]
             before = {r: client.get(f"/robots/{r}/pose").json()["stamp"] for r in victims}
+            lost_before = _odom_lost(client, victims)
             os.kill(pid, signal.SIGKILL)
-            killed, pending = time.monotonic(), set(victims)
+            killed, pending, times = time.monotonic(), set(victims), []
             while pending and time.monotonic() - killed < 30.0:
                 for robot_id in list(pending):
                     stats = client.get(f"/robots/{robot_id}/stats")
@@ -186,13 +193,25 @@ def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> lis
                         times.append(time.monotonic() - killed)
                         pending.discard(robot_id)
                 time.sleep(0.02)
+            lost = _odom_lost(client, [r for r in victims if r not in pending]) - lost_before
+            kills.append(
+                {
+                    "robots": len(victims),
+                    "not_taken_over": len(pending),
+                    "robot_seconds": times,
+                    "seconds": max(times) if times and not pending else None,
+                    "odom_lost": lost if not pending else None,
+                }
+            )
             log.info(
-                "failover %d: %d robots taken over, %d not",
+                "failover %d: %d robots taken over in %.2f s, %d not; %s odometry lost",
                 attempt + 1,
                 len(victims) - len(pending),
+                max(times, default=math.nan),
                 len(pending),
+                kills[-1]["odom_lost"],
             )
-    return times
+    return kills
 
 
 def _filter_alone(args: argparse.Namespace) -> dict[str, float]:
@@ -264,7 +283,7 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
             sum(result["rss_mb"].values()),
         )
         results.append(result)
-    failover: list[float] = []
+    failover: list[dict[str, Any]] = []
     if args.failovers:
         with running_up(
             _fleet_args(args, args.failover_robots), robots=args.failover_robots
@@ -276,7 +295,10 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
             k: v for k, v in vars(args).items() if k not in ("handler", "json", "report", "plot")
         },
         "fleets": results,
-        "failover_s": failover,
+        "failovers": failover,
+        # per kill, until the last of its robots is estimated again (None: one never was)
+        "failover_seconds": [k["seconds"] for k in failover],
+        "failover_s": [t for k in failover for t in k["robot_seconds"]],  # per robot
     }
     print(json.dumps(data, indent=2))
     write_outputs(

@@ -32,6 +32,7 @@ The package, one responsibility per module:
     snapshot.py    the immutable per-robot snapshot handlers read, and the response models
     tracks.py      one robot on the worker's side, and its stats
     checkpoint.py  each robot's filter written to ``state_dir`` and read back
+    exchange.py    a shard's checkpoints to and from the other shards over Zenoh, signed
     shard.py       the shards' split of the fleet (liveliness), backlogs, takeover
     queries.py     the Zenoh queryable answering for the robots served here
     worker.py      the queue and the supervised worker thread behind Zenoh's callbacks

@@ -1,6 +1,6 @@
 """Estimator shards: K estimator processes split a fleet, and take over a dead one's robots.
 
-A shard (``--shard NAME``, with the ``state_dir`` the shards share) announces itself with a
+A shard (``--shard NAME``, with a ``state_dir`` of its own) announces itself with a
 Zenoh liveliness token on ``pcsa/_estimators/{name}`` and watches the others' tokens. Each
 robot belongs to one live shard, by rendezvous hashing (``pcsa_link.world.fleet.owner``), which
 every shard computes alike from the same set of live shards; so when a shard dies (its token
@@ -10,7 +10,8 @@ ranking next for it.
 Every shard receives the whole fleet's telemetry. A robot's messages go to the filter worker
 when the shard serves it, and otherwise into a bounded backlog (the last ``backlog_seconds``).
 On taking a robot over, the worker resumes its filter from the checkpoint the previous owner
-wrote (``state_dir/robots/{id}.pkl``, at most ``checkpoint_every`` old), applies the backlog's
+wrote and sent over Zenoh (``services.estimator.exchange``; kept in this shard's
+``state_dir/robots/{id}.ckpt``, at most ``checkpoint_every`` old), applies the backlog's
 messages that came after it, then goes on live: no telemetry is lost to a failover. A new
 shard that finds others alive keeps backlogs for ``shard_warmup`` seconds before it announces
 itself, so that the robots it then takes over from them resume with no gap either. A robot

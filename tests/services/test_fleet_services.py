@@ -312,6 +312,22 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
         },
         "fleets": [fleet(8, True, 0.4), fleet(16, True, 0.8), fleet(32, False, 1.2)],
         "failover_s": [1.0, 1.5, 2.0],
+        "failovers": [
+            {
+                "robots": 2,
+                "not_taken_over": 0,
+                "robot_seconds": [1.0, 1.5],
+                "seconds": 1.5,
+                "odom_lost": 0,
+            },
+            {
+                "robots": 1,
+                "not_taken_over": 1,
+                "robot_seconds": [],
+                "seconds": None,
+                "odom_lost": None,
+            },
+        ],
         "filter_alone": {
             "simulated_s": 45.0,
             "filter_cpu_rtf": 100.0,
@@ -326,6 +342,8 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     assert "Largest fleet estimated in real time: 16 robots" in page
     assert "| 32 | no |" in page and "| 16 | yes |" in page
     assert "median 1.50 s, max 2.00 s" in page
+    assert "| 1 | 2 | 2 | 1.50 | 0 |" in page and "| 2 | 1 | 0 | — | — |" in page
+    assert "Median over the kills: 1.50 s." in page
     # the slope between the first and last fleet: (+0.8 cores, +48 MB) over 24 robots
     assert "costs 3.3% of a core and 2.0 MB" in page
     assert "at 50× by CPU time" in page and "| 8 | 5000 |" in page

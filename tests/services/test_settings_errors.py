@@ -16,6 +16,13 @@ TWO = ["link", "--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/12
         (["robot", "--time-scale", "inf"], {}, "time_scale", "finite number"),
         (["estimator"], {"PCSA_ESTIMATOR_STATE_DIR": "/proc/nowhere"}, "state_dir", "cannot write"),
         (["up", "--scenario", "narnia"], {}, "scenario", "bailey-webmap, paper-table4"),
+        (["estimator", "--shard", "s9", "--insecure"], {}, "state_dir", "of its own"),
+        (
+            ["estimator", "--shard", "s9", "--state-dir", "/tmp", "--keys", "/tmp"],
+            {},
+            "keys",
+            "no shard-s9.key in /tmp",
+        ),
         (["link", "--downlink", "wifi-bad"], {}, "downlink", "perfect, wifi-good"),
         ([*TWO, "--route", "sideways=a/b"], {}, "route.0", "unknown direction 'sideways'"),
         ([*TWO, "--route", "uplink=a//b"], {}, "route.0", "empty chunks are forbidden"),
