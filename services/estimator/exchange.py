@@ -16,7 +16,8 @@ A checkpoint is refused, counted by cause in ``refused``, when:
   names as its writer (``wrong_signer``);
 - it is not a checkpoint of the robot its key names (``wrong_robot``, ``malformed``) or was
   made with other settings (``other_settings``);
-- it is not further along than the one held (``older``: also an old checkpoint replayed).
+- it is not further along than the one held (``older``: also an old checkpoint replayed);
+- it is of a new robot when ``max_robots`` are held already (``too_many_robots``).
 
 Its filter is unpickled only when a robot is resumed, with the allow-list of
 ``services.estimator.checkpoint``. With ``--insecure`` (no keys) checkpoints travel unsigned
@@ -73,11 +74,13 @@ class CheckpointExchange:
         identity: dict[str, Any],
         signer: Signer | None,
         verifier: Verifier | None,
+        max_robots: int = 1024,
     ) -> None:
         import zenoh
 
         self.name, self.directory, self.identity = name, directory, identity
         self.signer, self.verifier = signer, verifier
+        self.max_robots = max_robots  # a flood of invented robots cannot grow what is held
         self.sent = 0
         self.accepted = 0
         self.refused: dict[str, int] = {}
@@ -105,6 +108,10 @@ class CheckpointExchange:
         """Keep a checkpoint another shard sent, if it may be; True if kept."""
         try:
             data = admit(key, payload, self.identity, self.verifier)
+            with self._lock:
+                full = len(self._held) >= self.max_robots
+                if full and read_header(data).robot_id not in self._held:
+                    raise Rejected("too_many_robots", f"{self.max_robots} robots held already")
             kept = store_checkpoint(self.directory, data, f"{self.name}-received")
         except Rejected as error:
             self._refuse(error.cause, key, str(error))

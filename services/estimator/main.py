@@ -97,7 +97,13 @@ def _exchange(session: Any, settings: EstimatorSettings, core: EstimatorCore) ->
         signer = Signer.load(settings.keys, shard_identity(settings.shard))
         verifier = Verifier.load(settings.keys, "shard-")
     exchange = CheckpointExchange(
-        session, settings.shard, settings.state_dir, settings.identity(), signer, verifier
+        session,
+        settings.shard,
+        settings.state_dir,
+        settings.identity(),
+        signer,
+        verifier,
+        settings.max_robots,
     )
     exchange.fetch()
     core.on_checkpoint = exchange.publish

@@ -126,8 +126,9 @@ def test_shards_exchange_checkpoints_over_zenoh_and_a_new_shard_takes_over_from_
             a, "estimator-2", dirs["estimator-2"], IDENTITY, _signer(keys), verifier
         )
         keeper = CheckpointExchange(
-            b, "estimator-1", dirs["estimator-1"], IDENTITY, _signer(keys, "estimator-1"), verifier
-        )
+            b, "estimator-1", dirs["estimator-1"], IDENTITY, _signer(keys, "estimator-1"), verifier,
+            max_robots=1,
+        )  # fmt: skip
         wait_for(lambda: _matched(a), 10.0, "the keeper subscribed")
         sender.publish(progress[1])
         wait_for(lambda: keeper.accepted == 1, 10.0, "the checkpoint kept")
@@ -145,10 +146,16 @@ def test_shards_exchange_checkpoints_over_zenoh_and_a_new_shard_takes_over_from_
         sender.publish(progress[2])
         wait_for(lambda: keeper.accepted == 2, 10.0, "the newer one kept")
         assert kept.read_bytes() == progress[2]
+        # a second robot, validly signed, past the keeper's max_robots (1)
+        other = encode_checkpoint(IDENTITY, "r2", decode_checkpoint(progress[0], IDENTITY,
+                                  "r1").estimator, "estimator-2")  # fmt: skip
+        a.put("pcsa/_checkpoints/r2", _signer(keys).seal(other))
+        wait_for(lambda: keeper.refused.get("too_many_robots") == 1, 10.0, "r2 refused")
+        assert not checkpoint_path(dirs["estimator-1"], "r2").exists()
         assert keeper.stats() == {
             "sent": 0,
             "accepted": 2,
-            "refused": {"older": 1, "bad_signature": 1},
+            "refused": {"older": 1, "bad_signature": 1, "too_many_robots": 1},
             "held": 1,
         }
         sender.close()

@@ -2,7 +2,6 @@
 the front's pose cache, and what ``up`` starts for a fleet."""
 
 import json
-from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
@@ -184,9 +183,9 @@ def test_the_front_api_answers_from_its_cache_and_says_when_no_shard_serves():
     assert client.get("/readyz").status_code == 503  # the estimate is from long ago
 
 
-def test_up_starts_a_sharded_fleet_behind_the_front():
+def test_up_starts_a_sharded_fleet_behind_the_front(tmp_path):
     fleet = UpSettings(robots=8, shards=2, fronts=2, api_port=9000)
-    commands = dict(service_commands(fleet, state_dir=Path("state")))
+    commands = dict(service_commands(fleet, state_dir=tmp_path))
     assert [n for n in commands if n.startswith(("estimator", "api"))] == [
         "estimator-1",
         "estimator-2",
@@ -197,7 +196,9 @@ def test_up_starts_a_sharded_fleet_behind_the_front():
         command = commands[name]
         assert command[command.index("--shard") + 1] == name
         assert command[command.index("--port") + 1] == str(9010 + i)
-        assert "--state-dir" in command and command[command.index("--max-robots") + 1] == "16"
+        assert command[command.index("--max-robots") + 1] == "16"
+        # a state directory of its own: the shards share none
+        assert command[command.index("--state-dir") + 1] == str(tmp_path / name)
     assert "--reuse-port" in commands["api"] and "9000" in commands["api"]
     for name in ("robot", "teleop"):
         assert commands[name][commands[name].index("--robots") + 1] == "8"
