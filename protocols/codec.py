@@ -25,6 +25,7 @@ from protocols.messages import (
     Odometry,
     PoseEstimate,
     RobotStatus,
+    SessionKey,
     TeleopStatus,
 )
 
@@ -49,6 +50,7 @@ KIND_MODELS: dict[str, type[Message]] = {
     "odom": Odometry,
     "scan": LandmarkScan,
     "status": RobotStatus,
+    "key": SessionKey,  # the robot's telemetry key, sealed and signed
     "truth/pose": GroundTruth,
     "teleop/status": TeleopStatus,
     "estimate/pose": PoseEstimate,
@@ -87,7 +89,7 @@ def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
     except EnvelopeError as error:
         raise DecodeError(str(error)) from None
     if sealed is not None:
-        data = sealed[2]
+        data = sealed.message
     try:
         return model.model_validate_json(data)
     except ValidationError as error:

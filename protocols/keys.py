@@ -7,6 +7,7 @@ a key is one key on both (``services/link/routes.py``'s default routes).
 |---|---|---|
 | ``pcsa/{id}/robot/cmd`` | teleop (ground) | uplink, to the robot |
 | ``pcsa/{id}/robot/{odom,scan,status}`` | robot | downlink, to the ground |
+| ``pcsa/{id}/robot/key`` | robot: its telemetry key, sealed and signed | downlink |
 | ``pcsa/{id}/truth/pose`` | robot simulator | downlink, simulation-only: never impaired |
 | ``pcsa/{id}/teleop/status`` | teleop | never (ground only, as every key below) |
 | ``pcsa/{id}/estimate/{pose,map}`` | estimator | never |
@@ -47,7 +48,7 @@ UPLINK_KINDS = ("cmd",)
 SHARDS = "pcsa/_estimators"
 CHECKPOINTS = "pcsa/_checkpoints"
 QUERIES = ("pose", "map", "trajectory", "stats", "particles")
-DOWNLINK_KINDS = ("odom", "scan", "status")
+DOWNLINK_KINDS = ("odom", "scan", "status", "key")
 KEY_CHUNK = r"[A-Za-z0-9_-]{1,64}"  # a robot id or a shard name: one chunk of a key expression
 ROBOT_ID_PATTERN = rf"^{KEY_CHUNK}$"
 _ROBOT_ID = re.compile(ROBOT_ID_PATTERN)

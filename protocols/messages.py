@@ -37,6 +37,7 @@ __all__ = [
     "PoseEstimate",
     "RobotState",
     "RobotStatus",
+    "SessionKey",
     "TeleopStatus",
 ]
 
@@ -150,6 +151,22 @@ class GroundTruth(Message):
     )
     clock_error: float | None = Field(
         None, description="the robot's clock minus the true time (shifted in tests), s"
+    )
+
+
+class SessionKey(Message):
+    """Robot → ground, once a second: the key the robot's telemetry is authenticated with
+    (HMAC-SHA256), sealed to the estimators' public key with HPKE (RFC 9180), in a message the
+    robot signs with its Ed25519 key (``services.security.sessions``). A new one at every start
+    and every rotation (``seq``: the rotation, from 0)."""
+
+    robot_id: RobotId
+    session: Session
+    seq: Seq
+    stamp: WallStamp = Field(description="the robot's wall clock when the key was made")
+    key_id: str = Field(pattern=r"^[A-Za-z0-9_.-]{1,200}$", description="names it in a MAC1 frame")
+    sealed: str = Field(
+        max_length=1024, description="the key, HPKE-sealed to the estimators (base64)"
     )
 
 

@@ -39,6 +39,7 @@ from pcsa_link.io import load_scenario
 from services.bench.page import write_outputs
 from services.bench.record import message_stream
 from services.bench.stack import RunningStack, profile_args, running_up, wrk_load
+from services.bench.transport import signing_cost
 from services.common.options import add_profile_option, simulated_profile
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
@@ -291,6 +292,7 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
             failover = _failover(stack, args.failover_robots, args)
     data = {
         "filter_alone": _filter_alone(args),
+        "trust_per_message": signing_cost(),  # µs: Ed25519 against a session key's HMAC
         "config": {
             k: v for k, v in vars(args).items() if k not in ("handler", "json", "report", "plot")
         },

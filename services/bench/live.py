@@ -101,7 +101,7 @@ class _Truths:
         payload = sample.payload.to_bytes()
         try:
             envelope = split(payload)  # the robot signs it; the bench only reads it
-            status = decode(payload if envelope is None else envelope[2], RobotStatus)
+            status = decode(payload if envelope is None else envelope.message, RobotStatus)
         except (DecodeError, EnvelopeError):
             return
         with self.lock:

@@ -31,6 +31,7 @@ from protocols.messages import MotionCommand
 from services.common.processes import free_port, stop_processes
 from services.common.settings import zenoh_client_config
 from services.security.provisioning import init_keys
+from services.security.sessions import SessionKeys, SessionSealer, load_opener, load_recipient
 from services.security.signing import Signer, Verifier
 
 __all__ = ["security_costs", "signing_cost", "transport_latency"]
@@ -140,31 +141,50 @@ def _quantiles(values: list[float]) -> dict[str, float]:
     return {"p50": cuts[49], "p99": cuts[98], "n": float(len(values))}
 
 
-def signing_cost(repeats: int = 2000) -> dict[str, float]:
-    """Median µs to sign and to verify one typical command, over ``repeats`` of each."""
+def _timed(repeats: int, make: Any, check: Any) -> tuple[float, float]:
+    """Median µs of ``make()`` and of ``check()``, interleaved ``repeats`` times."""
+    made, checked = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        make()
+        middle = time.perf_counter()
+        check()
+        made.append(middle - start)
+        checked.append(time.perf_counter() - middle)
+    return statistics.median(made) * 1e6, statistics.median(checked) * 1e6
 
+
+def signing_cost(repeats: int = 2000) -> dict[str, float]:
+    """Median µs to sign and to verify one typical command (Ed25519), and to tag and check
+    one under a session key (HMAC-SHA256: the robot's telemetry), over ``repeats`` of each."""
     with tempfile.TemporaryDirectory() as directory:
-        init_keys(Path(directory), [])
-        signer, verifier = (
-            Signer.load(Path(directory), "operator"),
-            Verifier.load(Path(directory), "operator"),
-        )
+        keys = Path(directory)
+        init_keys(keys, ["r1"], shards=[])
+        signer, verifier = Signer.load(keys, "operator"), Verifier.load(keys, "operator")
+        robot = Signer.load(keys, "robot-r1")
+        recipient = load_recipient(keys)
+        assert recipient is not None  # keys init made it
+        sealer = SessionSealer(robot, recipient, "r1", 1, 0.0)
+        session_keys = SessionKeys(Verifier.load(keys, "robot-"), load_opener(keys))
+        start = time.perf_counter()
+        session_keys.accept("r1", sealer.handshake)
+        handshake_us = (time.perf_counter() - start) * 1e6
     message = encode(
         MotionCommand(robot_id="r1", session=1, seq=1, stamp=1.7e9, speed=3.0, steer=0.1)
     )
-    sealed = signer.seal(message)
-    sign, verify = [], []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        signer.seal(message)
-        middle = time.perf_counter()
-        verifier.open(sealed)
-        sign.append(middle - start)
-        verify.append(time.perf_counter() - middle)
+    sealed, tagged = signer.seal(message), sealer.seal(message)
+    sign, verify = _timed(repeats, lambda: signer.seal(message), lambda: verifier.open(sealed))
+    tag, check = _timed(
+        repeats, lambda: sealer.seal(message), lambda: session_keys.open("r1", tagged)
+    )
     return {
-        "sign_us": statistics.median(sign) * 1e6,
-        "verify_us": statistics.median(verify) * 1e6,
+        "sign_us": sign,
+        "verify_us": verify,
         "bytes_added": len(sealed) - len(message),
+        "tag_us": tag,
+        "check_us": check,
+        "tag_bytes_added": len(tagged) - len(message),
+        "handshake_accept_us": handshake_us,  # once per robot per key, not per message
     }
 
 

@@ -28,7 +28,7 @@ from pcsa_link.slam.fastslam import Association
 from pcsa_link.slam.interface import SLAMFilter
 from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
-from protocols.keys import estimate_key, parse_robot_key, robot_id_of, truth_key
+from protocols.keys import estimate_key, parse_robot_key, robot_id_of, robot_key, truth_key
 from protocols.messages import (
     GroundTruth,
     LandmarkScan,
@@ -49,7 +49,9 @@ from services.estimator.tracks import (
     landmark_map,
     robot_stats,
 )
-from services.security.signing import Rejected, Verifier, robot_identity
+from services.estimator.trust import TelemetryTrust
+from services.security.sessions import SessionKeys, load_opener
+from services.security.signing import Verifier
 
 __all__ = ["EstimatorCore", "RobotTrack"]
 
@@ -82,12 +84,16 @@ class EstimatorCore:
         self._wall = wall
         self._publish = publish
         # signed telemetry: each robot's own key (None: --insecure, or replay of a recording)
-        self.robot_keys = (
+        self.trust = (
             None  # ROS 2 mode: ROS payloads carry no signature (docs/security.md)
             if settings.keys is None or settings.protocol is Protocol.ROS2
-            else Verifier.load(settings.keys, "robot-")
+            else TelemetryTrust(
+                SessionKeys(Verifier.load(settings.keys, "robot-"), load_opener(settings.keys)),
+                self.malformed,
+            )
         )
-        self.unauthenticated: dict[str, int] = {}  # telemetry refused, by cause
+        # telemetry refused, by cause
+        self.unauthenticated = {} if self.trust is None else self.trust.refused
         self._last_checkpoint = clock()
         self.on_checkpoint: Callable[[bytes], None] | None = None  # told each one written
         # not sharded: every robot of the state directory resumes now; a shard resumes a
@@ -195,7 +201,8 @@ class EstimatorCore:
 
     # -- the loop ---------------------------------------------------------------------------
     def process(self, key: str, payload: bytes, backlog: bool = False) -> None:
-        """One message from ``pcsa/{id}/robot/{odom,scan,status}``; malformed ones are counted.
+        """One message from ``pcsa/{id}/robot/{odom,scan,status,key}`` (a key: a robot's session
+        key handshake, ``trust.py``); malformed and unauthenticated ones are counted.
         ``backlog``: a message kept by a shard for a robot it did not serve; skipped if the
         filter has applied it or a later one (its checkpoint came after)."""
         parsed = parse_robot_key(key)
@@ -203,20 +210,18 @@ class EstimatorCore:
         if truth_of is not None and key == truth_key(truth_of):
             self._truth(truth_of, payload)
             return
-        if parsed is None or parsed[1] not in ("odom", "scan", "status"):
+        if parsed is None or parsed[1] not in ("odom", "scan", "status", "key"):
             return
         robot_id, kind = parsed
-        if self.robot_keys is not None:
-            try:
-                key_id, payload = self.robot_keys.open(payload)
-                if key_id != robot_identity(robot_id):
-                    raise Rejected("wrong_key", f"{key_id!r} signed telemetry of {robot_id!r}")
-            except Rejected as rejected:
-                self.unauthenticated[rejected.cause] = (
-                    self.unauthenticated.get(rejected.cause, 0) + 1
-                )
-                self.malformed.drop(f"{kind} ({rejected.cause})", str(rejected))
-                return
+        if self.trust is None:  # unsigned or signed, read as it is (a replay, --insecure)
+            if kind != "key":
+                self._handle(robot_id, kind, payload, backlog)
+            return
+        for trusted_kind, message in self.trust.admit(robot_id, kind, payload):
+            self._handle(robot_id, trusted_kind, message, backlog)
+
+    def _handle(self, robot_id: str, kind: str, payload: bytes, backlog: bool) -> None:
+        key = robot_key(robot_id, kind)
         message: Odometry | LandmarkScan | RobotStatus
         try:
             if kind == "odom":

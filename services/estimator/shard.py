@@ -85,8 +85,8 @@ class ShardRouter:
     def route(self, key: str, payload: bytes) -> bool:
         """True: give the message to the filter; False: kept in the robot's backlog."""
         robot_id = robot_id_of(key)
-        if robot_id is None or self.owns(robot_id):
-            return True
+        if robot_id is None or key.endswith("/robot/key") or self.owns(robot_id):
+            return True  # every shard learns every robot's session keys: it may take one over
         if "/truth/" in key:
             return False  # a simulated robot's truth: for the live map of its owner only
         now = self._clock()

@@ -119,8 +119,8 @@ class EstimatorService:
         if self.router is None:
             return
         parsed = parse_robot_key(key)
-        if parsed is None or parsed[0] in self.core.robots:
-            return
+        if parsed is None or parsed[0] in self.core.robots or parsed[1] == "key":
+            return  # a session key's handshake reaches every shard, for any robot
         robot_id = parsed[0]
         previous = self.router.previous_owner(robot_id)
         taken_from = previous if previous not in (None, self.router.name) else None

@@ -92,7 +92,7 @@ class FoxgloveBridge:
             self.malformed.drop(key.rsplit("/", 1)[-1], str(error))
             return
         framed = split(payload)
-        data = payload if framed is None else framed[2]
+        data = payload if framed is None else framed.message
         channel = self._channel(key, schema_name(model), model.model_json_schema())
         if channel is None:
             return  # past the cap: neither it nor what it would derive

@@ -143,7 +143,7 @@ class RecordingSink:
             key,
             schema_name(model),
             _schema(model),
-            payload if framed is None else framed[2],  # JSON, as the channel says
+            payload if framed is None else framed.message,  # JSON, as the channel says
             log_time,
             _publish_time(message),
         )

@@ -27,11 +27,13 @@ from protocols.messages import (
 from services.common.shell import MalformedLog, WallClock
 from services.common.timesync import PeerClock
 from services.robot.settings import RobotSettings
+from services.security.sessions import SessionSealer, load_recipient
 from services.security.signing import OPERATOR, Rejected, Signer, Verifier, robot_identity
 
 __all__ = ["RobotNode"]
 
 log = logging.getLogger("pcsa_link.robot")
+HANDSHAKE_EVERY = 1.0  # wall s between repeats of the session key's handshake
 
 
 class RobotNode:
@@ -64,9 +66,15 @@ class RobotNode:
         # signed commands in, signed telemetry out (None: --insecure)
         self.operators: Verifier | None = None
         self.signer: Signer | None = None
+        # its telemetry tagged under a session key (sessions.py) when the key directory has
+        # the estimators' telemetry.pub, else signed message by message
+        self.recipient = None
+        self.sealer: SessionSealer | None = None
+        self._handshake_sent = -math.inf
         if settings.keys is not None:
             self.operators = Verifier.load(settings.keys, OPERATOR)
             self.signer = Signer.load(settings.keys, robot_identity(self.robot_id))
+            self.recipient = load_recipient(settings.keys)
         self.rejected: dict[str, int] = {}  # unauthenticated commands by cause
         self.lock = threading.Lock()
         self.odom_seq = self.scan_seq = self.status_seq = 0
@@ -167,9 +175,36 @@ class RobotNode:
         (but the truth) signed."""
         out = [(key, encode(message)) for key, message in self.telemetry(now)]
         if self.signer is not None:
-            signer, truth = self.signer, truth_key(self.robot_id)
-            out = [(k, p if k == truth else signer.seal(p)) for k, p in out]
+            truth = truth_key(self.robot_id)
+            handshake = self._handshake(now)
+            out = [(k, p if k == truth else self._authenticate(p)) for k, p in out]
+            if handshake is not None:  # before the telemetry it is the key of
+                out.insert(0, (robot_key(self.robot_id, "key"), handshake))
         return out
+
+    def _handshake(self, now: float) -> bytes | None:
+        """The signed handshake of the session key, when due: at the first period, on each
+        rotation and once every HANDSHAKE_EVERY wall s."""
+        if self.recipient is None or self.signer is None:
+            return None
+        if self.sealer is None:
+            self.sealer = SessionSealer(
+                self.signer, self.recipient, self.robot_id, self.session_id, now,
+                self.settings.key_lifetime,
+            )  # fmt: skip
+            log.info("robot %s: telemetry under session key %s", self.robot_id, self.sealer.key_id)
+        elif self.sealer.rotate_if_due(now):
+            log.info("robot %s: session key rotated to %s", self.robot_id, self.sealer.key_id)
+        elif now - self._handshake_sent < HANDSHAKE_EVERY:
+            return None
+        self._handshake_sent = now
+        return self.sealer.handshake
+
+    def _authenticate(self, payload: bytes) -> bytes:
+        if self.sealer is not None:
+            return self.sealer.seal(payload)
+        assert self.signer is not None
+        return self.signer.seal(payload)
 
     def telemetry(self, now: float) -> list[tuple[str, Odometry | LandmarkScan | GroundTruth]]:
         """One control period at wall time ``now``: the messages it makes, by key."""
@@ -234,7 +269,7 @@ class RobotNode:
     def status(self, now: float) -> bytes:
         """The robot's status now, encoded and signed."""
         payload = encode(self.status_message(now))
-        return payload if self.signer is None else self.signer.seal(payload)
+        return payload if self.signer is None else self._authenticate(payload)
 
     def status_message(self, now: float) -> RobotStatus:
         with self.lock:

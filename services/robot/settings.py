@@ -41,6 +41,13 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
     brake_decel: float = Field(60.0, gt=0.0, description="m/s²")
     max_speed: float = Field(5.0, gt=0.0, description="m/s")
     status_rate: float = Field(5.0, gt=0.0, le=100.0, description="status messages per wall s")
+    key_lifetime: float = Field(
+        3600.0,
+        gt=0.0,
+        le=3600.0,
+        description="wall s a telemetry session key is used before a new one (and at every "
+        "start): at most an hour",
+    )
     play: FilePath | None = Field(
         None,
         description="play this recording (FILE.mcap, one robot's: `import mrclam` writes them) "

@@ -5,6 +5,8 @@ A key directory holds one key pair per identity:
     operator.key / operator.pub      signs motion commands (the teleop)
     robot-{id}.key / robot-{id}.pub  signs the robot's telemetry (odometry, scans)
     shard-{name}.key / .pub          an estimator shard's: signs the checkpoints it sends
+    telemetry.key / telemetry.pub    X25519: robots seal their session keys to .pub, the
+                                     estimators open them (``sessions.py``)
     tls/                             the CA and a certificate per service (``tls.py``)
     zenohd.json5                     the ground network's Zenoh router config using them
                                      (mutual TLS, access control): ``zenohd -c`` or
@@ -29,6 +31,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from pcsa_link.world.fleet import fleet_ids
 from protocols.keys import shard_names
 from services.security.files import write_file
+from services.security.sessions import WRAP, make_wrap_keys
 from services.security.signing import OPERATOR, robot_identity, shard_identity
 from services.security.tls import make_tls, write_router_config
 
@@ -77,6 +80,9 @@ def init_keys(
             0o644,
         )
         made += [private, public]
+    if overwrite:
+        (directory / f"{WRAP}.key").unlink(missing_ok=True)
+    made += make_wrap_keys(directory)
     made += make_tls(directory, robots)
     made += write_router_config(directory, hub_listen)
     made += write_router_config(directory, hub_listen, name="zenohd-robot.json5", network="robot")

@@ -84,7 +84,9 @@ class Verifier:
             raise Rejected("bad_signature", str(error)) from None
         if sealed is None:
             raise Rejected("unsigned", "no signature")
-        key_id, signature, message = sealed
+        mac, key_id, signature, message = sealed
+        if mac:
+            raise Rejected("unsigned", f"a session key's tag ({key_id!r}), not a signature")
         key = self.keys.get(key_id)
         if key is None:
             raise Rejected("unknown_key", f"key {key_id!r} is not trusted here")

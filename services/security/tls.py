@@ -99,6 +99,7 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             "pcsa/{id}/robot/odom",
             "pcsa/{id}/robot/scan",
             "pcsa/{id}/robot/status",
+            "pcsa/{id}/robot/key",  # its telemetry key, sealed to the estimators and signed
             "pcsa/{id}/truth/pose",
             *_ros("{id}", "odom", "scan", "status"),
         ],

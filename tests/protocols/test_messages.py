@@ -27,6 +27,7 @@ from protocols.messages import (
     PoseEstimate,
     RobotState,
     RobotStatus,
+    SessionKey,
     TeleopStatus,
 )
 from protocols.schemas import SCHEMA_DIR, render_schemas
@@ -100,6 +101,7 @@ EXAMPLES = [
         queue_depth=0,
         latency_ms={"p50": 0.1},
     ),
+    SessionKey(robot_id="r1", session=7, seq=0, stamp=1.7e9, key_id="r1.7.0", sealed="AAAA"),
 ]
 
 

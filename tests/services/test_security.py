@@ -54,6 +54,8 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
         "robot-r1.key",
         "robot-r1.pub",
         *(f"shard-estimator-{k}.{kind}" for k in range(1, 5) for kind in ("key", "pub")),
+        "telemetry.key",
+        "telemetry.pub",
         "tls",
         "zenohd.json5",
         "zenohd-robot.json5",

@@ -1,0 +1,223 @@
+"""Per-session telemetry keys: an HMAC tag on every message, under a key agreed in a signed
+handshake, in place of an Ed25519 signature per message.
+
+At every start (a new session) and every ``lifetime`` (an hour) after, the robot makes a fresh
+32-byte key (``secrets``: the one random draw here that must not be seeded), seals it to the
+estimators' X25519 public key ``telemetry.pub`` with HPKE (RFC 9180 base mode: DHKEM(X25519,
+HKDF-SHA256), HKDF-SHA256, ChaCha20-Poly1305; ``cryptography``'s own), and publishes a
+``SessionKey`` message carrying it, signed with its Ed25519 key, on ``pcsa/{id}/robot/key``
+once a second (for a lossy link, and an estimator that starts late). Its odometry, scans and
+status are then framed ``MAC1`` (``protocols.envelope``) with HMAC-SHA256 under that key.
+
+The estimator (``SessionKeys``) takes a handshake only if the robot's own Ed25519 key signed it,
+opens the key with its private ``telemetry.key`` (the HPKE info binds robot, session and key id:
+a sealed key moved into another handshake does not open) and keeps the last ``KEEP`` keys per
+robot (the one in use and the one before a rotation, for what is still in flight). A tag under
+a key it does not hold is ``unknown_session``; a wrong tag is ``bad_signature``.
+
+Who can forge a robot's telemetry: whoever holds its Ed25519 key, as before, and whoever holds
+``telemetry.key``, that is every estimator. The link, the hubs and anyone else on the network
+cannot: the key crosses them sealed (docs/security.md). A message still signed with Ed25519
+(a played recording's, a robot whose key directory has no ``telemetry.pub``) is verified as
+before.
+"""
+
+from __future__ import annotations
+
+import base64
+import hmac
+import secrets
+from collections import OrderedDict
+from pathlib import Path
+
+from cryptography.exceptions import InvalidTag
+from cryptography.hazmat.primitives import hpke, serialization
+from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
+
+from protocols.codec import DecodeError, decode, encode
+from protocols.envelope import EnvelopeError, frame_mac, split
+from protocols.messages import SessionKey
+from services.security.files import write_file
+from services.security.signing import Rejected, Signer, Verifier, robot_identity
+
+__all__ = [
+    "KEEP",
+    "WRAP",
+    "SessionKeys",
+    "SessionSealer",
+    "load_opener",
+    "load_recipient",
+    "make_wrap_keys",
+]
+
+WRAP = "telemetry"  # telemetry.key (X25519, the estimators'), telemetry.pub (the robots')
+SUITE = hpke.Suite(hpke.KEM.X25519, hpke.KDF.HKDF_SHA256, hpke.AEAD.CHACHA20_POLY1305)
+KEY_BYTES = 32
+KEEP = 2  # keys held per robot
+
+
+def _info(robot_id: str, session: int, key_id: str) -> bytes:
+    return f"pcsa-link telemetry key v1|{robot_id}|{session}|{key_id}".encode()
+
+
+def make_wrap_keys(directory: Path) -> list[Path]:
+    """The estimators' X25519 key pair, unless there is one; the files made."""
+    private, public = directory / f"{WRAP}.key", directory / f"{WRAP}.pub"
+    if private.exists():
+        return []
+    key = X25519PrivateKey.generate()
+    write_file(
+        private,
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        ),
+        0o600,
+    )
+    write_file(
+        public,
+        key.public_key().public_bytes(
+            serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+        ),
+        0o644,
+    )
+    return [private, public]
+
+
+def load_recipient(directory: Path) -> X25519PublicKey | None:
+    """``telemetry.pub``: what a robot seals its keys to; None if the directory has none."""
+    path = directory / f"{WRAP}.pub"
+    if not path.exists():
+        return None
+    key = serialization.load_pem_public_key(path.read_bytes())
+    if not isinstance(key, X25519PublicKey):
+        raise ValueError(f"keys: {path} is not an X25519 public key")
+    return key
+
+
+def load_opener(directory: Path) -> X25519PrivateKey | None:
+    """``telemetry.key``: what an estimator opens the robots' keys with; None if none."""
+    path = directory / f"{WRAP}.key"
+    if not path.exists():
+        return None
+    key = serialization.load_pem_private_key(path.read_bytes(), password=None)
+    if not isinstance(key, X25519PrivateKey):
+        raise ValueError(f"keys: {path} is not an X25519 private key")
+    return key
+
+
+class SessionSealer:
+    """The robot's side: its current key, the signed handshake that carries it, and the tag on
+    each message. ``rotate_if_due(now)`` makes a new key once ``lifetime`` has passed."""
+
+    def __init__(
+        self,
+        signer: Signer,
+        recipient: X25519PublicKey,
+        robot_id: str,
+        session: int,
+        now: float,
+        lifetime: float = 3600.0,
+    ) -> None:
+        if lifetime <= 0:
+            raise ValueError("lifetime: must be positive")
+        self.signer, self.recipient = signer, recipient
+        self.robot_id, self.session, self.lifetime = robot_id, session, lifetime
+        self.epoch = -1
+        self.handshake = b""
+        self.key_id = ""
+        self._key = b""
+        self._made = now
+        self.rotate(now)
+
+    def rotate(self, now: float) -> None:
+        self.epoch += 1
+        key_id = f"{self.robot_id}.{self.session}.{self.epoch}"
+        key = secrets.token_bytes(KEY_BYTES)
+        sealed = SUITE.encrypt(key, self.recipient, _info(self.robot_id, self.session, key_id))
+        message = SessionKey(
+            robot_id=self.robot_id,
+            session=self.session,
+            seq=self.epoch,
+            stamp=now,
+            key_id=key_id,
+            sealed=base64.b64encode(sealed).decode("ascii"),
+        )
+        self.handshake = self.signer.seal(encode(message))
+        self.key_id, self._key, self._made = key_id, key, now
+
+    def rotate_if_due(self, now: float) -> bool:
+        if now - self._made < self.lifetime:
+            return False
+        self.rotate(now)
+        return True
+
+    def seal(self, message: bytes) -> bytes:
+        tag = hmac.digest(self._key, message, "sha256")
+        return frame_mac(self.key_id, tag, message)
+
+
+class SessionKeys:
+    """The estimator's side: the robots' keys from their handshakes, and the check of a tag
+    (or, for a message still signed, of its signature)."""
+
+    def __init__(self, robots: Verifier, opener: X25519PrivateKey | None) -> None:
+        self.robots, self.opener = robots, opener
+        # robot → key id → key, the newest last; and the handshake each came in (a repeat of
+        # it costs a comparison, not a verification)
+        self._keys: dict[str, OrderedDict[str, tuple[bytes, bytes]]] = {}
+
+    def accept(self, robot_id: str, payload: bytes) -> str | None:
+        """A handshake heard on ``robot_id``'s key topic: the key id it makes usable, None for
+        a repeat of one held; ``Rejected`` if it may not be trusted."""
+        try:
+            sealed = split(payload)
+            claimed = decode(payload, SessionKey)  # unverified: only to spot a repeat
+        except (EnvelopeError, DecodeError) as error:
+            raise Rejected("malformed", f"a handshake: {error}") from None
+        held = self._keys.get(robot_id, OrderedDict()).get(claimed.key_id)
+        if held is not None and hmac.compare_digest(held[1], payload):
+            return None
+        if sealed is None or sealed.mac:
+            raise Rejected("unsigned", "a handshake must be signed with the robot's key")
+        signer, _ = self.robots.open(payload)
+        if signer != robot_identity(robot_id) or claimed.robot_id != robot_id:
+            raise Rejected("wrong_key", f"{signer!r} signed a handshake of {robot_id!r}")
+        if self.opener is None:
+            raise Rejected("unknown_session", "no telemetry.key here to open the robots' keys")
+        try:
+            key = SUITE.decrypt(
+                base64.b64decode(claimed.sealed, validate=True),
+                self.opener,
+                _info(robot_id, claimed.session, claimed.key_id),
+            )
+        except (InvalidTag, ValueError) as error:
+            detail = f"the key of {claimed.key_id!r} does not open: {type(error).__name__}"
+            raise Rejected("bad_signature", detail) from None
+        if len(key) != KEY_BYTES:
+            raise Rejected("malformed", f"a key of {len(key)} bytes")
+        keys = self._keys.setdefault(robot_id, OrderedDict())
+        keys[claimed.key_id] = (key, payload)
+        while len(keys) > KEEP:
+            keys.popitem(last=False)
+        return claimed.key_id
+
+    def open(self, robot_id: str, payload: bytes) -> tuple[str, bytes]:
+        """(the identity vouching, the message bytes) of a payload whose tag or signature
+        checks; ``Rejected`` with its cause otherwise."""
+        try:
+            sealed = split(payload)
+        except EnvelopeError as error:
+            raise Rejected("bad_signature", str(error)) from None
+        if sealed is None or not sealed.mac:
+            return self.robots.open(payload)
+        held = self._keys.get(robot_id, OrderedDict()).get(sealed.key_id)
+        if held is None:
+            raise Rejected("unknown_session", f"no key {sealed.key_id!r} of {robot_id!r} yet")
+        if not hmac.compare_digest(hmac.digest(held[0], sealed.message, "sha256"), sealed.proof):
+            raise Rejected("bad_signature", f"the tag under {sealed.key_id!r} does not check")
+        return robot_identity(robot_id), sealed.message
+
+    def known(self, robot_id: str) -> list[str]:
+        return list(self._keys.get(robot_id, ()))
