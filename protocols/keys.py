@@ -32,6 +32,7 @@ __all__ = [
     "checkpoint_key",
     "estimate_key",
     "estimate_query_key",
+    "is_telemetry",
     "link_stats_key",
     "parse_robot_key",
     "parse_truth_key",
@@ -125,6 +126,12 @@ def parse_robot_key(key: str) -> tuple[str, str] | None:
     ``pcsa/{id}/ground/{kind}``), else None."""
     match = _ROBOT_KEY.match(key)
     return (match.group(1), match.group(2)) if match else None
+
+
+def is_telemetry(key: str) -> bool:
+    """A robot's own telemetry (``pcsa/{id}/robot/{odom,scan,status,key}``)."""
+    parsed = parse_robot_key(key)
+    return parsed is not None and parsed[1] in DOWNLINK_KINDS
 
 
 def parse_truth_key(key: str) -> str | None:

@@ -9,6 +9,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 __all__ = [
@@ -112,17 +113,47 @@ def sleep_until(deadline: float, stop: threading.Event) -> bool:
     return stop.wait(max(0.0, deadline - time.monotonic()))
 
 
-class Publishers:
-    """One Zenoh publisher per key, declared on first use: ``publishers.put(key, payload)``."""
+MISS_HEARTBEAT = 1.0  # s: a publisher with history announces its last sample this often
 
-    def __init__(self, session: Any) -> None:
+
+class Publishers:
+    """One Zenoh publisher per key, declared on first use: ``publishers.put(key, payload)``.
+
+    ``history`` (> 0): the keys ``advanced(key)`` picks get ``zenoh.ext``'s advanced
+    publisher instead, which keeps its last ``history`` samples for a late subscriber to ask
+    for, numbers its samples so a subscriber's sample-miss detection reports a gap, and
+    announces its last sample once a second while it publishes (a loss at the end of a burst
+    is reported too). Never for commands: a command recovered late is a stale command."""
+
+    def __init__(
+        self,
+        session: Any,
+        history: int = 0,
+        advanced: Callable[[str], bool] = lambda key: True,
+    ) -> None:
         self._session = session
         self._publishers: dict[str, Any] = {}
+        self.history, self._advanced = history, advanced
+
+    def _declare(self, key: str) -> Any:
+        if self.history <= 0 or not self._advanced(key):
+            return self._session.declare_publisher(key)
+        import zenoh.ext
+
+        return zenoh.ext.declare_advanced_publisher(
+            self._session,
+            key,
+            cache=zenoh.ext.CacheConfig(max_samples=self.history),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                heartbeat=None, sporadic_heartbeat=MISS_HEARTBEAT
+            ),
+            publisher_detection=True,
+        )
 
     def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = self._session.declare_publisher(key)
+            publisher = self._publishers[key] = self._declare(key)
         if attachment is None:
             publisher.put(payload)
         else:

@@ -10,7 +10,7 @@ from typing import Any
 
 from pcsa_link.io import load_scenario
 from pcsa_link.motion import warmup
-from protocols.keys import robot_key, truth_key
+from protocols.keys import parse_robot_key, robot_key, truth_key
 from services.common.http import serve_http
 from services.common.settings import Protocol
 from services.common.shell import MalformedLog, Publishers, stop_event
@@ -151,11 +151,42 @@ def _subscribe(
         if ours is not None:
             service.submit(*ours)
 
-    made = [session.declare_subscriber(robot_key("*", "*"), telemetry)] if ros is None else [
+    made = [_advanced_telemetry(session, service, telemetry)] if ros is None else [
         session.declare_subscriber(key, ros_telemetry) for key in ros.listen_keys]  # fmt: skip
     if settings.show_truth:
         made.append(session.declare_subscriber(truth_key("*"), telemetry))
     return made
+
+
+def _advanced_telemetry(
+    session: Any, service: EstimatorService, telemetry: Callable[[Any], None]
+) -> Any:
+    """The telemetry subscriber: zenoh.ext's, whose sample-miss detection reports the samples
+    each robot publisher's numbers say were lost (the link passes them on), counted per robot
+    and kind beside the filter's own count. No recovery: a lost message stays lost, as the
+    filter's own count says; no history (``docs/live.md``, "Zenoh's own counts")."""
+    import zenoh.ext
+
+    # publisher → (robot, kind); by its printed id: zenoh's id objects compare by identity
+    sources: dict[str, tuple[str, str]] = {}
+    listener: list[Any] = []  # kept alive by the subscriber's callback, which holds it
+
+    def on_sample(sample: Any) -> None:
+        info = sample.source_info
+        if listener and info is not None and (source := str(info.source_id)) not in sources:
+            parsed = parse_robot_key(str(sample.key_expr))
+            if parsed is not None and len(sources) < 65536:
+                sources[source] = parsed
+        telemetry(sample)
+
+    def on_miss(miss: Any) -> None:
+        known = sources.get(str(miss.source))
+        if known is not None:
+            service.submit_missed(*known, miss.nb)
+
+    subscriber = zenoh.ext.declare_advanced_subscriber(session, robot_key("*", "*"), on_sample)
+    listener.append(subscriber.sample_miss_listener(on_miss))
+    return subscriber
 
 
 def _trajectory(service: EstimatorService, robot: str) -> TrajectoryView:

@@ -93,6 +93,9 @@ class StreamCountsModel(BaseModel):
     late: int
     duplicate: int
     implausible: int
+    zenoh_missed: int = Field(
+        0, description="lost by zenoh.ext's count (its publisher's sample numbers), beside ours"
+    )
 
 
 class LatencySummary(BaseModel):

@@ -59,6 +59,9 @@ class RobotTrack:
     restored: bool = False  # resumed from a checkpoint
     took_over_from: str | None = None  # the shard whose checkpoint it resumed from
     backlog_replayed: int = 0  # messages kept while another shard served it, applied since
+    # samples zenoh.ext's sample-miss detection reported lost, by kind (the library's count,
+    # from its publishers' sequence numbers, beside ours from the messages' own)
+    zenoh_missed: dict[str, int] = field(default_factory=dict)
     observations_refused: int = 0  # over max_observations or max_landmarks
     smoothed: tuple[TrajectoryPoint, ...] | None = None  # a smoother's, when last refreshed
     smoothed_at: float = -math.inf
@@ -95,8 +98,11 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
             track.simulated_seconds / track.filter_cpu_seconds if track.filter_cpu_seconds else None
         ),
         messages={
-            "odom": _counts(estimator.odometry.counts.to_dict()),
-            "scan": _counts(estimator.scans.counts.to_dict()),
+            kind: _counts({**counts.to_dict(), "zenoh_missed": track.zenoh_missed.get(kind, 0)})
+            for kind, counts in (
+                ("odom", estimator.odometry.counts),
+                ("scan", estimator.scans.counts),
+            )
         },
         bridged_steps=estimator.bridged_steps,
         pending_scans=estimator.pending_scans,

@@ -32,6 +32,7 @@ class WorkerState(enum.StrEnum):
 
 
 REBALANCE = ("", b"")  # on the queue: the shards alive changed, hand over what is not ours
+MISSED = "@missed/"  # on the queue: MISSED + "{robot}/{kind}", the count zenoh.ext reported
 
 
 class EstimatorService:
@@ -85,6 +86,12 @@ class EstimatorService:
                 self.queued_bytes -= len(payload)
                 self.overflow += 1
 
+    def submit_missed(self, robot_id: str, kind: str, count: int) -> None:
+        """Samples of a robot's telemetry that zenoh.ext's sample-miss detection reported
+        lost: counted on its track (the worker's), beside the filter's own count."""
+        if self.router is None or self.router.owns(robot_id):
+            self.queue.put((f"{MISSED}{robot_id}/{kind}", str(count).encode()))
+
     def _run(self) -> None:
         while True:
             item = self.queue.get()
@@ -102,6 +109,12 @@ class EstimatorService:
         try:
             if (key, payload) == REBALANCE:
                 self._hand_over()
+                return
+            if key.startswith(MISSED):
+                robot_id, kind = key.removeprefix(MISSED).split("/")
+                track = self.core.robots.get(robot_id)
+                if track is not None:
+                    track.zenoh_missed[kind] = track.zenoh_missed.get(kind, 0) + int(payload)
                 return
             self._take_over(key)
             self.core.process(key, payload)

@@ -7,8 +7,9 @@ through the emulator in force (``LinkState.route_emulator``) and, when its deliv
 (``scheduler.py``), is published by the link's session on the far side:
 
 - a sample with its payload bytes, encoding, attachment, kind (put or delete), congestion
-  control, priority, express flag and timestamp (when the source stamps its samples), on the
-  same key;
+  control, priority, express flag, timestamp (when the source stamps its samples) and source
+  info (its publisher's id and sequence number: zenoh.ext's sample-miss detection on the far
+  side then reports the samples the link lost), on the same key;
 - a query with its selector, payload, encoding and attachment, asked on the far side; each
   reply comes back through the opposite direction's emulator;
 - a liveliness token declared on the far side while it is alive on the near one. The radio
@@ -190,6 +191,7 @@ class RadioBridge:
         extra = {
             "attachment": sample.attachment.to_bytes() if sample.attachment is not None else None,
             "timestamp": sample.timestamp,  # the source's, when its session stamps samples
+            "source_info": sample.source_info,  # the publisher's, so its gaps show there
         }
         if sample.kind == self._zenoh.SampleKind.DELETE:
             self._send(

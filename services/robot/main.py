@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-from protocols.keys import robot_key
+from protocols.keys import is_telemetry, robot_key
 from services.common.settings import Protocol
 from services.common.shell import Publishers, WallClock, sleep_until, stop_event
 from services.robot.node import RobotNode
@@ -69,7 +69,10 @@ def main(settings: RobotSettings) -> int:
                 )
                 stack.callback(subscriber.undeclare)
             faces.append(face)
-            publishers.append(Publishers(session).put)
+            # our telemetry through zenoh.ext's advanced publishers; commands are not ours to
+            # publish, and ROS 2 mode's keys are rmw_zenoh's, without them
+            history = 0 if ros else settings.telemetry_history
+            publishers.append(Publishers(session, history, is_telemetry).put)
         log.info(
             "%s on %s%s: %.0f Hz control, time scale %g, timeout %g s, comms lost after %g s",
             f"robot {nodes[0].robot_id}" if len(nodes) == 1 else f"{len(nodes)} robots",

@@ -41,6 +41,13 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
     brake_decel: float = Field(60.0, gt=0.0, description="m/s²")
     max_speed: float = Field(5.0, gt=0.0, description="m/s")
     status_rate: float = Field(5.0, gt=0.0, le=100.0, description="status messages per wall s")
+    telemetry_history: int = Field(
+        1000,
+        ge=0,
+        le=100_000,
+        description="samples of each telemetry key kept for a late subscriber (zenoh.ext's "
+        "advanced publisher, with sample-miss detection; 0: plain publishers)",
+    )
     key_lifetime: float = Field(
         3600.0,
         gt=0.0,

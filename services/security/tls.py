@@ -83,9 +83,16 @@ def _ros(robot: str, *roles: str) -> list[str]:
 
 ROS_TOPICS = _ros("*", *TOPICS)
 ROS_GRAPH = graph_key()
+# zenoh.ext's keys under the telemetry's: publishers' tokens, heartbeats and caches
+ADVANCED = "pcsa/*/robot/*/@adv/**"
 # what the link carries: its default routes, and ROS 2 mode's
-ROUTED = ["pcsa/*/robot/*", "pcsa/*/truth/pose", *_ros("*", "cmd", "estop", "odom", "scan",
-                                                          "status"), ROS_GRAPH]  # fmt: skip
+ROUTED = [
+    "pcsa/*/robot/*",
+    "pcsa/*/truth/pose",
+    *_ros("*", "cmd", "estop", "odom", "scan", "status"),
+    ROS_GRAPH,
+    ADVANCED,
+]
 ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] = {
     "link": (
         [*ROUTED, "pcsa/_link/*/stats"],  # and its counts, once a second
@@ -102,11 +109,13 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             "pcsa/{id}/robot/key",  # its telemetry key, sealed to the estimators and signed
             "pcsa/{id}/truth/pose",
             *_ros("{id}", "odom", "scan", "status"),
+            "pcsa/{id}/robot/*/@adv/**",  # its telemetry publishers' heartbeats
         ],
-        ["pcsa/{id}/robot/cmd", *_ros("{id}", "cmd", "estop")],
+        ["pcsa/{id}/robot/cmd", *_ros("{id}", "cmd", "estop"), "pcsa/{id}/robot/*/@adv/**"],
+        ["pcsa/{id}/robot/*/@adv/**"],  # their caches, for a late subscriber
         [],
-        [],
-        [graph_key("*", "{id}")],  # its own node's and topics' tokens in the ROS graph
+        # its own node's and topics' tokens in the ROS graph; its publishers'
+        [graph_key("*", "{id}"), "pcsa/{id}/robot/*/@adv/**"],
     ),
     "operator": (
         ["pcsa/*/robot/cmd", "pcsa/*/teleop/status", *_ros("*", "cmd", "estop")],
@@ -124,10 +133,16 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
     # a shard's token, the others' watched; its robots' answers for the pose API front
     "estimator": (
         ["pcsa/*/estimate/*", *_ros("*", "pose", "map", "path"), CHECKPOINTS],
-        ["pcsa/*/robot/*", "pcsa/*/truth/pose", *_ros("*", "odom", "scan"), CHECKPOINTS],
+        [
+            "pcsa/*/robot/*",
+            "pcsa/*/truth/pose",
+            *_ros("*", "odom", "scan"),
+            CHECKPOINTS,
+            ADVANCED,  # the telemetry publishers' heartbeats: misses at the end of a burst
+        ],
         [ESTIMATE_QUERIES, CHECKPOINTS],
-        [CHECKPOINTS],  # a shard starting asks the others for theirs
-        [SHARD_TOKENS, ROS_GRAPH],
+        [CHECKPOINTS, ADVANCED],  # a shard starting asks the others; a publisher's cache
+        [SHARD_TOKENS, ROS_GRAPH, ADVANCED],
     ),
     "api": ([], ["pcsa/*/estimate/pose"], [], [ESTIMATE_QUERIES], [SHARD_TOKENS]),
     "recorder": ([], ["pcsa/**", *ROS_TOPICS], [RECORDER_STATS], [], []),
@@ -237,7 +252,8 @@ def _rules(identity: str, access: tuple[list[str], ...]) -> list[dict[str, Any]]
     rule("send", ["put"], "ingress", publishes)
     # a publisher learns who reads (any reader's key expression, pcsa/** for a recorder):
     # without it a declared publisher stops sending once the hub answers its matching query
-    rule("matched", ["declare_subscriber"], "egress", ["pcsa/**", *ROS_TOPICS] if publishes else [])
+    readers = ["pcsa/**", *ROS_TOPICS, ADVANCED]
+    rule("matched", ["declare_subscriber"], "egress", readers if publishes else [])
     rule("listen", ["declare_subscriber"], "ingress", subscribes)
     rule("receive", ["put"], "egress", subscribes)
     rule("serve", ["declare_queryable", "reply"], "ingress", answers)

@@ -18,7 +18,9 @@ import httpx2
 import pytest
 import zenoh
 
+from protocols.codec import decode
 from protocols.keys import estimate_key, robot_key, teleop_key, truth_key
+from protocols.messages import Odometry
 from services.bench.chaos_cases import garbage_payloads
 from services.link.client import LinkControl
 from tests.integration.conftest import wait_for
@@ -140,6 +142,16 @@ def test_bursty_downlink_loss_estimator_keeps_serving_counts_and_stays_bounded(s
         s.drive()
         pairs = follow(s, COURSE_WALL_SECONDS + 40)
         downlink = link.stats("downlink")
+        link.set(downlink="perfect")  # a clean link again: the counts settle
+
+        def agree():  # zenoh.ext's count of what the link lost, from its publishers' numbers
+            counts = s.get("/robots/r1/stats").json()["messages"]
+            return all(counts[k]["zenoh_missed"] == counts[k]["lost"] > 0 for k in counts)
+
+        try:
+            wait_for(agree, 15.0, "zenoh.ext's missed samples to agree with the lost messages")
+        except TimeoutError:
+            raise AssertionError(s.get("/robots/r1/stats").json()["messages"]) from None
     assert 0.2 < downlink["dropped"]["loss"] / downlink["sent"] < 0.4
     errs = errors(pairs)
     assert all(math.isfinite(e) for e in errs)
@@ -150,6 +162,39 @@ def test_bursty_downlink_loss_estimator_keeps_serving_counts_and_stays_bounded(s
     assert odom["lost"] > 0
     assert stats["bridged_steps"] == odom["lost"]  # every gap short: bridged message by message
     assert stats["messages"]["scan"]["lost"] > 0
+
+
+def test_a_late_subscriber_gets_the_robots_recent_telemetry_from_its_cache_across_the_link(
+    stack, zenoh_client
+):
+    """zenoh.ext's history: the robot's publisher keeps its last samples; a subscriber that
+    starts late on the ground asks for them, and the link carries the query and the replies."""
+    import zenoh.ext
+
+    s = stack()
+    s.drive()  # the robot starts with it
+
+    def received():
+        stats = s.get("/robots/r1/stats")
+        return stats.json()["messages"]["odom"]["received"] if stats.status_code == 200 else 0
+
+    wait_for(lambda: received() > 600, 30.0, "600 odometry messages estimated")
+    latest = received()
+    got = []
+    subscriber = zenoh.ext.declare_advanced_subscriber(
+        zenoh_client,
+        robot_key("r1", "odom"),
+        lambda sample: got.append(decode(sample.payload.to_bytes(), Odometry).seq),
+        history=zenoh.ext.HistoryConfig(max_samples=200),
+    )
+    try:  # the cache's last 200, published before the subscriber asked: most before `latest`
+        wait_for(lambda: len({q for q in got if q < latest}) >= 150, 10.0, "older samples")
+    except TimeoutError:
+        raise AssertionError((latest, sorted(set(got))[:10], len(got))) from None
+    finally:
+        subscriber.undeclare()
+    older = sorted({q for q in got if q < latest})
+    assert older[-1] - older[0] < 200  # the recent ones, not the run's whole past
 
 
 @pytest.mark.parametrize("protocol", PROTOCOLS)

@@ -29,7 +29,14 @@ def test_a_route_reads_and_writes_back_as_it_was_given(spec, route):
 
 def test_the_default_routes_are_our_stacks_keys_the_same_on_both_sides():
     routes = [parse_route(spec) for spec in DEFAULT_ROUTES]
-    assert [r.key_expr for r in routes if r.direction == Direction.UPLINK] == ["pcsa/*/robot/cmd"]
+    uplink = [r.key_expr for r in routes if r.direction == Direction.UPLINK]
+    # commands up; and for the telemetry's advanced publishers (zenoh.ext), a subscriber's
+    # queries for their history, never a command's
+    assert uplink == ["pcsa/*/robot/cmd"] + [
+        f"pcsa/*/robot/{kind}/@adv/**" for kind in ("odom", "scan", "status", "key")
+    ]
+    downlink = [r.key_expr for r in routes if r.direction == Direction.DOWNLINK]
+    assert "pcsa/*/robot/odom/@adv/**" in downlink and not any("cmd" in k for k in downlink)
     assert [r.key_expr for r in routes if r.simulation] == ["pcsa/*/truth/pose"]
     assert LinkSettings(**SIDES).route == list(DEFAULT_ROUTES)
 
