@@ -69,8 +69,9 @@ def fleet_markdown(
         f"{cfg['particles']} particles per robot; {cfg['warmup']:.0f} s of warm-up, then "
         f"{cfg['seconds']:.0f} s measured. A fleet keeps up when every robot's 99th-percentile "
         f"lag (its newest true time minus the telemetry time of its newest estimate served by "
-        f"the front) is under {cfg['max_lag']} s. Everything, the load generator included, "
-        "runs on the same 2 cores.",
+        f"the front) is under {cfg['max_lag']} s and every robot's simulator ran at 0.95× "
+        "real time or faster over the window (a simulator that falls behind would hide any "
+        "lag). Everything, the load generator included, runs on the same 2 cores.",
         "",
         TIMING_REPRODUCIBILITY,
         "",
@@ -81,9 +82,10 @@ def fleet_markdown(
             else "."
         ),
         "",
-        "| robots | keeps up | lag p50 / p99 / max (s) | update p50 / p99 (ms) | filter CPU RTF | "
-        "estimator cores | robots per estimator core | stack cores | memory (MB) | MB per robot |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| robots | keeps up | simulator × real time, min / median | lag p50 / p99 / max (s) | "
+        "update p50 / p99 (ms) | filter CPU RTF | estimator cores | robots per estimator core | "
+        "stack cores | memory (MB) | MB per robot |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += _fleet_rows(fleets) + _service_section(fleets) + _slope_section(fleets)
     lines += _filter_alone_section(data, keeping)
@@ -94,6 +96,11 @@ def fleet_markdown(
     return "\n".join(lines)
 
 
+def _rtf(fleet: dict[str, Any], name: str) -> str:
+    value = fleet.get(name)  # not measured before issue 28
+    return "—" if value is None or value != value else f"{value:.2f}×"
+
+
 def _fleet_rows(fleets: list[dict[str, Any]]) -> list[str]:
     """The main table's rows, one per fleet size."""
     lines: list[str] = []
@@ -102,6 +109,7 @@ def _fleet_rows(fleets: list[dict[str, Any]]) -> list[str]:
         total_mb = sum(f["rss_mb"].values())
         lines.append(
             f"| {f['robots']} | {'yes' if f['keeps_up'] else 'no'} | "
+            f"{_rtf(f, 'simulator_rtf_min')} / {_rtf(f, 'simulator_rtf_median')} | "
             f"{f['lag_p50_s']:.3f} / {f['lag_p99_s']:.3f} / {f['lag_max_s']:.2f} | "
             f"{f['update_p50_ms']:.2f} / {f['update_p99_ms']:.2f} | {f['cpu_rtf']:.0f}× | "
             f"{cores['estimators']:.2f} | {f['robots'] / max(cores['estimators'], 1e-9):.1f} | "

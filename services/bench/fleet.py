@@ -102,6 +102,9 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
+SIMULATOR_KEEPS_UP = 0.95  # simulated s per wall s every robot's simulator must reach
+
+
 def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
     return [
         "--robots",
@@ -131,6 +134,7 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
         processes = _processes(stack.process.pid)  # type: ignore[union-attr]
         cpu0 = {pid: _cpu_seconds(pid) for pid in processes}
         started = time.monotonic()
+        truth_start = dict(truths.latest)  # the simulator's own time: does it keep up too?
         lags: dict[str, list[float]] = {r: [] for r in ids}
         with httpx2.Client(base_url=stack.base, timeout=5.0) as client:
             while time.monotonic() - started < args.seconds:
@@ -140,6 +144,11 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
                         lags[robot_id].append(truths.latest[robot_id] - pose.json()["stamp"])
                 time.sleep(args.sample)
             window = time.monotonic() - started
+            sim_rtf = [
+                (truths.latest[r] - truth_start[r]) / window
+                for r in ids
+                if r in truth_start and r in truths.latest
+            ]
             cpu = {name: 0.0 for name in sorted(set(processes.values()))}
             for pid, name in processes.items():
                 cpu[name] += (_cpu_seconds(pid) - cpu0[pid]) / window
@@ -151,9 +160,13 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
         subscriber.undeclare()
     p99 = {r: _pct(v, 99) for r, v in lags.items()}
     served = all(lags.values())
+    # a simulator slower than real time would hide any lag: it must keep up as well
+    simulated_in_time = len(sim_rtf) == robots and min(sim_rtf) >= SIMULATOR_KEEPS_UP
     return {
         "robots": robots,
-        "keeps_up": served and max(p99.values()) < args.max_lag,
+        "keeps_up": served and simulated_in_time and max(p99.values()) < args.max_lag,
+        "simulator_rtf_min": min(sim_rtf, default=float("nan")),
+        "simulator_rtf_median": statistics.median(sim_rtf or [float("nan")]),
         "lag_p50_s": statistics.median([x for v in lags.values() for x in v] or [float("nan")]),
         "lag_p99_s": max(p99.values()),
         "lag_max_s": max((max(v) for v in lags.values() if v), default=float("nan")),

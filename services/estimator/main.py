@@ -158,6 +158,30 @@ def _subscribe(
     return made
 
 
+class _MissCounts:
+    """zenoh.ext's sample-miss reports, each turned into its robot's and kind's count: a
+    report names the publisher, which each sample's source info ties to its key. Zenoh's id
+    objects compare by identity, so publishers are known by their printed id."""
+
+    def __init__(self, service: EstimatorService, telemetry: Callable[[Any], None]) -> None:
+        self.service, self.telemetry = service, telemetry
+        self.sources: dict[str, tuple[str, str]] = {}  # publisher → (robot, kind)
+        self.listener: Any = None
+
+    def on_sample(self, sample: Any) -> None:
+        info = sample.source_info
+        if info is not None and (source := str(info.source_id)) not in self.sources:
+            parsed = parse_robot_key(str(sample.key_expr))
+            if parsed is not None and len(self.sources) < 65536:
+                self.sources[source] = parsed
+        self.telemetry(sample)
+
+    def on_miss(self, miss: Any) -> None:
+        known = self.sources.get(str(miss.source))
+        if known is not None:
+            self.service.submit_missed(*known, miss.nb)
+
+
 def _advanced_telemetry(
     session: Any, service: EstimatorService, telemetry: Callable[[Any], None]
 ) -> Any:
@@ -167,25 +191,11 @@ def _advanced_telemetry(
     filter's own count says; no history (``docs/live.md``, "Zenoh's own counts")."""
     import zenoh.ext
 
-    # publisher → (robot, kind); by its printed id: zenoh's id objects compare by identity
-    sources: dict[str, tuple[str, str]] = {}
-    listener: list[Any] = []  # kept alive by the subscriber's callback, which holds it
-
-    def on_sample(sample: Any) -> None:
-        info = sample.source_info
-        if listener and info is not None and (source := str(info.source_id)) not in sources:
-            parsed = parse_robot_key(str(sample.key_expr))
-            if parsed is not None and len(sources) < 65536:
-                sources[source] = parsed
-        telemetry(sample)
-
-    def on_miss(miss: Any) -> None:
-        known = sources.get(str(miss.source))
-        if known is not None:
-            service.submit_missed(*known, miss.nb)
-
-    subscriber = zenoh.ext.declare_advanced_subscriber(session, robot_key("*", "*"), on_sample)
-    listener.append(subscriber.sample_miss_listener(on_miss))
+    counts = _MissCounts(service, telemetry)  # kept alive by the subscriber's callback
+    subscriber = zenoh.ext.declare_advanced_subscriber(
+        session, robot_key("*", "*"), counts.on_sample
+    )
+    counts.listener = subscriber.sample_miss_listener(counts.on_miss)
     return subscriber
 
 

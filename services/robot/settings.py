@@ -42,7 +42,7 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
     max_speed: float = Field(5.0, gt=0.0, description="m/s")
     status_rate: float = Field(5.0, gt=0.0, le=100.0, description="status messages per wall s")
     telemetry_history: int = Field(
-        1000,
+        200,  # 5 s of odometry at 1×: about 2 MB per robot held in the robot's process
         ge=0,
         le=100_000,
         description="samples of each telemetry key kept for a late subscriber (zenoh.ext's "

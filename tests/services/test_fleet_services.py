@@ -273,6 +273,8 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
         return {
             "robots": robots,
             "keeps_up": keeps_up,
+            "simulator_rtf_min": 0.99 if keeps_up else 0.6,
+            "simulator_rtf_median": 1.0,
             "lag_p50_s": 0.05,
             "lag_p99_s": 0.2 if keeps_up else 2.0,
             "lag_max_s": 0.3,
@@ -341,7 +343,7 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     assert figures["fleet"].stat().st_size > 10_000
     page = fleet_markdown(data, figures, "pcsa-link bench fleet", "a machine")
     assert "Largest fleet estimated in real time: 16 robots" in page
-    assert "| 32 | no |" in page and "| 16 | yes |" in page
+    assert "| 32 | no | 0.60× / 1.00× |" in page and "| 16 | yes | 0.99× / 1.00× |" in page
     assert "median 1.50 s, max 2.00 s" in page
     assert "| 1 | 2 | 2 | 1.50 | 0 |" in page and "| 2 | 1 | 0 | — | — |" in page
     assert "Median over the kills: 1.50 s." in page
