@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
-__all__ = ["write_file"]
+from cryptography.hazmat.primitives import serialization
+
+__all__ = ["write_file", "write_key_pair"]
 
 
 def write_file(path: Path, data: bytes, mode: int) -> None:
@@ -15,3 +18,17 @@ def write_file(path: Path, data: bytes, mode: int) -> None:
     with os.fdopen(descriptor, "wb") as handle:
         handle.write(data)
     os.chmod(path, mode)
+
+
+def write_key_pair(private: Path, public: Path, key: Any) -> list[Path]:
+    """A private key (an Ed25519 or X25519 one) as PKCS#8 PEM readable by its owner only, and
+    its public key as SubjectPublicKeyInfo PEM; the two paths."""
+    raw = key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
+    write_file(private, raw, 0o600)
+    shared = key.public_key().public_bytes(
+        serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+    )
+    write_file(public, shared, 0o644)
+    return [private, public]

@@ -25,12 +25,11 @@ import argparse
 import os
 from pathlib import Path
 
-from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from pcsa_link.world.fleet import fleet_ids
 from protocols.keys import shard_names
-from services.security.files import write_file
+from services.security.files import write_key_pair
 from services.security.sessions import WRAP, make_wrap_keys
 from services.security.signing import OPERATOR, robot_identity, shard_identity
 from services.security.tls import make_tls, write_router_config
@@ -62,24 +61,7 @@ def init_keys(
         private, public = directory / f"{identity}.key", directory / f"{identity}.pub"
         if private.exists() and not overwrite:
             continue
-        key = Ed25519PrivateKey.generate()
-        write_file(
-            private,
-            key.private_bytes(
-                serialization.Encoding.PEM,
-                serialization.PrivateFormat.PKCS8,
-                serialization.NoEncryption(),
-            ),
-            0o600,
-        )
-        write_file(
-            public,
-            key.public_key().public_bytes(
-                serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
-            ),
-            0o644,
-        )
-        made += [private, public]
+        made += write_key_pair(private, public, Ed25519PrivateKey.generate())
     if overwrite:
         (directory / f"{WRAP}.key").unlink(missing_ok=True)
     made += make_wrap_keys(directory)

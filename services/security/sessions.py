@@ -37,7 +37,7 @@ from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X
 from protocols.codec import DecodeError, decode, encode
 from protocols.envelope import EnvelopeError, frame_mac, split
 from protocols.messages import SessionKey
-from services.security.files import write_file
+from services.security.files import write_key_pair
 from services.security.signing import Rejected, Signer, Verifier, robot_identity
 
 __all__ = [
@@ -65,24 +65,7 @@ def make_wrap_keys(directory: Path) -> list[Path]:
     private, public = directory / f"{WRAP}.key", directory / f"{WRAP}.pub"
     if private.exists():
         return []
-    key = X25519PrivateKey.generate()
-    write_file(
-        private,
-        key.private_bytes(
-            serialization.Encoding.PEM,
-            serialization.PrivateFormat.PKCS8,
-            serialization.NoEncryption(),
-        ),
-        0o600,
-    )
-    write_file(
-        public,
-        key.public_key().public_bytes(
-            serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
-        ),
-        0o644,
-    )
-    return [private, public]
+    return write_key_pair(private, public, X25519PrivateKey.generate())
 
 
 def load_recipient(directory: Path) -> X25519PublicKey | None:
