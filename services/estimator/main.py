@@ -151,7 +151,12 @@ def _subscribe(
         if ours is not None:
             service.submit(*ours)
 
-    made = [_advanced_telemetry(session, service, telemetry)] if ros is None else [
+    ours = (
+        _advanced_telemetry(session, service, telemetry)
+        if settings.miss_detection
+        else session.declare_subscriber(robot_key("*", "*"), telemetry)
+    )
+    made = [ours] if ros is None else [
         session.declare_subscriber(key, ros_telemetry) for key in ros.listen_keys]  # fmt: skip
     if settings.show_truth:
         made.append(session.declare_subscriber(truth_key("*"), telemetry))

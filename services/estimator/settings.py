@@ -78,6 +78,12 @@ class EstimatorSettings(ProtocolSettings, SignedSettings, TokenSettings, HTTPSet
         description="also read a simulated robot's true pose (pcsa/*/truth/pose) to draw it on "
         "the live map (up turns it on; a real robot has none)",
     )
+    miss_detection: bool = Field(
+        False,
+        description="subscribe to the telemetry with zenoh.ext's advanced subscriber and count "
+        "what its sample-miss detection reports lost (zenoh_missed); off by default: at 1,300 "
+        "messages a second it lost about 2 % of them here, where a plain subscriber lost none",
+    )
     link_url: str | None = Field(
         None, description="the link API, for the live map's controls (its page calls it)"
     )

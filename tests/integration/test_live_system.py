@@ -135,7 +135,7 @@ def test_uplink_outage_stops_the_robot_within_the_timeout_and_it_resumes(stack, 
 
 
 def test_bursty_downlink_loss_estimator_keeps_serving_counts_and_stays_bounded(stack):
-    s = stack()
+    s = stack(estimator_args=["--miss-detection"])  # zenoh.ext's counts too
     with LinkControl(s.link_url) as link:
         # Gilbert–Elliott: bad-state share p/(p+r) = 0.3, mean burst 1/r = 5 messages
         link.set(downlink={"loss": {"kind": "gilbert-elliott", "p": 0.0857, "r": 0.2}, "seed": 3})
