@@ -82,7 +82,7 @@ class EstimatorSettings(ProtocolSettings, SignedSettings, TokenSettings, HTTPSet
         False,
         description="subscribe to the telemetry with zenoh.ext's advanced subscriber and count "
         "what its sample-miss detection reports lost (zenoh_missed); off by default: at 1,300 "
-        "messages a second it lost about 2 % of them here, where a plain subscriber lost none",
+        "messages a second it lost about 2 in 100 here, where a plain subscriber lost none",
     )
     link_url: str | None = Field(
         None, description="the link API, for the live map's controls (its page calls it)"
