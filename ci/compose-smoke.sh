@@ -204,7 +204,7 @@ step restart
 # the estimator keeps its filters on a volume: restarted, it resumes them
 checkpointed=0
 for _ in $(seq 1 30); do
-  if "${COMPOSE[@]}" exec -T estimator test -s /state/robots/r1.pkl > /dev/null 2>&1; then
+  if "${COMPOSE[@]}" exec -T estimator test -s /state/robots/r1.ckpt > /dev/null 2>&1; then
     checkpointed=1; break
   fi
   sleep 0.5
