@@ -21,6 +21,7 @@ signature first (``services.estimator.exchange``).
 
 from __future__ import annotations
 
+import enum
 import io
 import json
 import logging
@@ -83,8 +84,17 @@ class CheckpointError(ValueError):
         self.cause = cause
 
 
+def _member(owner: Any, name: str) -> Any:
+    """``getattr`` as newer Pythons pickle an enum member with: an enum's public member only."""
+    if isinstance(owner, type) and issubclass(owner, enum.Enum) and not name.startswith("_"):
+        return getattr(owner, name)
+    raise CheckpointError("forbidden", f"a checkpoint may not take {name!r} of {owner!r}")
+
+
 class _Unpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
+        if (module, name) == ("builtins", "getattr"):
+            return _member
         if (module, name) in _ALLOWED or module.startswith(_ALLOWED_MODULES):
             return super().find_class(module, name)
         raise CheckpointError("forbidden", f"a checkpoint may not hold {module}.{name}")

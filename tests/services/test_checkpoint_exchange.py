@@ -182,3 +182,17 @@ def _matched(session):
         return publisher.matching_status.matching
     finally:
         publisher.undeclare()
+
+
+class _Reach:
+    def __reduce__(self):
+        return (getattr, (os, "system"))
+
+
+def test_getattr_in_a_checkpoint_reaches_an_enums_members_only(progress):
+    """Newer Pythons pickle an enum member as getattr(its enum, name): only that is allowed."""
+    size = int.from_bytes(progress[0][len(MAGIC) : len(MAGIC) + 4], "big")
+    hostile = progress[0][: len(MAGIC) + 4 + size] + pickle.dumps(_Reach())
+    with pytest.raises(CheckpointError) as refused:
+        decode_checkpoint(hostile, IDENTITY, "r1")
+    assert refused.value.cause == "forbidden" and "system" in str(refused.value)
