@@ -186,7 +186,9 @@ def _matched(session):
 
 class _Reach:
     def __reduce__(self):
-        return (getattr, (os, "system"))
+        from pcsa_link.live import RobotEstimator  # an allowed class, but no enum
+
+        return (getattr, (RobotEstimator, "__init__"))
 
 
 def test_getattr_in_a_checkpoint_reaches_an_enums_members_only(progress):
@@ -195,4 +197,4 @@ def test_getattr_in_a_checkpoint_reaches_an_enums_members_only(progress):
     hostile = progress[0][: len(MAGIC) + 4 + size] + pickle.dumps(_Reach())
     with pytest.raises(CheckpointError) as refused:
         decode_checkpoint(hostile, IDENTITY, "r1")
-    assert refused.value.cause == "forbidden" and "system" in str(refused.value)
+    assert refused.value.cause == "forbidden" and "__init__" in str(refused.value)
