@@ -91,6 +91,8 @@ class ClockSync:
     _contradicted_since: float | None = None
     _delays: deque[tuple[float, float]] = field(default_factory=deque)
     _history: deque[tuple[float, float]] = field(default_factory=deque)  # (t, offset), 1 Hz
+    # drift() of the history as it was: it changes once a second, drift() is asked per message
+    _drift: tuple[tuple[int, float, float], float | None] | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.drift_bound < 0.1:
@@ -222,7 +224,11 @@ class ClockSync:
     def drift(self) -> float | None:
         """The offset's drift (s/s, a least-squares slope over up to a minute of once-a-second
         estimates), or None with less than 20 s of them."""
-        if len(self._history) < 3 or self._history[-1][0] - self._history[0][0] < 20.0:
+        history = self._history
+        if len(history) < 3 or history[-1][0] - history[0][0] < 20.0:
             return None
-        t, offset = np.array(self._history).T
-        return float(np.polyfit(t - t[0], offset, 1)[0])
+        key = (len(history), history[0][0], history[-1][0])
+        if self._drift is None or self._drift[0] != key:
+            t, offset = np.array(history).T
+            self._drift = key, float(np.polyfit(t - t[0], offset, 1)[0])
+        return self._drift[1]

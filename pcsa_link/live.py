@@ -80,7 +80,9 @@ class _Sequence:
     def classify(self, seq: int) -> int | None:
         """The number of messages missing before ``seq`` if it is to be applied, else None."""
         self.counts.received += 1
-        if seq in self.seen:
+        # a number past the last applied cannot have been seen (every one seen is at most
+        # the last): only the others are looked for, at a cost that grows with the window
+        if (self.last is None or seq <= self.last) and seq in self.seen:
             self.counts.duplicate += 1
             return None
         self.seen.append(seq)

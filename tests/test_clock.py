@@ -129,6 +129,14 @@ def test_a_drift_of_100_ppm_is_followed_and_measured():
     true_time, now = arrivals[-1][:2]
     assert abs(sync.offset(now) - offset(true_time)) < 0.005
     assert sync.drift() == pytest.approx(100e-6, abs=40e-6)
+    # kept until the once-a-second history changes, and always the history's own slope
+    sync = ClockSync()
+    for part in (arrivals[: len(arrivals) // 2], arrivals[len(arrivals) // 2 :]):
+        run(sync, part)
+        drift = sync.drift()
+        assert drift is not None and sync.drift() is drift
+        t, theta = np.array(sync._history).T
+        assert drift == float(np.polyfit(t - t[0], theta, 1)[0])
 
 
 def test_a_clock_drifting_faster_than_a_crystal_contradicts_the_bounds_and_is_measured():
