@@ -19,7 +19,7 @@ import enum
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from protocols.keys import ROBOT_ID_PATTERN
 
@@ -38,6 +38,7 @@ __all__ = [
     "RobotState",
     "RobotStatus",
     "SessionKey",
+    "TelemetryFrame",
     "TeleopStatus",
 ]
 
@@ -216,6 +217,34 @@ class RobotStatus(Message):
     link_quality: float = Field(
         ge=0.0, le=1.0, description="share of the expected commands received over the last second"
     )
+
+
+class TelemetryFrame(Message):
+    """Robot → ground, once a control period with ``batch`` on (``pcsa/{id}/robot/frame``):
+    that period's odometry, its scan if one was taken, and its status if one was due, under
+    one tag or signature instead of one each. Each part is the message it would be on its own
+    key, and is read as if it had come there."""
+
+    robot_id: RobotId
+    odom: Odometry
+    scan: LandmarkScan | None = None
+    status: RobotStatus | None = None
+
+    @model_validator(mode="after")
+    def _one_robot(self) -> TelemetryFrame:
+        for part in (self.odom, self.scan, self.status):
+            if part is not None and part.robot_id != self.robot_id:
+                raise ValueError(f"a part of robot {part.robot_id!r} in {self.robot_id!r}'s frame")
+        return self
+
+    def parts(self) -> list[tuple[str, Odometry | LandmarkScan | RobotStatus]]:
+        """(kind, message) in the order the robot made them: odometry, scan, status."""
+        out: list[tuple[str, Odometry | LandmarkScan | RobotStatus]] = [("odom", self.odom)]
+        if self.scan is not None:
+            out.append(("scan", self.scan))
+        if self.status is not None:
+            out.append(("status", self.status))
+        return out
 
 
 class TeleopStatus(Message):

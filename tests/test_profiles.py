@@ -109,12 +109,14 @@ def test_bench_fleet_and_its_offline_core_pass_the_profile_on():
     from services.bench.fleet import _fleet_args
 
     args = argparse.Namespace(shards=2, scenario="bailey-webmap", particles=10,
-                              algorithm="ekf-slam", robot_profile="bailey-gated")  # fmt: skip
+                              algorithm="ekf-slam", robot_profile="bailey-gated",
+                              batch=False)  # fmt: skip
     given = _fleet_args(args, 4)
     assert given[given.index("--robot-profile") + 1] == "bailey-gated"
     assert "--robot-profile" not in _fleet_args(
         argparse.Namespace(**{**vars(args), "robot_profile": None}), 4
     )
+    assert "--batch" not in given and "--batch" in _fleet_args(args, 4, batch=True)
 
 
 def test_up_passes_a_bicycle_profile_to_its_estimators_and_refuses_a_diff_drive_one(tmp_path):

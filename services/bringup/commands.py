@@ -93,6 +93,7 @@ def children(
         **speaking,
         time_scale=settings.time_scale,
         seed=settings.seed,
+        **({"batch": True} if settings.batch else {}),
         **({"clock_shift": settings.robot_clock_shift} if settings.robot_clock_shift else {}),
         **security,
         zenoh_connect=[robot_hub],

@@ -24,7 +24,6 @@ from pcsa_link.algorithms import estimator_models, make_slam
 from pcsa_link.io import load_profile, load_scenario
 from pcsa_link.live import RobotEstimator
 from pcsa_link.seeding import rng_for
-from pcsa_link.slam.fastslam import Association
 from pcsa_link.slam.interface import SLAMFilter
 from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
@@ -32,10 +31,10 @@ from protocols.keys import estimate_key, parse_robot_key, robot_id_of, robot_key
 from protocols.messages import (
     GroundTruth,
     LandmarkScan,
-    Observation,
     Odometry,
     PoseEstimate,
     RobotStatus,
+    TelemetryFrame,
 )
 from services.common.settings import Protocol
 from services.common.shell import MalformedLog
@@ -48,6 +47,7 @@ from services.estimator.tracks import (
     effective_sample_size,
     landmark_map,
     robot_stats,
+    within_caps,
 )
 from services.estimator.trust import TelemetryTrust
 from services.security.sessions import SessionKeys, load_opener
@@ -56,6 +56,9 @@ from services.security.signing import Verifier
 __all__ = ["EstimatorCore", "RobotTrack"]
 
 log = logging.getLogger("pcsa_link.estimator")
+_MODELS: dict[str, type[Odometry | LandmarkScan | RobotStatus | TelemetryFrame]] = {
+    "odom": Odometry, "scan": LandmarkScan, "status": RobotStatus, "frame": TelemetryFrame,
+}  # fmt: skip
 
 
 class EstimatorCore:
@@ -95,7 +98,7 @@ class EstimatorCore:
         # telemetry refused, by cause
         self.unauthenticated = {} if self.trust is None else self.trust.refused
         self._last_checkpoint = clock()
-        self.on_checkpoint: Callable[[bytes], None] | None = None  # told each one written
+        self.on_checkpoint: Callable[[str, bytes], None] | None = None  # each one written
         # not sharded: every robot of the state directory resumes now; a shard resumes a
         # robot when it starts serving it (``track``)
         if settings.state_dir is not None and settings.shard is None:
@@ -210,7 +213,7 @@ class EstimatorCore:
         if truth_of is not None and key == truth_key(truth_of):
             self._truth(truth_of, payload)
             return
-        if parsed is None or parsed[1] not in ("odom", "scan", "status", "key"):
+        if parsed is None or parsed[1] not in ("odom", "scan", "status", "key", "frame"):
             return
         robot_id, kind = parsed
         if self.trust is None:  # unsigned or signed, read as it is (a replay, --insecure)
@@ -221,22 +224,25 @@ class EstimatorCore:
             self._handle(robot_id, trusted_kind, message, backlog)
 
     def _handle(self, robot_id: str, kind: str, payload: bytes, backlog: bool) -> None:
+        """One message by its kind; a frame (``TelemetryFrame``) as each of its parts."""
         key = robot_key(robot_id, kind)
-        message: Odometry | LandmarkScan | RobotStatus
         try:
-            if kind == "odom":
-                message = decode(payload, Odometry)
-            elif kind == "scan":
-                message = decode(payload, LandmarkScan)
-            else:
-                message = decode(payload, RobotStatus)
+            message = decode(payload, _MODELS[kind])
             if message.robot_id != robot_id:
                 raise DecodeError(f"robot_id {message.robot_id!r} on {key}")
-            if isinstance(message, Odometry) and self._diff_drive and message.turn_rate is None:
+            parts = message.parts() if isinstance(message, TelemetryFrame) else [(kind, message)]
+            odometry = parts[0][1]
+            if isinstance(odometry, Odometry) and self._diff_drive and odometry.turn_rate is None:
                 raise DecodeError("a differential-drive robot's odometry needs turn_rate")
         except DecodeError as error:
             self.malformed.drop(kind, str(error))
             return
+        for _, part in parts:
+            self._take(robot_id, part, backlog)
+
+    def _take(
+        self, robot_id: str, message: Odometry | LandmarkScan | RobotStatus, backlog: bool
+    ) -> None:
         if isinstance(message, RobotStatus):  # what the robot says of itself, for the page
             known = self.robots.get(robot_id)
             if known is not None:
@@ -279,7 +285,7 @@ class EstimatorCore:
                 message.dt,
             )
         else:
-            observations = self._within_caps(track, message)
+            observations = within_caps(track, message, self.settings, self.malformed)
             ids = [o.landmark_id for o in observations]
             z = np.array([[o.range, o.bearing] for o in observations]).reshape(-1, 2)
             estimator.on_scan(message.session, message.seq, message.stamp, ids, z)
@@ -313,36 +319,6 @@ class EstimatorCore:
         # counts) waits for the next estimate
         if updated or since is None or not 0.0 <= since < self.settings.estimate_period - 1e-9:
             self._estimate(track, map_changed=updated or track.landmarks is None)
-
-    def _within_caps(self, track: RobotTrack, scan: LandmarkScan) -> list[Observation]:
-        """The scan's observations, or none of them if it has more than ``max_observations``;
-        with known association, those of ids new to the filter only while it has fewer than
-        ``max_landmarks`` (a flood of made-up ids cannot grow the map without bound; the cap
-        holds up to the scans still waiting for the odometry). The rest counted refused."""
-        observations = list(scan.observations)
-        if len(observations) > self.settings.max_observations:
-            track.observations_refused += len(observations)
-            self.malformed.drop(
-                "scan",
-                f"{len(observations)} observations in one scan "
-                f"(max_observations {self.settings.max_observations})",
-            )
-            return []
-        if self.settings.association is not Association.KNOWN:
-            return observations
-        known = track.estimator.slam.known_slots
-        room = self.settings.max_landmarks - len(known)
-        kept: list[Observation] = []
-        new: set[int] = set()
-        for observation in observations:
-            landmark_id = observation.landmark_id
-            if landmark_id is not None and landmark_id not in known and landmark_id not in new:
-                if len(new) >= room:
-                    track.observations_refused += 1
-                    continue
-                new.add(landmark_id)
-            kept.append(observation)
-        return kept
 
     def _estimate(self, track: RobotTrack, map_changed: bool) -> None:
         """The filter's estimate as messages, then the robot's new snapshot."""
@@ -445,4 +421,4 @@ class EstimatorCore:
             self.settings.shard,
         )
         if data is not None and self.on_checkpoint is not None:
-            self.on_checkpoint(data)  # a shard's: to the other shards (``exchange``)
+            self.on_checkpoint(robot_id, data)  # a shard's: to the others (``exchange``)

@@ -32,7 +32,12 @@ from pathlib import Path
 from typing import Any
 
 from protocols.keys import checkpoint_key, robot_id_of_checkpoint
-from services.estimator.checkpoint import CheckpointError, read_header, store_checkpoint
+from services.estimator.checkpoint import (
+    CheckpointError,
+    Header,
+    read_header,
+    store_checkpoint,
+)
 from services.security.signing import Rejected, Signer, Verifier, shard_identity
 
 __all__ = ["CheckpointExchange", "admit"]
@@ -40,9 +45,11 @@ __all__ = ["CheckpointExchange", "admit"]
 log = logging.getLogger("pcsa_link.estimator")
 
 
-def admit(key: str, payload: bytes, identity: dict[str, Any], verifier: Verifier | None) -> bytes:
-    """The checkpoint carried by a sample on ``key`` if it may be kept (not yet compared
-    with the one held); else ``Rejected`` with its cause."""
+def admit(
+    key: str, payload: bytes, identity: dict[str, Any], verifier: Verifier | None
+) -> tuple[Header, bytes]:
+    """The header and bytes of the checkpoint carried by a sample on ``key`` if it may be
+    kept (not yet compared with the one held); else ``Rejected`` with its cause."""
     robot_id = robot_id_of_checkpoint(key)
     if robot_id is None:
         raise Rejected("wrong_robot", f"{key!r} is not a robot's checkpoint key")
@@ -59,7 +66,7 @@ def admit(key: str, payload: bytes, identity: dict[str, Any], verifier: Verifier
         raise Rejected("wrong_robot", f"{header.robot_id!r}'s checkpoint on {key!r}")
     if header.identity != identity:
         raise Rejected("other_settings", f"made with {header.identity}")
-    return payload
+    return header, payload
 
 
 class CheckpointExchange:
@@ -95,10 +102,10 @@ class CheckpointExchange:
             checkpoint_key("*"), self._on_query, allowed_origin=remote
         )
 
-    def publish(self, data: bytes) -> None:
-        """A checkpoint this shard wrote (``EstimatorCore.on_checkpoint``): to the others."""
+    def publish(self, robot_id: str, data: bytes) -> None:
+        """A checkpoint this shard wrote of ``robot_id`` (``EstimatorCore.on_checkpoint``):
+        to the others."""
         sealed = data if self.signer is None else self.signer.seal(data)
-        robot_id = read_header(data).robot_id
         with self._lock:
             self._held[robot_id] = sealed
         self._session.put(checkpoint_key(robot_id), sealed)
@@ -107,10 +114,10 @@ class CheckpointExchange:
     def receive(self, key: str, payload: bytes) -> bool:
         """Keep a checkpoint another shard sent, if it may be; True if kept."""
         try:
-            data = admit(key, payload, self.identity, self.verifier)
+            header, data = admit(key, payload, self.identity, self.verifier)
             with self._lock:
                 full = len(self._held) >= self.max_robots
-                if full and read_header(data).robot_id not in self._held:
+                if full and header.robot_id not in self._held:
                     raise Rejected("too_many_robots", f"{self.max_robots} robots held already")
             kept = store_checkpoint(self.directory, data, f"{self.name}-received")
         except Rejected as error:
@@ -123,7 +130,7 @@ class CheckpointExchange:
             self._refuse("older", key, "not further along than the one held")
             return False
         with self._lock:
-            self._held[read_header(data).robot_id] = payload
+            self._held[header.robot_id] = payload
             self.accepted += 1
         return True
 

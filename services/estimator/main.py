@@ -178,7 +178,8 @@ class _MissCounts:
         if info is not None and (source := str(info.source_id)) not in self.sources:
             parsed = parse_robot_key(str(sample.key_expr))
             if parsed is not None and len(self.sources) < 65536:
-                self.sources[source] = parsed
+                robot_id, kind = parsed  # a batched robot's frame lost: its odometry lost
+                self.sources[source] = (robot_id, "odom" if kind == "frame" else kind)
         self.telemetry(sample)
 
     def on_miss(self, miss: Any) -> None:

@@ -10,17 +10,20 @@ from typing import Any
 
 from pcsa_link.algorithms import SLAM_ALGORITHMS, SLAMFamily
 from pcsa_link.live import RobotEstimator
+from pcsa_link.slam.fastslam import Association
 from pcsa_link.slam.interface import SLAMFilter
 from protocols.messages import (
     GroundTruth,
     Landmark,
     LandmarkMap,
     LandmarkScan,
+    Observation,
     Odometry,
     PoseEstimate,
     RobotStatus,
     SuspectLandmark,
 )
+from services.common.shell import MalformedLog
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import (
     LatencySummary,
@@ -37,6 +40,7 @@ __all__ = [
     "gate_summary",
     "landmark_map",
     "robot_stats",
+    "within_caps",
 ]
 
 
@@ -174,3 +178,36 @@ def already_applied(estimator: RobotEstimator, message: Odometry | LandmarkScan)
     stream = estimator.odometry if isinstance(message, Odometry) else estimator.scans
     same_session = estimator.session == message.session
     return same_session and stream.last is not None and message.seq <= stream.last
+
+
+def within_caps(
+    track: RobotTrack, scan: LandmarkScan, settings: EstimatorSettings, malformed: MalformedLog
+) -> list[Observation]:
+    """The scan's observations, or none of them if it has more than ``max_observations``;
+    with known association, those of ids new to the filter only while it has fewer than
+    ``max_landmarks`` (a flood of made-up ids cannot grow the map without bound; the cap
+    holds up to the scans still waiting for the odometry). The rest counted refused."""
+    observations = list(scan.observations)
+    if len(observations) > settings.max_observations:
+        track.observations_refused += len(observations)
+        malformed.drop(
+            "scan",
+            f"{len(observations)} observations in one scan "
+            f"(max_observations {settings.max_observations})",
+        )
+        return []
+    if settings.association is not Association.KNOWN:
+        return observations
+    known = track.estimator.slam.known_slots
+    room = settings.max_landmarks - len(known)
+    kept: list[Observation] = []
+    new: set[int] = set()
+    for observation in observations:
+        landmark_id = observation.landmark_id
+        if landmark_id is not None and landmark_id not in known and landmark_id not in new:
+            if len(new) >= room:
+                track.observations_refused += 1
+                continue
+            new.add(landmark_id)
+        kept.append(observation)
+    return kept

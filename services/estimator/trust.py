@@ -3,8 +3,9 @@ signatures checked, and the messages that came before their key did, held back u
 
 A robot's first messages under a new key can reach the estimator before the handshake that
 carries the key (the link may lose or delay it; the estimator may start while the robot runs).
-Such a message is held back, at most ``PENDING`` per robot, and applied once the handshake
-comes; one pushed out of a full queue is refused (``unknown_session``), counted and logged.
+Such a message is held back, at most ``PENDING`` per robot and for at most ``PENDING_ROBOTS``
+robots, and applied once the handshake comes; one pushed out of a full queue is refused
+(``unknown_session``), counted and logged.
 Refusals are counted by cause in ``refused`` (the estimator's ``/stats`` → ``unauthenticated``).
 """
 
@@ -16,9 +17,10 @@ from services.common.shell import MalformedLog
 from services.security.sessions import SessionKeys
 from services.security.signing import Rejected, robot_identity
 
-__all__ = ["PENDING", "TelemetryTrust"]
+__all__ = ["PENDING", "PENDING_ROBOTS", "TelemetryTrust"]
 
 PENDING = 256  # messages held per robot for a key not heard yet: 5 s of odometry at 1×
+PENDING_ROBOTS = 256  # robots with messages held: invented ones cannot grow it without bound
 
 
 class TelemetryTrust:
@@ -57,7 +59,7 @@ class TelemetryTrust:
     def _hold(self, robot_id: str, kind: str, payload: bytes, rejected: Rejected) -> None:
         pending = self._pending.get(robot_id)
         if pending is None:
-            if len(self._pending) >= PENDING:  # invented robots cannot grow it without bound
+            if len(self._pending) >= PENDING_ROBOTS:
                 self._refuse(kind, rejected)
                 return
             pending = self._pending[robot_id] = deque()

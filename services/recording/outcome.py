@@ -3,16 +3,22 @@ live run's estimates (``replay`` of our MCAP recordings and of ROS 2 bags alike)
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from pcsa_link.io import RecordedMessage
+from protocols.codec import DecodeError, decode, encode, schema_name
+from protocols.keys import parse_robot_key, robot_key
+from protocols.messages import TelemetryFrame
 from services.estimator.settings import EstimatorSettings
 from services.estimator.tracks import gate_summary
 
-__all__ = ["ReplayResult", "RobotReplay", "feed", "result_of", "stamp_key"]
+__all__ = ["ReplayResult", "RobotReplay", "feed", "result_of", "stamp_key", "unbatched"]
 
 
 def stamp_key(stamp: float) -> float:
@@ -104,6 +110,27 @@ class ReplayResult:
             "real_time_factor": self.real_time_factor,
             "robots": robots,
         }
+
+
+def unbatched(messages: Iterable[RecordedMessage]) -> Iterator[RecordedMessage]:
+    """The recording's messages with each batched frame (``TelemetryFrame`` on
+    ``pcsa/{id}/robot/frame``) as its parts, each on its own key as if sent alone (at the
+    frame's times); a frame that does not decode is passed on as it is."""
+    for message in messages:
+        parsed = parse_robot_key(message.topic)
+        if parsed is None or parsed[1] != "frame":
+            yield message
+            continue
+        try:
+            frame = decode(message.data, TelemetryFrame)
+        except DecodeError:
+            yield message
+            continue
+        for kind, part in frame.parts():
+            yield dataclasses.replace(
+                message, topic=robot_key(parsed[0], kind), schema_name=schema_name(type(part)),
+                data=encode(part),
+            )  # fmt: skip
 
 
 def feed(core: Any, replay: RobotReplay, key: str, data: bytes, *, odometry: bool) -> None:

@@ -48,7 +48,14 @@ from services.common.settings import zenoh_client_config
 from services.common.shell import Publishers, stop_event
 from services.estimator.core import EstimatorCore
 from services.estimator.settings import EstimatorSettings
-from services.recording.outcome import ReplayResult, RobotReplay, feed, result_of, stamp_key
+from services.recording.outcome import (
+    ReplayResult,
+    RobotReplay,
+    feed,
+    result_of,
+    stamp_key,
+    unbatched,
+)
 from services.recording.rosbag import bag_metadata, is_rosbag, replay_rosbag
 
 __all__ = ["ReplayResult", "add_recording_parsers", "export_recording", "replay_recording"]
@@ -92,7 +99,8 @@ def replay_recording(
     robots: dict[str, RobotReplay] = {}
     messages = 0
     start = clock()
-    for message in tqdm(read_recording(path), total=total, disable=not progress, unit="msg"):
+    recorded = tqdm(read_recording(path), total=total, disable=not progress, unit="msg")
+    for message in unbatched(recorded):
         robot_id = robot_id_of(message.topic)
         if robot_id is None:
             continue
@@ -159,7 +167,7 @@ def export_recording(path: Path, out: Path) -> dict[str, int]:
         "commands": ["log_time", "seq", "stamp", "speed", "steer", "estop", "rearm"],
     }  # fmt: skip
     side = ground_side(path)
-    for message in read_recording(path):
+    for message in unbatched(read_recording(path)):
         robot_id = robot_id_of(message.topic) or "unknown"
         if parse_robot_key(message.topic) is not None and not _on_ground(message.topic, side):
             continue  # an older file's robot-side copy

@@ -9,6 +9,8 @@ scenario's, 25 ms simulated by default) each takes the command gate's verdict
     pcsa/{id}/robot/odom     Odometry, every period: measured speed and steering (noisy)
     pcsa/{id}/robot/scan     LandmarkScan, every ``observe_every`` periods
     pcsa/{id}/robot/status   RobotStatus, ``status_rate`` times a (wall) second
+    pcsa/{id}/robot/frame    TelemetryFrame, instead of the three above with ``batch``: each
+                             period's odometry, scan and status under one tag
     pcsa/{id}/truth/pose     GroundTruth, every period; this key never crosses the link
 
 and obeys ``pcsa/{id}/robot/cmd``. Safety timers run on the wall clock; a command's age is
@@ -24,6 +26,8 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
 
 from protocols.keys import is_telemetry, robot_key
 from services.common.settings import Protocol
@@ -37,6 +41,7 @@ from services.security.signing import Signer, robot_identity
 __all__ = ["main"]
 
 log = logging.getLogger("pcsa_link.robot")
+STATUS_MARK = b"status"  # the attachment of a frame that carries the robot's status
 
 
 def main(settings: RobotSettings) -> int:
@@ -50,7 +55,7 @@ def main(settings: RobotSettings) -> int:
     nodes = [RobotNode(settings, session_id, rid, clock) for rid in settings.robot_ids()]
     ros = settings.protocol is Protocol.ROS2
     with contextlib.ExitStack() as stack:
-        faces, publishers = [], []
+        faces, publishers, inboxes = [], [], []
         for node in nodes:
             session = stack.enter_context(settings.open_session(robot_identity(node.robot_id)))
             face = (
@@ -58,17 +63,12 @@ def main(settings: RobotSettings) -> int:
             )
             for token in face.tokens:  # the ROS graph's
                 stack.callback(session.liveliness().declare_token(token).undeclare)
+            inbox = Inbox(partial(_inbox_full, node))
             for key, handler in face.listens:
-                subscriber = session.declare_subscriber(
-                    key,
-                    lambda s, handler=handler: handler(
-                        s.payload.to_bytes(),
-                        None if s.attachment is None else s.attachment.to_bytes(),
-                        clock(),
-                    ),
-                )
-                stack.callback(subscriber.undeclare)
+                inbox.listen(session, key, handler)
+            stack.callback(inbox.close)
             faces.append(face)
+            inboxes.append(inbox)
             # our telemetry through zenoh.ext's advanced publishers; commands are not ours to
             # publish, and ROS 2 mode's keys are rmw_zenoh's, without them
             history = 0 if ros else settings.telemetry_history
@@ -83,7 +83,7 @@ def main(settings: RobotSettings) -> int:
             settings.command_timeout,
             settings.comms_lost_after,
         )
-        _control_loop(settings, faces, publishers, stop, clock)
+        _control_loop(settings, faces, inboxes, publishers, stop, clock)
     for node in nodes:
         log.info(
             "robot %s stopped (%s, %d commands applied)",
@@ -92,6 +92,59 @@ def main(settings: RobotSettings) -> int:
             node.gate.counts.applied,
         )
     return 0
+
+
+# samples a robot's inbox holds between two control periods: 25 s of commands at 40 Hz; a
+# flood of more within one period pushes the oldest out, unjudged (a full drain is counted)
+INBOX = 1024
+
+
+class Inbox:
+    """What a robot's subscribers received since its last control period, in Zenoh's own ring
+    buffers: read by the control loop before each step (``drain``), not on a thread of their
+    own. A command is judged when the robot next acts on it, at most a period after it came
+    (its age judged from then: older, never younger), and no thread per robot contends for
+    the interpreter with the loop (docs/results-fleet.md, "Where the CPU goes per robot")."""
+
+    def __init__(self, on_full: Callable[[str], None] = lambda key: None) -> None:
+        self._subscribers: list[tuple[Any, Callable[[bytes, bytes | None, float], Any]]] = []
+        self._on_full = on_full  # a drain that found the ring full: some may have been lost
+
+    def listen(
+        self, session: Any, key: str, handler: Callable[[bytes, bytes | None, float], Any]
+    ) -> None:
+        import zenoh
+
+        ring: Any = zenoh.handlers.RingChannel(INBOX)
+        self._subscribers.append((session.declare_subscriber(key, ring), handler))
+
+    def drain(self, clock: Callable[[], float]) -> int:
+        """Every sample received since the last drain to its handler, as come when taken out
+        (``clock()`` read after: never before it came, even one that came during the drain)."""
+        handled = 0
+        for subscriber, handler in self._subscribers:
+            taken = 0
+            while (sample := subscriber.try_recv()) is not None:
+                attachment = sample.attachment
+                handler(
+                    sample.payload.to_bytes(),
+                    None if attachment is None else attachment.to_bytes(),
+                    clock(),
+                )
+                taken += 1
+            if taken >= INBOX:
+                self._on_full(str(subscriber.key_expr))
+            handled += taken
+        return handled
+
+    def close(self) -> None:
+        for subscriber, _ in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
+
+
+def _inbox_full(node: RobotNode, key: str) -> None:
+    node.malformed.drop("cmd", f"{INBOX} samples on {key} within one period: the oldest were lost")
 
 
 class Ours:
@@ -106,11 +159,15 @@ class Ours:
     def on_command(self, payload: bytes, _attachment: bytes | None, now: float) -> None:
         self.node.on_command(payload, now)
 
-    def step(self, now: float) -> list[Outgoing]:
-        return [(key, payload, None) for key, payload in self.node.step(now)]
-
-    def status(self, now: float) -> Outgoing:
-        return robot_key(self.node.robot_id, "status"), self.node.status(now), None
+    def step(self, now: float, status_due: bool = False) -> list[Outgoing]:
+        """One control period's messages; with ``status_due`` the status too (inside the
+        period's frame when batched)."""
+        # a frame that carries a status is marked, for the operator that reads only those
+        mark = STATUS_MARK if status_due and self.node.settings.batch else None
+        return [
+            (key, payload, mark if key.endswith("/frame") else None)
+            for key, payload in self.node.step(now, status_due)
+        ]
 
 
 def _play(settings: RobotSettings, stop: threading.Event, session_id: int) -> int:
@@ -143,6 +200,7 @@ def _play(settings: RobotSettings, stop: threading.Event, session_id: int) -> in
 def _control_loop(
     settings: RobotSettings,
     faces: Sequence[Ours | RosRobot],
+    inboxes: Sequence[Inbox],
     publishers: Sequence[Callable[[str, bytes, bytes | None], None]],
     stop: threading.Event,
     clock: Callable[[], float],
@@ -155,11 +213,10 @@ def _control_loop(
             log.warning("control loop %.2f s behind; skipping ahead", now_mono - next_tick)
             next_tick = now_mono
         status_due = now_mono >= next_status
-        for face, publish in zip(faces, publishers, strict=True):
-            for key, payload, attachment in face.step(clock()):
+        for face, inbox, publish in zip(faces, inboxes, publishers, strict=True):
+            inbox.drain(clock)  # the commands that came since its last period, judged now
+            for key, payload, attachment in face.step(clock(), status_due):
                 publish(key, payload, attachment)
-            if status_due:
-                publish(*face.status(clock()))
         if status_due:
             next_status += 1.0 / settings.status_rate
             if next_status < now_mono:

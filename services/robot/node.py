@@ -18,11 +18,13 @@ from protocols.keys import robot_key, truth_key
 from protocols.messages import (
     GroundTruth,
     LandmarkScan,
+    Message,
     MotionCommand,
     Observation,
     Odometry,
     RobotState,
     RobotStatus,
+    TelemetryFrame,
 )
 from services.common.shell import MalformedLog, WallClock
 from services.common.timesync import PeerClock
@@ -170,12 +172,23 @@ class RobotNode:
             )
         return verdict
 
-    def step(self, now: float) -> list[tuple[str, bytes]]:
+    def step(self, now: float, status_due: bool = False) -> list[tuple[str, bytes]]:
         """One control period at wall time ``now``: what to publish, by key, encoded and
-        (but the truth) signed."""
-        out = [(key, encode(message)) for key, message in self.telemetry(now)]
+        (but the truth) authenticated; with ``status_due`` the status too. Batched
+        (``settings.batch``), the period's odometry, scan and status go in one frame."""
+        made: list[tuple[str, Message]] = list(self.telemetry(now))
+        status = self.status_message(now) if status_due else None
+        truth = truth_key(self.robot_id)
+        if self.settings.batch:
+            parts = {key.rsplit("/", 1)[1]: message for key, message in made}
+            frame = TelemetryFrame(
+                robot_id=self.robot_id, odom=parts["odom"], scan=parts.get("scan"), status=status
+            )
+            made = [(robot_key(self.robot_id, "frame"), frame), *(m for m in made if m[0] == truth)]
+        elif status is not None:
+            made.append((robot_key(self.robot_id, "status"), status))
+        out = [(key, encode(message)) for key, message in made]
         if self.signer is not None:
-            truth = truth_key(self.robot_id)
             handshake = self._handshake(now)
             out = [(k, p if k == truth else self._authenticate(p)) for k, p in out]
             if handshake is not None:  # before the telemetry it is the key of

@@ -119,8 +119,9 @@ class RosRobot:
         return self.node.offer(command, now)
 
     # -- out -----------------------------------------------------------------------------
-    def step(self, now: float) -> list[Outgoing]:
-        """One control period: the robot's telemetry as ROS 2 messages (and the truth)."""
+    def step(self, now: float, status_due: bool = False) -> list[Outgoing]:
+        """One control period: the robot's telemetry as ROS 2 messages (and the truth); with
+        ``status_due``, its status after them."""
         out: list[Outgoing] = []
         for key, message in self.node.telemetry(now):
             if isinstance(message, Odometry):
@@ -138,6 +139,8 @@ class RosRobot:
                 out.append((truth_key(self.node.robot_id), encode(message), None))
             else:  # pragma: no cover - telemetry makes only these
                 raise TypeError(f"unexpected telemetry {type(message).__name__} on {key}")
+        if status_due:
+            out.append(self.status(now))
         return out
 
     def status(self, now: float) -> Outgoing:

@@ -48,6 +48,11 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
         description="samples of each telemetry key kept for a late subscriber (zenoh.ext's "
         "advanced publisher, with sample-miss detection; 0: plain publishers)",
     )
+    batch: bool = Field(
+        False,
+        description="one authenticated frame per control period (pcsa/{id}/robot/frame) "
+        "carrying that period's odometry, scan and status, instead of a message each",
+    )
     key_lifetime: float = Field(
         3600.0,
         gt=0.0,
@@ -68,6 +73,8 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
         if self.play is not None and self.robots > 1:
             raise ValueError("play: a recording plays one robot; give robots = 1")
         check_ros2_clocks(self.protocol, self.clock_offset_bound)
+        if self.protocol is Protocol.ROS2 and self.batch:
+            raise ValueError("batch: frames are our protocol's (protocol = pcsa)")
         if self.protocol is Protocol.ROS2 and self.play is not None:
             raise ValueError("play: recordings play in our protocol only (protocol = pcsa)")
         return self

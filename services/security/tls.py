@@ -107,6 +107,7 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             "pcsa/{id}/robot/scan",
             "pcsa/{id}/robot/status",
             "pcsa/{id}/robot/key",  # its telemetry key, sealed to the estimators and signed
+            "pcsa/{id}/robot/frame",  # batched: a period's odometry, scan and status
             "pcsa/{id}/truth/pose",
             *_ros("{id}", "odom", "scan", "status"),
             "pcsa/{id}/robot/*/@adv/**",  # its telemetry publishers' heartbeats
@@ -121,6 +122,7 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
         ["pcsa/*/robot/cmd", "pcsa/*/teleop/status", *_ros("*", "cmd", "estop")],
         [
             "pcsa/*/robot/status",
+            "pcsa/*/robot/frame",  # a batched robot's status comes in its frames
             "pcsa/*/truth/pose",
             "pcsa/*/estimate/pose",
             *_ros("*", "status", "pose"),

@@ -139,12 +139,22 @@ def _subscribe(
         status_key = face.listen["status"]
         pose = truth_key(rid) if settings.pose_source == "truth" else face.listen["pose"]
         on_pose = face.node.on_pose if settings.pose_source == "truth" else face.on_pose
+        on_frame = None  # ROS 2 has no frames
     else:
         status_key = robot_key(rid, "status")
         pose = truth_key(rid) if settings.pose_source == "truth" else estimate_key(rid, "pose")
         on_pose = face.on_pose
+        on_frame = face.on_frame  # a batched robot's status comes in its frames
     on_status = face.on_status
-    return [
+    subscribers = [
         session.declare_subscriber(pose, lambda s: on_pose(s.payload.to_bytes())),
         session.declare_subscriber(status_key, lambda s: on_status(s.payload.to_bytes(), wall())),
     ]
+    if on_frame is not None:
+        subscribers.append(
+            session.declare_subscriber(
+                robot_key(rid, "frame"),
+                lambda s: None if s.attachment is None else on_frame(s.payload.to_bytes(), wall()),
+            )
+        )
+    return subscribers

@@ -18,6 +18,7 @@ from protocols.messages import (
     PoseEstimate,
     RobotState,
     RobotStatus,
+    TelemetryFrame,
     TeleopStatus,
 )
 from services.common.shell import MalformedLog
@@ -154,6 +155,17 @@ class TeleopNode:
         """Where the robot is (the truth's or the estimate's): what the autopilot steers by."""
         if isinstance(self.driver, Autopilot):
             self.driver.set_pose(x, y, heading)
+
+    def on_frame(self, payload: bytes, wall: float) -> None:
+        """A batched robot's frame that carries a status (the robot marks those): the status
+        in it, as ``on_status``'s."""
+        try:
+            status = decode(payload, TelemetryFrame).status
+        except DecodeError as error:
+            self.malformed.drop("frame", str(error))
+            return
+        if status is not None and status.robot_id == self.robot_id:
+            self.take_status(status, wall)
 
     def on_status(self, payload: bytes, wall: float) -> None:
         """The robot's status, here at our wall time ``wall``."""

@@ -28,6 +28,7 @@ from protocols.messages import (
     RobotState,
     RobotStatus,
     SessionKey,
+    TelemetryFrame,
     TeleopStatus,
 )
 from protocols.schemas import SCHEMA_DIR, render_schemas
@@ -103,6 +104,9 @@ EXAMPLES = [
     ),
     SessionKey(robot_id="r1", session=7, seq=0, stamp=1.7e9, key_id="r1.7.0", sealed="AAAA"),
 ]
+EXAMPLES.append(
+    TelemetryFrame(robot_id="r1", odom=EXAMPLES[1], scan=EXAMPLES[2], status=EXAMPLES[4])
+)
 
 
 def test_every_message_type_has_an_example_and_round_trips():

@@ -95,7 +95,7 @@ def test_a_checkpoint_whose_pickle_names_anything_else_is_refused_before_it_runs
 def test_a_shard_admits_only_checkpoints_its_writer_signed_for_the_robot_of_the_key(keys, progress):
     verifier = Verifier.load(keys, "shard-")
     sealed = _signer(keys).seal(progress[1])
-    assert admit(KEY, sealed, IDENTITY, verifier) == progress[1]
+    assert admit(KEY, sealed, IDENTITY, verifier)[1] == progress[1]
 
     def cause(key, payload, identity=IDENTITY):
         with pytest.raises(Rejected) as refused:
@@ -130,7 +130,7 @@ def test_shards_exchange_checkpoints_over_zenoh_and_a_new_shard_takes_over_from_
             max_robots=1,
         )  # fmt: skip
         wait_for(lambda: _matched(a), 10.0, "the keeper subscribed")
-        sender.publish(progress[1])
+        sender.publish("r1", progress[1])
         wait_for(lambda: keeper.accepted == 1, 10.0, "the checkpoint kept")
         kept = checkpoint_path(dirs["estimator-1"], "r1")
         assert kept.read_bytes() == progress[1]
@@ -143,7 +143,7 @@ def test_shards_exchange_checkpoints_over_zenoh_and_a_new_shard_takes_over_from_
         a.put(KEY, bytes(forged))
         wait_for(lambda: keeper.refused.get("bad_signature") == 1, 10.0, "the forgery refused")
         assert kept.read_bytes() == progress[1]
-        sender.publish(progress[2])
+        sender.publish("r1", progress[2])
         wait_for(lambda: keeper.accepted == 2, 10.0, "the newer one kept")
         assert kept.read_bytes() == progress[2]
         # a second robot, validly signed, past the keeper's max_robots (1)

@@ -291,6 +291,13 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
                 "api": 0.0,
             },
             "rss_mb": {"hub": 80.0, "estimator-1": 200.0 + robots, "estimator-2": 200.0 + robots},
+            # the robot's callbacks 0.5 % of a core per robot, its main thread 0.25 %
+            "cpu_threads": {
+                "robot": {"main": 0.0025 * robots, "callbacks": 0.005 * robots, "zenoh": 0.01},
+                "estimator-1": {"main": 0.0, "callbacks": 0.01 * robots, "zenoh": 0.0},
+                "estimator-2": {"main": 0.0, "callbacks": 0.01 * robots, "zenoh": 0.0},
+            },
+            "link_samples_per_robot_s": {"downlink pcsa/*/robot/odom": 40.0, "uplink x": 0.0},
             "wrk": {
                 "requests_per_s": 5000.0,
                 "p50_ms": 0.5,
@@ -339,6 +346,16 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
             "filter_cpu_rtf_paced": 50.0,
         },
     }
+    ab = [{"stack_cores": c, "keeps_up": c < 1.0} for c in (0.9, 1.1, 1.0)]
+    data["batch_ab"] = [
+        {
+            "robots": 16,
+            "separate": ab,
+            "batched": [{**r, "stack_cores": r["stack_cores"] * 0.8} for r in ab],
+            "median_stack_cores": {"separate": 1.0, "batched": 0.8},
+            "ratio": 0.8,
+        }
+    ]
     figures = plot_fleet(data, tmp_path)
     assert figures["fleet"].stat().st_size > 10_000
     page = fleet_markdown(data, figures, "pcsa-link bench fleet", "a machine")
@@ -347,9 +364,17 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     assert "median 1.50 s, max 2.00 s" in page
     assert "| 1 | 2 | 2 | 1.50 | 0 |" in page and "| 2 | 1 | 0 | — | — |" in page
     assert "Median over the kills: 1.50 s." in page
-    # the slope between the first and last fleet: (+0.8 cores, +48 MB) over 24 robots
-    assert "costs 3.3% of a core and 2.0 MB" in page
+    # the slope between the fleets that kept up (8 and 16; 32 did not): +0.4 cores, +16 MB
+    assert "between 8 and 16 (the fleets that kept up) costs 5.0% of a core and 2.0 MB" in page
     assert "at 50× by CPU time" in page and "| 8 | 5000 |" in page
+    # per robot, between the two fleets that kept up (8 and 16), by thread class
+    assert "added between 8 and 16 robots" in page
+    assert "| robot | 0.25 | 0.50 | 0.00 | 0.75 |" in page
+    assert "| estimators | 0.00 | 2.00 | 0.00 | 2.00 |" in page and "**2.75**" in page
+    assert "| `downlink pcsa/*/robot/odom` | 40.0 |" in page and "uplink x" not in page
+    assert (
+        "| 16 | 0.90, 1.10, 1.00 | 0.72, 0.88, 0.80 | 1.00 | 0.80 | 0.80 | 1 of 3, 1 of 3 |" in page
+    )
 
 
 def test_a_flood_of_invented_robots_cannot_grow_a_shards_backlogs_without_bound():
@@ -388,3 +413,12 @@ def test_the_front_answers_a_malformed_shard_error_with_a_502():
     client = TestClient(create_front_app(Front(Garbage(), FrontSettings())))
     response = client.get("/robots/r1/stats")
     assert response.status_code == 502 and "malformed" in response.json()["detail"]
+
+
+def test_bench_fleet_refuses_an_ab_comparison_of_no_runs_before_starting_anything(capsys):
+    from services.common.cli import main
+
+    with pytest.raises(SystemExit) as stopped:
+        main(["bench", "fleet", "--robots", "2", "--ab-batch", "4", "--ab-repeats", "0"])
+    assert stopped.value.code == 2
+    assert "--ab-repeats must be ≥ 1 with --ab-batch, got 0" in capsys.readouterr().err

@@ -33,7 +33,7 @@ def test_the_default_routes_are_our_stacks_keys_the_same_on_both_sides():
     # commands up; and for the telemetry's advanced publishers (zenoh.ext), a subscriber's
     # queries for their history, never a command's
     assert uplink == ["pcsa/*/robot/cmd"] + [
-        f"pcsa/*/robot/{kind}/@adv/**" for kind in ("odom", "scan", "status", "key")
+        f"pcsa/*/robot/{kind}/@adv/**" for kind in ("odom", "scan", "status", "key", "frame")
     ]
     downlink = [r.key_expr for r in routes if r.direction == Direction.DOWNLINK]
     assert "pcsa/*/robot/odom/@adv/**" in downlink and not any("cmd" in k for k in downlink)
