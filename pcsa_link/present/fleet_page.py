@@ -88,6 +88,7 @@ def fleet_markdown(
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += _fleet_rows(fleets) + _service_section(fleets) + _slope_section(fleets)
+    lines += _per_robot_section(fleets) + _batch_section(data.get("batch_ab") or [])
     lines += _filter_alone_section(data, keeping)
     if "fleet" in figures:
         lines += ["", f"![CPU and lag by fleet size]({figures['fleet']})"]
@@ -141,19 +142,119 @@ def _service_section(fleets: list[dict[str, Any]]) -> list[str]:
 
 
 def _slope_section(fleets: list[dict[str, Any]]) -> list[str]:
-    """What each added robot costs: the slope of the totals from the first fleet to the last."""
-    lines: list[str] = []
-    if len(fleets) >= 2:
-        first, last = fleets[0], fleets[-1]
-        extra = last["robots"] - first["robots"]
-        cpu = (sum(last["cpu_cores"].values()) - sum(first["cpu_cores"].values())) / extra
-        mb = (sum(last["rss_mb"].values()) - sum(first["rss_mb"].values())) / extra
+    """What each added robot costs: the slope of the totals between the smallest and the
+    largest fleet that kept up (past those the machine is full: a slope there measures
+    nothing)."""
+    keeping = [f for f in fleets if f["keeps_up"]]
+    if len(keeping) < 2:
+        return ["", "Fewer than two fleet sizes kept up: no cost per added robot is measured."]
+    first, last = keeping[0], keeping[-1]
+    extra = last["robots"] - first["robots"]
+    cpu = (sum(last["cpu_cores"].values()) - sum(first["cpu_cores"].values())) / extra
+    mb = (sum(last["rss_mb"].values()) - sum(first["rss_mb"].values())) / extra
+    return [
+        "",
+        f"Each robot added between {first['robots']} and {last['robots']} (the fleets that "
+        f"kept up) costs {cpu * 100:.1f}% of a core and {mb:.1f} MB (the slope of the totals).",
+    ]
+
+
+THREADS = ("main", "callbacks", "zenoh")
+
+
+def _per_robot_section(fleets: list[dict[str, Any]]) -> list[str]:
+    """Where each robot's CPU goes: per service and thread class, the slope between the
+    smallest and the largest fleet that keep up (the two smallest if fewer keep up), and
+    what each robot sends across the link."""
+    measured = [f for f in fleets if "cpu_threads" in f]  # not measured before this page
+    keeping = [f for f in measured if f["keeps_up"]]
+    pair = (keeping[0], keeping[-1]) if len(keeping) >= 2 else tuple(measured[:2])
+    if len(pair) < 2:
+        return []
+    low, high = pair
+    extra = high["robots"] - low["robots"]
+    lines = [
+        "",
+        "## Where the CPU goes per robot",
+        "",
+        f"The cost of each robot added between {low['robots']} and {high['robots']} robots"
+        + ("" if len(keeping) >= 2 else " (fewer than two fleet sizes kept up)")
+        + ", in % of a core, by service and by thread: `main` is the service's main thread "
+        "(the robot's and the teleop's control loops), `callbacks` every other thread that "
+        "runs Python (Zenoh's callback threads, the estimator's worker, the web servers), "
+        "`zenoh` the Zenoh runtime's own threads (TLS, routing, the network):",
+        "",
+        "| service | " + " | ".join(THREADS) + " | all |",
+        "|---|" + "---|" * (len(THREADS) + 1),
+    ]
+    total = dict.fromkeys(THREADS, 0.0)
+    for group in GROUPS:
+        slopes = {
+            kind: (_grouped_threads(high, group, kind) - _grouped_threads(low, group, kind)) / extra
+            for kind in THREADS
+        }
+        for kind in THREADS:
+            total[kind] += slopes[kind]
+        lines.append(
+            f"| {group} | " + " | ".join(f"{100 * slopes[k]:.2f}" for k in THREADS)
+            + f" | {100 * sum(slopes.values()):.2f} |"
+        )  # fmt: skip
+    lines.append(
+        "| **all** | " + " | ".join(f"{100 * total[k]:.2f}" for k in THREADS)
+        + f" | **{100 * sum(total.values()):.2f}** |"
+    )  # fmt: skip
+    rates = high.get("link_samples_per_robot_s") or {}
+    if rates:
         lines += [
             "",
-            f"Each robot added between {first['robots']} and {last['robots']} costs "
-            f"{cpu * 100:.1f}% of a core and {mb:.1f} MB (the slope of the totals).",
+            f"Samples each robot sent across the link per second at {high['robots']} robots, "
+            "by route (the link's `GET /routes`):",
+            "",
+            "| route | samples/s per robot |",
+            "|---|---|",
+            *(f"| `{k}` | {v:.1f} |" for k, v in sorted(rates.items()) if v > 0.05),
         ]
     return lines
+
+
+def _batch_section(compared: list[dict[str, Any]]) -> list[str]:
+    """Batched telemetry against one message each (``--ab-batch``): the stack's CPU."""
+    if not compared:
+        return []
+    lines = [
+        "",
+        "## Batched telemetry against one message each",
+        "",
+        "The same fleet with `up --batch` (one tagged frame per control period carrying its "
+        "odometry, scan and status) and without, run after run, alternating which goes first "
+        f"({len(compared[0]['separate'])} runs each, no load generator): the whole stack's CPU "
+        "(cores) over the measured window.",
+        "",
+        "| robots | separate: runs | batched: runs | median separate | median batched | "
+        "batched / separate | kept up (separate, batched) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in compared:
+        runs = {
+            k: ", ".join(f"{r['stack_cores']:.2f}" for r in c[k]) for k in ("separate", "batched")
+        }
+        kept = {k: sum(r["keeps_up"] for r in c[k]) for k in ("separate", "batched")}
+        median = c["median_stack_cores"]
+        lines.append(
+            f"| {c['robots']} | {runs['separate']} | {runs['batched']} | "
+            f"{median['separate']:.2f} | {median['batched']:.2f} | {c['ratio']:.2f} | "
+            f"{kept['separate']} of {len(c['separate'])}, "
+            f"{kept['batched']} of {len(c['batched'])} |"
+        )
+    return lines
+
+
+def _grouped_threads(fleet: dict[str, Any], group: str, kind: str) -> float:
+    return sum(
+        by_kind[kind]
+        for name, by_kind in fleet["cpu_threads"].items()
+        if (name.startswith("estimator") and group == "estimators") or name == group
+    )
 
 
 def _filter_alone_section(data: dict[str, Any], keeping: list[int]) -> list[str]:
@@ -190,7 +291,8 @@ def _load_section(data: dict[str, Any]) -> list[str]:
     if loaded:
         lines += [
             f"`wrk -t1 -c8 -d{cfg['wrk_seconds']:g}s --latency` on the front's "
-            "`/robots/r1/pose` while the fleet drives (aim: ≥ 3,000 requests/s, p99 < 10 ms):",
+            "`/robots/r1/pose` while the fleet drives (aim: ≥ 10,000 requests/s with p99 "
+            "< 10 ms at 32 robots):",
             "",
             "| robots | requests/s | p50 (ms) | p90 (ms) | p99 (ms) | non-2xx |",
             "|---|---|---|---|---|---|",

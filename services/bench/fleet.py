@@ -37,6 +37,7 @@ import httpx2
 
 from pcsa_link.io import load_scenario
 from services.bench.page import write_outputs
+from services.bench.procfs import cpu_seconds, per_service, rss_mb, stack_processes, thread_seconds
 from services.bench.record import message_stream
 from services.bench.stack import RunningStack, profile_args, running_up, wrk_load
 from services.bench.transport import signing_cost
@@ -47,7 +48,6 @@ from services.estimator.settings import EstimatorSettings
 __all__ = ["add_fleet_bench_parser", "run_bench_fleet"]
 
 log = logging.getLogger("pcsa_link.bench")
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -70,42 +70,20 @@ class _Truths:
         self.latest[robot_id] = max(stamp, self.latest.get(robot_id, 0.0))
 
 
-def _processes(root: int) -> dict[int, str]:
-    """The descendants of ``root`` that run a pcsa-link service: pid → service name."""
-    out, pending = {}, [root]
-    while pending:
-        pid = pending.pop()
-        try:
-            for task in Path(f"/proc/{pid}/task").iterdir():
-                pending += [int(c) for c in (task / "children").read_text().split()]
-            args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        words = [a.decode() for a in args if a]
-        if "services.common.cli" in words and pid != root:
-            name = words[words.index("services.common.cli") + 1]
-            if "--shard" in words:
-                name = words[words.index("--shard") + 1]
-            out[pid] = name
-    return out
-
-
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
-
-
-def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+def _route_samples(stack: RunningStack) -> dict[str, int]:
+    """Samples that arrived on each of the link's routes so far (``GET /routes``)."""
+    try:
+        routes = httpx2.get(f"{stack.link_url}/routes", timeout=5.0).json()
+    except (httpx2.HTTPError, ValueError):
+        return {}
+    return {f"{r['direction']} {r['key_expr']}": int(r["counts"]["samples"]) for r in routes}
 
 
 SIMULATOR_KEEPS_UP = 0.95  # simulated s per wall s every robot's simulator must reach
 
 
-def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
+def _fleet_args(args: argparse.Namespace, robots: int, batch: bool | None = None) -> list[str]:
+    batch = args.batch if batch is None else batch
     return [
         "--robots",
         str(robots),
@@ -120,10 +98,13 @@ def _fleet_args(args: argparse.Namespace, robots: int) -> list[str]:
         "--time-scale",
         "1",
         *profile_args(args.robot_profile),
+        *(["--batch"] if batch else []),
     ]
 
 
-def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[str, Any]:
+def _watch(
+    stack: RunningStack, robots: int, args: argparse.Namespace, load: bool = True
+) -> dict[str, Any]:
     import zenoh
 
     truths = _Truths()
@@ -131,8 +112,10 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
     with zenoh.open(zenoh.Config.from_json5(stack.zenoh_config())) as session:
         subscriber: Any = session.declare_subscriber("pcsa/*/truth/pose", truths.on)
         time.sleep(args.warmup)
-        processes = _processes(stack.process.pid)  # type: ignore[union-attr]
-        cpu0 = {pid: _cpu_seconds(pid) for pid in processes}
+        processes = stack_processes(stack.process.pid)  # type: ignore[union-attr]
+        cpu0 = {pid: cpu_seconds(pid) for pid in processes}
+        threads0 = {pid: thread_seconds(pid) for pid in processes}
+        routes0 = _route_samples(stack)
         started = time.monotonic()
         truth_start = dict(truths.latest)  # the simulator's own time: does it keep up too?
         lags: dict[str, list[float]] = {r: [] for r in ids}
@@ -151,12 +134,17 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
             ]
             cpu = {name: 0.0 for name in sorted(set(processes.values()))}
             for pid, name in processes.items():
-                cpu[name] += (_cpu_seconds(pid) - cpu0[pid]) / window
+                cpu[name] += (cpu_seconds(pid) - cpu0[pid]) / window
+            threads = per_service(processes, threads0, window)
+            routes = {
+                key: (count - routes0.get(key, 0)) / window / robots
+                for key, count in _route_samples(stack).items()
+            }
             rss = {name: 0.0 for name in cpu}
             for pid, name in processes.items():
-                rss[name] += _rss_mb(pid)
+                rss[name] += rss_mb(pid)
             stats = [client.get(f"/robots/{r}/stats").json() for r in ids]
-        load = wrk_load(f"{stack.base}/robots/r1/pose", args.wrk_seconds)
+        wrk = wrk_load(f"{stack.base}/robots/r1/pose", args.wrk_seconds) if load else None
         subscriber.undeclare()
     p99 = {r: _pct(v, 99) for r, v in lags.items()}
     served = all(lags.values())
@@ -174,9 +162,38 @@ def _watch(stack: RunningStack, robots: int, args: argparse.Namespace) -> dict[s
         "update_p99_ms": statistics.median(s["update_latency_ms"]["p99"] or 0 for s in stats),
         "cpu_rtf": statistics.median(s["cpu_real_time_factor"] or 0 for s in stats),
         "cpu_cores": cpu,
+        "cpu_threads": threads,  # per service: cores by thread class (_thread_seconds)
+        "link_samples_per_robot_s": routes,  # per route of the link, per robot
         "rss_mb": rss,
-        "wrk": load,
+        "wrk": wrk,
     }
+
+
+def _batch_ab(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Batched against one message each, ``--ab-repeats`` runs of each at every size of
+    ``--ab-batch``, alternating which comes first (a drift of the machine falls on both)."""
+    out = []
+    for robots in args.ab_batch:
+        runs: dict[str, list[dict[str, Any]]] = {"separate": [], "batched": []}
+        for repeat in range(args.ab_repeats):
+            for batch in (False, True) if repeat % 2 == 0 else (True, False):
+                log.info("bench fleet A/B: %d robots, %s, run %d", robots,
+                         "batched" if batch else "separate", repeat + 1)  # fmt: skip
+                with running_up(_fleet_args(args, robots, batch), robots=robots) as stack:
+                    result = _watch(stack, robots, args, load=False)
+                runs["batched" if batch else "separate"].append(
+                    {
+                        "stack_cores": sum(result["cpu_cores"].values()),
+                        "cpu_cores": result["cpu_cores"],
+                        "keeps_up": result["keeps_up"],
+                        "simulator_rtf_min": result["simulator_rtf_min"],
+                        "lag_p99_s": result["lag_p99_s"],
+                    }
+                )
+        medians = {k: statistics.median(r["stack_cores"] for r in v) for k, v in runs.items()}
+        out.append({"robots": robots, **runs, "median_stack_cores": medians,
+                    "ratio": medians["batched"] / medians["separate"]})  # fmt: skip
+    return out
 
 
 def _odom_lost(client: httpx2.Client, robots: list[str]) -> int:
@@ -193,7 +210,10 @@ def _failover(stack: RunningStack, robots: int, args: argparse.Namespace) -> lis
             time.sleep(args.warmup)  # the restarted shard has reclaimed its robots
             shards = {r: client.get(f"/robots/{r}/stats").json().get("shard") for r in ids}
             victims = [r for r, s in shards.items() if s == "estimator-2"]
-            pid = next(p for p, n in _processes(stack.process.pid).items() if n == "estimator-2")  # type: ignore[union-attr]
+            assert stack.process is not None
+            pid = next(
+                p for p, n in stack_processes(stack.process.pid).items() if n == "estimator-2"
+            )
             before = {r: client.get(f"/robots/{r}/pose").json()["stamp"] for r in victims}
             lost_before = _odom_lost(client, victims)
             os.kill(pid, signal.SIGKILL)
@@ -281,6 +301,8 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
 def run_bench_fleet(args: argparse.Namespace) -> int:
     if args.shards < 2 and args.failovers:
         raise ValueError("--failovers needs --shards ≥ 2")
+    if args.ab_batch and args.ab_repeats < 1:
+        raise ValueError(f"--ab-repeats must be ≥ 1 with --ab-batch, got {args.ab_repeats}")
     simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
     sizes = sorted(args.robots)
     results = []
@@ -304,6 +326,7 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
         ) as stack:
             failover = _failover(stack, args.failover_robots, args)
     data = {
+        "batch_ab": _batch_ab(args) if args.ab_batch else [],
         "filter_alone": _filter_alone(args),
         "trust_per_message": signing_cost(),  # µs: Ed25519 against a session key's HMAC
         "config": {
@@ -343,6 +366,21 @@ def add_fleet_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
     parser.add_argument("--sample", type=float, default=0.5, help="s between lag samples")
     parser.add_argument("--max-lag", type=float, default=0.5, help="s: keeping up")
     parser.add_argument("--wrk-seconds", type=float, default=10.0)
+    parser.add_argument(
+        "--batch",
+        action="store_true",
+        help="the robots batch their telemetry: one frame per control period (up --batch)",
+    )
+    parser.add_argument(
+        "--ab-batch",
+        type=int,
+        nargs="*",
+        default=[],
+        metavar="ROBOTS",
+        help="also compare batched with separate telemetry at these fleet sizes, "
+        "--ab-repeats runs each, alternating (the stack's CPU, medians and their ratio)",
+    )
+    parser.add_argument("--ab-repeats", type=int, default=3)
     parser.add_argument("--failovers", type=int, default=3)
     parser.add_argument("--failover-robots", type=int, default=16)
     parser.add_argument("--json", type=Path, metavar="FILE")
