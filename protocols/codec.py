@@ -52,6 +52,7 @@ KIND_MODELS: dict[str, type[Message]] = {
     "scan": LandmarkScan,
     "status": RobotStatus,
     "key": SessionKey,  # the robot's telemetry key, sealed and signed
+    "cmdkey": SessionKey,  # the teleop's command key for the robot, sealed and signed
     "frame": TelemetryFrame,  # a control period's odometry, scan and status (batch)
     "truth/pose": GroundTruth,
     "teleop/status": TeleopStatus,

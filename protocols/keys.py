@@ -6,6 +6,7 @@ a key is one key on both (``services/link/routes.py``'s default routes).
 | key | published by | crosses the link |
 |---|---|---|
 | ``pcsa/{id}/robot/cmd`` | teleop (ground) | uplink, to the robot |
+| ``pcsa/{id}/robot/cmdkey`` | teleop: its command key for the robot, sealed and signed | uplink |
 | ``pcsa/{id}/robot/{odom,scan,status}`` | robot | downlink, to the ground |
 | ``pcsa/{id}/robot/key`` | robot: its telemetry key, sealed and signed | downlink |
 | ``pcsa/{id}/truth/pose`` | robot simulator | downlink, simulation-only: never impaired |
@@ -45,7 +46,7 @@ __all__ = [
     "truth_key",
 ]
 
-UPLINK_KINDS = ("cmd",)
+UPLINK_KINDS = ("cmd", "cmdkey")
 SHARDS = "pcsa/_estimators"
 CHECKPOINTS = "pcsa/_checkpoints"
 QUERIES = ("pose", "map", "trajectory", "stats", "particles")

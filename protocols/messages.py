@@ -52,6 +52,7 @@ SimStamp = Annotated[float, Field(ge=0.0, description="robot's simulated clock, 
 WallStamp = Annotated[float, Field(ge=0.0, description="wall clock, Unix seconds")]
 Angle = Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, description="rad")]
 Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, description="m")]
+KeyId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,200}$")]  # a session key's name
 Matrix3 = Annotated[
     list[Annotated[list[float], Field(min_length=3, max_length=3)]],
     Field(min_length=3, max_length=3),
@@ -159,13 +160,15 @@ class SessionKey(Message):
     """Robot → ground, once a second: the key the robot's telemetry is authenticated with
     (HMAC-SHA256), sealed to the estimators' public key with HPKE (RFC 9180), in a message the
     robot signs with its Ed25519 key (``services.security.sessions``). A new one at every start
-    and every rotation (``seq``: the rotation, from 0)."""
+    and every rotation (``seq``: the rotation, from 0). The same message the other way, on
+    ``pcsa/{id}/robot/cmdkey``: the teleop's key for its commands to robot ``robot_id``, sealed
+    to that robot and signed by the operator (``session``: the teleop's)."""
 
     robot_id: RobotId
     session: Session
     seq: Seq
     stamp: WallStamp = Field(description="the robot's wall clock when the key was made")
-    key_id: str = Field(pattern=r"^[A-Za-z0-9_.-]{1,200}$", description="names it in a MAC1 frame")
+    key_id: KeyId = Field(description="names it in a MAC1 frame")
     sealed: str = Field(
         max_length=1024, description="the key, HPKE-sealed to the estimators (base64)"
     )
@@ -216,6 +219,12 @@ class RobotStatus(Message):
     malformed: Count = 0
     link_quality: float = Field(
         ge=0.0, le=1.0, description="share of the expected commands received over the last second"
+    )
+    command_keys: list[KeyId] = Field(
+        default_factory=list,
+        max_length=16,
+        description="the operators' command keys this robot holds: an operator tags its "
+        "commands under its key once listed here, and signs them until then",
     )
 
 

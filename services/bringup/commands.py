@@ -86,6 +86,7 @@ def children(
         **connect,
         auto_rearm=settings.auto_rearm,
         **({"exit_when_done": True} if settings.exit_when_done else {}),
+        **({"signed_commands": True} if settings.signed_commands else {}),
     )
     robot = child_settings(
         RobotSettings,

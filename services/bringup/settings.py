@@ -100,6 +100,7 @@ class UpSettings(ServiceSettings):
     protocol: Protocol = field_like(RobotSettings, "protocol")
     ros_domain: int = field_like(RobotSettings, "ros_domain")
     batch: bool = field_like(RobotSettings, "batch")
+    signed_commands: bool = field_like(TeleopSettings, "signed_commands")
     teleop: Literal["autopilot", "none"] = Field(
         "autopilot",
         description="none: start no teleop and leave the driving to any publisher the access "

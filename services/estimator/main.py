@@ -10,7 +10,7 @@ from typing import Any
 
 from pcsa_link.io import load_scenario
 from pcsa_link.motion import warmup
-from protocols.keys import parse_robot_key, robot_key, truth_key
+from protocols.keys import UPLINK_KINDS, parse_robot_key, robot_key, truth_key
 from services.common.http import serve_http
 from services.common.settings import Protocol
 from services.common.shell import MalformedLog, Publishers, stop_event
@@ -141,7 +141,7 @@ def _subscribe(
     # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
     def telemetry(sample: Any) -> None:
         key = str(sample.key_expr)
-        if not key.endswith("/cmd"):  # the operator's commands share pcsa/*/robot/*
+        if key.rsplit("/", 1)[-1] not in UPLINK_KINDS:  # the operator's share pcsa/*/robot/*
             service.submit(key, sample.payload.to_bytes())
 
     def ros_telemetry(sample: Any) -> None:

@@ -13,10 +13,12 @@ scenario's, 25 ms simulated by default) each takes the command gate's verdict
                              period's odometry, scan and status under one tag
     pcsa/{id}/truth/pose     GroundTruth, every period; this key never crosses the link
 
-and obeys ``pcsa/{id}/robot/cmd``. Safety timers run on the wall clock; a command's age is
-judged across the robot's and the operator's clocks, which need not agree: each command's
-stamp and its echo of the robot's last status stamp bound the offset
-(``services.common.timesync``, ``pcsa_link.clock``), and the status reports the estimate.
+and obeys ``pcsa/{id}/robot/cmd`` (signed by an operator, or tagged under the key of an
+operator's handshake on ``pcsa/{id}/robot/cmdkey``: ``services.security.sessions``). Safety
+timers run on the wall clock; a command's age is judged across the robot's and the
+operator's clocks, which need not agree: each command's stamp and its echo of the robot's
+last status stamp bound the offset (``services.common.timesync``, ``pcsa_link.clock``), and
+the status reports the estimate.
 """
 
 from __future__ import annotations
@@ -154,7 +156,15 @@ class Ours:
 
     def __init__(self, node: RobotNode) -> None:
         self.node = node
-        self.listens = [(robot_key(node.robot_id, "cmd"), self.on_command)]
+        # the operators' command keys first: a key and the first command under it, come in one
+        # period, are taken in that order
+        self.listens = [
+            (robot_key(node.robot_id, "cmdkey"), self.on_command_key),
+            (robot_key(node.robot_id, "cmd"), self.on_command),
+        ]
+
+    def on_command_key(self, payload: bytes, _attachment: bytes | None, _now: float) -> None:
+        self.node.on_command_key(payload)
 
     def on_command(self, payload: bytes, _attachment: bytes | None, now: float) -> None:
         self.node.on_command(payload, now)

@@ -29,13 +29,21 @@ from protocols.messages import (
 from services.common.shell import MalformedLog, WallClock
 from services.common.timesync import PeerClock
 from services.robot.settings import RobotSettings
-from services.security.sessions import SessionSealer, load_recipient
+from services.security.sessions import (
+    COMMANDS,
+    SessionKeys,
+    SessionSealer,
+    command_keys_name,
+    load_opener,
+    load_recipient,
+)
 from services.security.signing import OPERATOR, Rejected, Signer, Verifier, robot_identity
 
 __all__ = ["RobotNode"]
 
 log = logging.getLogger("pcsa_link.robot")
 HANDSHAKE_EVERY = 1.0  # wall s between repeats of the session key's handshake
+COMMAND_KEYS = 8  # command keys a robot holds: two (a rotation's) for each of four operators
 
 
 class RobotNode:
@@ -65,8 +73,9 @@ class RobotNode:
             self.scenario, rng_for(settings.seed, robot_index(self.robot_id))
         )
         self.malformed = MalformedLog(log)
-        # signed commands in, signed telemetry out (None: --insecure)
-        self.operators: Verifier | None = None
+        # commands in, signed by an operator or tagged under a key an operator's signed
+        # handshake sealed to this robot; signed telemetry out (None: --insecure)
+        self.commands: SessionKeys | None = None
         self.signer: Signer | None = None
         # its telemetry tagged under a session key (sessions.py) when the key directory has
         # the estimators' telemetry.pub, else signed message by message
@@ -74,7 +83,12 @@ class RobotNode:
         self.sealer: SessionSealer | None = None
         self._handshake_sent = -math.inf
         if settings.keys is not None:
-            self.operators = Verifier.load(settings.keys, OPERATOR)
+            self.commands = SessionKeys(
+                Verifier.load(settings.keys, OPERATOR),
+                load_opener(settings.keys, command_keys_name(self.robot_id)),
+                COMMANDS,
+                COMMAND_KEYS,
+            )
             self.signer = Signer.load(settings.keys, robot_identity(self.robot_id))
             self.recipient = load_recipient(settings.keys)
         self.rejected: dict[str, int] = {}  # unauthenticated commands by cause
@@ -106,15 +120,32 @@ class RobotNode:
         """Wall seconds per control period."""
         return self.scenario.control_period / self.settings.time_scale
 
+    def _refuse(self, kind: str, rejected: Rejected) -> None:
+        with self.lock:
+            self.rejected[rejected.cause] = self.rejected.get(rejected.cause, 0) + 1
+        self.malformed.drop(f"{kind} ({rejected.cause})", str(rejected))
+
+    def on_command_key(self, payload: bytes) -> str | None:
+        """An operator's handshake on ``pcsa/{id}/robot/cmdkey``: the command key it makes
+        usable (None: a repeat, or refused and counted as an unauthenticated command)."""
+        if self.commands is None:
+            return None  # --insecure: commands are read as they come
+        try:
+            key_id = self.commands.accept(self.robot_id, payload)
+        except Rejected as rejected:
+            self._refuse("cmdkey", rejected)
+            return None
+        if key_id is not None:
+            log.info("robot %s: commands under key %s", self.robot_id, key_id)
+        return key_id
+
     def on_command(self, payload: bytes, now: float) -> Verdict | None:
         operator = None
-        if self.operators is not None:
+        if self.commands is not None:
             try:
-                operator, payload = self.operators.open(payload)
+                operator, payload = self.commands.open(self.robot_id, payload)
             except Rejected as rejected:
-                with self.lock:
-                    self.rejected[rejected.cause] = self.rejected.get(rejected.cause, 0) + 1
-                self.malformed.drop(f"cmd ({rejected.cause})", str(rejected))
+                self._refuse("cmd", rejected)
                 return Verdict.UNAUTHENTICATED
         try:
             command = decode(payload, MotionCommand)
@@ -322,6 +353,7 @@ class RobotNode:
                 operator=gate.holder,
                 malformed=self.malformed.total(),
                 link_quality=quality,
+                command_keys=[] if self.commands is None else self.commands.known(self.robot_id),
             )
             self._statuses_sent = [*self._statuses_sent[-255:], now]
             for peer in self.clocks.values():

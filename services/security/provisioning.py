@@ -7,6 +7,8 @@ A key directory holds one key pair per identity:
     shard-{name}.key / .pub          an estimator shard's: signs the checkpoints it sends
     telemetry.key / telemetry.pub    X25519: robots seal their session keys to .pub, the
                                      estimators open them (``sessions.py``)
+    commands-{id}.key / .pub         X25519, robot {id}'s: the teleop seals its command keys
+                                     to .pub, the robot opens them
     tls/                             the CA and a certificate per service (``tls.py``)
     zenohd.json5                     the ground network's Zenoh router config using them
                                      (mutual TLS, access control): ``zenohd -c`` or
@@ -30,7 +32,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from pcsa_link.world.fleet import fleet_ids
 from protocols.keys import shard_names
 from services.security.files import write_key_pair
-from services.security.sessions import WRAP, make_wrap_keys
+from services.security.sessions import WRAP, command_keys_name, make_wrap_keys
 from services.security.signing import OPERATOR, robot_identity, shard_identity
 from services.security.tls import make_tls, write_router_config
 
@@ -62,9 +64,12 @@ def init_keys(
         if private.exists() and not overwrite:
             continue
         made += write_key_pair(private, public, Ed25519PrivateKey.generate())
+    wraps = [WRAP, *map(command_keys_name, robots)]
     if overwrite:
-        (directory / f"{WRAP}.key").unlink(missing_ok=True)
-    made += make_wrap_keys(directory)
+        for name in wraps:
+            (directory / f"{name}.key").unlink(missing_ok=True)
+    for name in wraps:
+        made += make_wrap_keys(directory, name)
     made += make_tls(directory, robots)
     made += write_router_config(directory, hub_listen)
     made += write_router_config(directory, hub_listen, name="zenohd-robot.json5", network="robot")

@@ -11,9 +11,10 @@ the ground network's admits every identity but the robots'. A robot key is one k
 
     link            crosses the link: reads, publishes, asks, answers and mirrors the tokens
                     of the routed keys (pcsa/*/robot/*, pcsa/*/truth/pose) on each network
-    robot-{id}      publishes pcsa/{id}/robot/{odom,scan,status} and its truth, reads
-                    pcsa/{id}/robot/cmd
-    operator        publishes pcsa/*/robot/cmd and its progress, reads status, truth, estimate
+    robot-{id}      publishes pcsa/{id}/robot/{odom,scan,status,key,frame} and its truth,
+                    reads pcsa/{id}/robot/{cmd,cmdkey}
+    operator        publishes pcsa/*/robot/{cmd,cmdkey} and its progress, reads status, truth,
+                    estimate
     estimator       reads the ground-side telemetry (and a simulated robot's truth, for its live
                     map), publishes pcsa/*/estimate/*, answers pcsa/*/estimate/api/* for the
                     front, declares and watches shard tokens on pcsa/_estimators/*, and
@@ -112,14 +113,24 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             *_ros("{id}", "odom", "scan", "status"),
             "pcsa/{id}/robot/*/@adv/**",  # its telemetry publishers' heartbeats
         ],
-        ["pcsa/{id}/robot/cmd", *_ros("{id}", "cmd", "estop"), "pcsa/{id}/robot/*/@adv/**"],
+        [
+            "pcsa/{id}/robot/cmd",
+            "pcsa/{id}/robot/cmdkey",  # an operator's command key, sealed to it and signed
+            *_ros("{id}", "cmd", "estop"),
+            "pcsa/{id}/robot/*/@adv/**",
+        ],
         ["pcsa/{id}/robot/*/@adv/**"],  # their caches, for a late subscriber
         [],
         # its own node's and topics' tokens in the ROS graph; its publishers'
         [graph_key("*", "{id}"), "pcsa/{id}/robot/*/@adv/**"],
     ),
     "operator": (
-        ["pcsa/*/robot/cmd", "pcsa/*/teleop/status", *_ros("*", "cmd", "estop")],
+        [
+            "pcsa/*/robot/cmd",
+            "pcsa/*/robot/cmdkey",
+            "pcsa/*/teleop/status",
+            *_ros("*", "cmd", "estop"),
+        ],
         [
             "pcsa/*/robot/status",
             "pcsa/*/robot/frame",  # a batched robot's status comes in its frames

@@ -6,6 +6,7 @@ robot's status and clock as seen here, and the commands and progress it makes
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections import deque
 
@@ -23,6 +24,7 @@ from protocols.messages import (
 )
 from services.common.shell import MalformedLog
 from services.common.timesync import PeerClock
+from services.security.sessions import COMMANDS, SessionSealer, command_keys_name, load_recipient
 from services.security.signing import OPERATOR, Signer
 from services.teleop.drivers import Autopilot, Driver
 from services.teleop.settings import TeleopSettings
@@ -30,6 +32,7 @@ from services.teleop.settings import TeleopSettings
 __all__ = ["DROP_CAUSES", "LinkQuality", "TeleopNode"]
 
 log = logging.getLogger("pcsa_link.teleop")
+HANDSHAKE_EVERY = 1.0  # s between repeats of a command key's handshake
 
 
 DROP_CAUSES = (
@@ -126,6 +129,13 @@ class TeleopNode:
         self._next_status = self._next_report = start
         self._control_period = load_scenario(settings.scenario).control_period
         self.signer = None if settings.keys is None else Signer.load(settings.keys, OPERATOR)
+        # commands tagged under a key sealed to the robot (sessions.py) when the key directory
+        # has the robot's commands-{id}.pub and the robot's status lists the key; else signed
+        self.recipient = None
+        if settings.keys is not None and not settings.signed_commands:
+            self.recipient = load_recipient(settings.keys, command_keys_name(self._robot_id))
+        self.sealer: SessionSealer | None = None
+        self._handshake_sent = -math.inf
         self.clock = PeerClock(
             log, f"robot {self._robot_id}", here_is_robot=False, prior=settings.clock_offset_bound
         )
@@ -194,14 +204,43 @@ class TeleopNode:
 
     def tick(self, now: float, wall: float) -> list[tuple[str, bytes]]:
         """One control period: what to publish now (our protocol), encoded, the command
-        signed."""
+        authenticated end to end (the link forwards it): tagged under the command key once
+        the robot holds it, signed until then; the key's handshake first when due."""
         out = []
         for key, message in self.messages(now, wall):
             payload = encode(message)
             if isinstance(message, MotionCommand) and self.signer is not None:
-                payload = self.signer.seal(payload)  # signed end to end: the link forwards it
+                handshake = self._handshake(now, wall)
+                if handshake is not None:
+                    out.append((robot_key(self._robot_id, "cmdkey"), handshake))
+                payload = self._authenticate(payload)
             out.append((key, payload))
         return out
+
+    def _handshake(self, now: float, wall: float) -> bytes | None:
+        """The signed handshake of the command key, when due: with the first command, on each
+        rotation, and once every HANDSHAKE_EVERY s (a robot that restarted holds no key)."""
+        if self.recipient is None or self.signer is None:
+            return None
+        if self.sealer is None:
+            self.sealer = SessionSealer(
+                self.signer, self.recipient, self._robot_id, self.session_id, wall,
+                self.settings.key_lifetime, COMMANDS,
+            )  # fmt: skip
+            log.info("robot %s: commands under key %s", self._robot_id, self.sealer.key_id)
+        elif self.sealer.rotate_if_due(wall):
+            log.info("robot %s: command key rotated to %s", self._robot_id, self.sealer.key_id)
+        elif now - self._handshake_sent < HANDSHAKE_EVERY:
+            return None
+        self._handshake_sent = now
+        return self.sealer.handshake
+
+    def _authenticate(self, payload: bytes) -> bytes:
+        assert self.signer is not None
+        status, sealer = self.status, self.sealer
+        if sealer is not None and status is not None and sealer.key_id in status.command_keys:
+            return sealer.seal(payload)  # an HMAC, not an Ed25519 signature to verify
+        return self.signer.seal(payload)
 
     def messages(self, now: float, wall: float) -> list[tuple[str, MotionCommand | TeleopStatus]]:
         """One control period: the command (if the driver has one) and the progress due."""

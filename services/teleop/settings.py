@@ -43,6 +43,19 @@ class TeleopSettings(ClockSettings, ProtocolSettings, SignedSettings):
     exit_when_done: bool = False
     status_rate: float = Field(5.0, gt=0.0, le=100.0)
     report_every: float = Field(5.0, gt=0.0, description="s between link-quality log lines")
+    signed_commands: bool = Field(
+        False,
+        description="sign every command with the operator's Ed25519 key instead of tagging it "
+        "under a command key the robot holds: each command in a recording then proves its "
+        "operator, for a signature and a verification per command (docs/security.md)",
+    )
+    key_lifetime: float = Field(
+        3600.0,
+        gt=0.0,
+        le=3600.0,
+        description="wall s a command key is used before a new one (and at every start): at "
+        "most an hour",
+    )
 
     @model_validator(mode="after")
     def _fleet_by_autopilot(self) -> TeleopSettings:

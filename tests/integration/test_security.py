@@ -6,6 +6,7 @@ import time
 import pytest
 
 from protocols.codec import encode
+from protocols.envelope import split
 from protocols.keys import robot_key
 from protocols.messages import MotionCommand, Odometry
 from services.link.client import LinkControl
@@ -25,7 +26,9 @@ def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counte
     spy = zenoh_client.declare_subscriber(
         robot_key("r1", "cmd"), lambda sample: captured.append(sample.payload.to_bytes())
     )
-    wait_for(lambda: len(captured) > 5, 10.0, "a real signed command to capture")
+    # the teleop's command key crossed the hubs and the link, the robot's status listed it,
+    # and the commands are now tagged under it (signed before)
+    wait_for(lambda: len(captured) > 5 and split(captured[-1]).mac, 10.0, "a real tagged command")
     spy.undeclare()
     real = captured[-1]
     stranger_dir = tmp_path / "stranger"
@@ -53,7 +56,7 @@ def test_forged_replayed_restamped_and_corrupted_commands_are_refused_and_counte
         "the real operator's commands obeyed again",
     )
     status = s.observer.last(robot_key("r1", "status"))
-    assert status.state == "driving" and status.operator == "operator"
+    assert status.state == "driving" and status.operator == "operator" and status.command_keys
     assert status.dropped_unauthenticated >= before.dropped_unauthenticated + 60 + 5
     assert status.dropped_duplicate >= 20  # the replays
     assert s.speed() > 0.5  # forward, as the autopilot drives: the takeover never happened

@@ -30,9 +30,9 @@ def test_a_route_reads_and_writes_back_as_it_was_given(spec, route):
 def test_the_default_routes_are_our_stacks_keys_the_same_on_both_sides():
     routes = [parse_route(spec) for spec in DEFAULT_ROUTES]
     uplink = [r.key_expr for r in routes if r.direction == Direction.UPLINK]
-    # commands up; and for the telemetry's advanced publishers (zenoh.ext), a subscriber's
-    # queries for their history, never a command's
-    assert uplink == ["pcsa/*/robot/cmd"] + [
+    # commands and the operator's command keys up; and for the telemetry's advanced
+    # publishers (zenoh.ext), a subscriber's queries for their history, never a command's
+    assert uplink == ["pcsa/*/robot/cmd", "pcsa/*/robot/cmdkey"] + [
         f"pcsa/*/robot/{kind}/@adv/**" for kind in ("odom", "scan", "status", "key", "frame")
     ]
     downlink = [r.key_expr for r in routes if r.direction == Direction.DOWNLINK]

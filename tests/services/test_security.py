@@ -56,6 +56,8 @@ def test_keys_init_makes_private_keys_only_their_owner_reads(keys):
         *(f"shard-estimator-{k}.{kind}" for k in range(1, 5) for kind in ("key", "pub")),
         "telemetry.key",
         "telemetry.pub",
+        "commands-r1.key",  # X25519: the teleop seals its command keys for r1 to .pub
+        "commands-r1.pub",
         "tls",
         "zenohd.json5",
         "zenohd-robot.json5",
