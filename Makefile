@@ -69,7 +69,7 @@ results-view: install
 # shards), the pose API under wrk (Debian's wrk: apt-get install wrk), three failovers; about
 # ten minutes, on an idle machine.
 results-fleet: install
-	$(BIN)/pcsa-link bench fleet --robots 8 16 24 32 40 48 --ab-batch 16 --json docs/results/fleet.json --plot docs/figures --report docs/results-fleet.md
+	$(BIN)/pcsa-link bench fleet --robots 8 16 24 32 40 48 --ab-batch 16 --ab-commands 16 --json docs/results/fleet.json --plot docs/figures --report docs/results-fleet.md
 
 # Real robots (UTIAS MRCLAM): the noise was tuned on run 6 (docs/results-real-run6.md), the
 # figures are reported on run 7. MRCLAM is where the run folders are (README, "Real robots").

@@ -116,7 +116,10 @@ def test_bench_fleet_and_its_offline_core_pass_the_profile_on():
     assert "--robot-profile" not in _fleet_args(
         argparse.Namespace(**{**vars(args), "robot_profile": None}), 4
     )
-    assert "--batch" not in given and "--batch" in _fleet_args(args, 4, batch=True)
+    assert "--batch" not in given and _fleet_args(args, 4, ("--batch",)).count("--batch") == 1
+    batched = argparse.Namespace(**{**vars(args), "batch": True})
+    assert _fleet_args(batched, 4, ("--batch",)).count("--batch") == 1  # said once
+    assert "--signed-commands" in _fleet_args(args, 4, ("--signed-commands",))
 
 
 def test_up_passes_a_bicycle_profile_to_its_estimators_and_refuses_a_diff_drive_one(tmp_path):

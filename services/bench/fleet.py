@@ -82,8 +82,14 @@ def _route_samples(stack: RunningStack) -> dict[str, int]:
 SIMULATOR_KEEPS_UP = 0.95  # simulated s per wall s every robot's simulator must reach
 
 
-def _fleet_args(args: argparse.Namespace, robots: int, batch: bool | None = None) -> list[str]:
-    batch = args.batch if batch is None else batch
+# the A/B comparisons: what runs against what, and the flag of ``up`` that differs
+AB = {
+    "batch": ("separate", "batched", "--batch"),
+    "commands": ("tagged", "signed", "--signed-commands"),
+}
+
+
+def _fleet_args(args: argparse.Namespace, robots: int, flags: tuple[str, ...] = ()) -> list[str]:
     return [
         "--robots",
         str(robots),
@@ -98,7 +104,8 @@ def _fleet_args(args: argparse.Namespace, robots: int, batch: bool | None = None
         "--time-scale",
         "1",
         *profile_args(args.robot_profile),
-        *(["--batch"] if batch else []),
+        *(["--batch"] if args.batch and "--batch" not in flags else []),
+        *flags,
     ]
 
 
@@ -169,19 +176,22 @@ def _watch(
     }
 
 
-def _batch_ab(args: argparse.Namespace) -> list[dict[str, Any]]:
-    """Batched against one message each, ``--ab-repeats`` runs of each at every size of
-    ``--ab-batch``, alternating which comes first (a drift of the machine falls on both)."""
+def _ab(args: argparse.Namespace, what: str, sizes: list[int]) -> list[dict[str, Any]]:
+    """``AB[what]``: the fleet without the flag against with it, ``--ab-repeats`` runs of each
+    at every size of ``sizes``, alternating which comes first (a drift of the machine falls on
+    both). Batched against one message each; signed commands against tagged ones."""
+    without, with_flag, flag = AB[what]
     out = []
-    for robots in args.ab_batch:
-        runs: dict[str, list[dict[str, Any]]] = {"separate": [], "batched": []}
+    for robots in sizes:
+        runs: dict[str, list[dict[str, Any]]] = {without: [], with_flag: []}
         for repeat in range(args.ab_repeats):
-            for batch in (False, True) if repeat % 2 == 0 else (True, False):
-                log.info("bench fleet A/B: %d robots, %s, run %d", robots,
-                         "batched" if batch else "separate", repeat + 1)  # fmt: skip
-                with running_up(_fleet_args(args, robots, batch), robots=robots) as stack:
+            for on in (False, True) if repeat % 2 == 0 else (True, False):
+                name = with_flag if on else without
+                log.info("bench fleet A/B: %d robots, %s, run %d", robots, name, repeat + 1)
+                flags = (flag,) if on else ()
+                with running_up(_fleet_args(args, robots, flags), robots=robots) as stack:
                     result = _watch(stack, robots, args, load=False)
-                runs["batched" if batch else "separate"].append(
+                runs[name].append(
                     {
                         "stack_cores": sum(result["cpu_cores"].values()),
                         "cpu_cores": result["cpu_cores"],
@@ -192,7 +202,7 @@ def _batch_ab(args: argparse.Namespace) -> list[dict[str, Any]]:
                 )
         medians = {k: statistics.median(r["stack_cores"] for r in v) for k, v in runs.items()}
         out.append({"robots": robots, **runs, "median_stack_cores": medians,
-                    "ratio": medians["batched"] / medians["separate"]})  # fmt: skip
+                    "ratio": medians[with_flag] / medians[without]})  # fmt: skip
     return out
 
 
@@ -301,8 +311,8 @@ def _offline_core(args: argparse.Namespace, pace: bool = False) -> dict[str, flo
 def run_bench_fleet(args: argparse.Namespace) -> int:
     if args.shards < 2 and args.failovers:
         raise ValueError("--failovers needs --shards ≥ 2")
-    if args.ab_batch and args.ab_repeats < 1:
-        raise ValueError(f"--ab-repeats must be ≥ 1 with --ab-batch, got {args.ab_repeats}")
+    if (args.ab_batch or args.ab_commands) and args.ab_repeats < 1:
+        raise ValueError(f"--ab-repeats must be ≥ 1 with an A/B, got {args.ab_repeats}")
     simulated_profile(args.robot_profile, [load_scenario(args.scenario)])
     sizes = sorted(args.robots)
     results = []
@@ -326,7 +336,8 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
         ) as stack:
             failover = _failover(stack, args.failover_robots, args)
     data = {
-        "batch_ab": _batch_ab(args) if args.ab_batch else [],
+        "batch_ab": _ab(args, "batch", args.ab_batch),
+        "commands_ab": _ab(args, "commands", args.ab_commands),
         "filter_alone": _filter_alone(args),
         "trust_per_message": signing_cost(),  # µs: Ed25519 against a session key's HMAC
         "config": {
@@ -379,6 +390,15 @@ def add_fleet_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
         metavar="ROBOTS",
         help="also compare batched with separate telemetry at these fleet sizes, "
         "--ab-repeats runs each, alternating (the stack's CPU, medians and their ratio)",
+    )
+    parser.add_argument(
+        "--ab-commands",
+        type=int,
+        nargs="*",
+        default=[],
+        metavar="ROBOTS",
+        help="also compare commands tagged under a command key with commands each signed "
+        "(up --signed-commands) at these fleet sizes, as --ab-batch",
     )
     parser.add_argument("--ab-repeats", type=int, default=3)
     parser.add_argument("--failovers", type=int, default=3)

@@ -346,7 +346,10 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
             "filter_cpu_rtf_paced": 50.0,
         },
     }
-    ab = [{"stack_cores": c, "keeps_up": c < 1.0} for c in (0.9, 1.1, 1.0)]
+    ab = [
+        {"stack_cores": c, "keeps_up": c < 1.0, "cpu_cores": {"robot": c / 4, "teleop": c / 8}}
+        for c in (0.9, 1.1, 1.0)
+    ]
     data["batch_ab"] = [
         {
             "robots": 16,
@@ -354,6 +357,16 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
             "batched": [{**r, "stack_cores": r["stack_cores"] * 0.8} for r in ab],
             "median_stack_cores": {"separate": 1.0, "batched": 0.8},
             "ratio": 0.8,
+        }
+    ]
+    signed = [{**r, "cpu_cores": {"robot": 0.5, "teleop": 0.25}} for r in ab]
+    data["commands_ab"] = [
+        {
+            "robots": 16,
+            "tagged": ab,
+            "signed": signed,
+            "median_stack_cores": {"tagged": 1.0, "signed": 1.0},
+            "ratio": 1.0,
         }
     ]
     figures = plot_fleet(data, tmp_path)
@@ -372,9 +385,11 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     assert "| robot | 0.25 | 0.50 | 0.00 | 0.75 |" in page
     assert "| estimators | 0.00 | 2.00 | 0.00 | 2.00 |" in page and "**2.75**" in page
     assert "| `downlink pcsa/*/robot/odom` | 40.0 |" in page and "uplink x" not in page
-    assert (
-        "| 16 | 0.90, 1.10, 1.00 | 0.72, 0.88, 0.80 | 1.00 | 0.80 | 0.80 | 1 of 3, 1 of 3 |" in page
-    )
+    # the robot and teleop together: the median of c/4 + c/8 over 0.9, 1.1, 1.0 is 0.375
+    batch = "| 16 | 0.90, 1.10, 1.00 | 0.72, 0.88, 0.80 | 1.00 | 0.80 | 0.80 | 0.375 / 0.375 |"
+    assert f"{batch} 1 of 3, 1 of 3 |" in page
+    assert "## Commands under a command key against commands each signed" in page
+    assert "| 1.00 | 1.00 | 1.00 | 0.375 / 0.750 | 1 of 3, 1 of 3 |" in page
 
 
 def test_a_flood_of_invented_robots_cannot_grow_a_shards_backlogs_without_bound():
@@ -418,7 +433,8 @@ def test_the_front_answers_a_malformed_shard_error_with_a_502():
 def test_bench_fleet_refuses_an_ab_comparison_of_no_runs_before_starting_anything(capsys):
     from services.common.cli import main
 
-    with pytest.raises(SystemExit) as stopped:
-        main(["bench", "fleet", "--robots", "2", "--ab-batch", "4", "--ab-repeats", "0"])
-    assert stopped.value.code == 2
-    assert "--ab-repeats must be ≥ 1 with --ab-batch, got 0" in capsys.readouterr().err
+    for ab in ("--ab-batch", "--ab-commands"):
+        with pytest.raises(SystemExit) as stopped:
+            main(["bench", "fleet", "--robots", "2", ab, "4", "--ab-repeats", "0"])
+        assert stopped.value.code == 2
+        assert "--ab-repeats must be ≥ 1 with an A/B, got 0" in capsys.readouterr().err
