@@ -66,10 +66,11 @@ results-view: install
 	$(BIN)/pcsa-link bench view --json docs/results/view.json --report docs/results-view.md
 
 # A fleet on this machine: fleets of 8 … 48 robots at 1× (PCSA-FastSLAM 2.0, N = 100, two
-# shards), the pose API under wrk (Debian's wrk: apt-get install wrk), three failovers; about
-# ten minutes, on an idle machine.
+# shards), the pose API under wrk (Debian's wrk: apt-get install wrk), three failovers, and
+# two A/Bs at 8 robots (batched telemetry, signed commands); about twenty minutes, on an idle
+# machine.
 results-fleet: install
-	$(BIN)/pcsa-link bench fleet --robots 8 16 24 32 40 48 --ab-batch 16 --ab-commands 16 --json docs/results/fleet.json --plot docs/figures --report docs/results-fleet.md
+	$(BIN)/pcsa-link bench fleet --robots 8 16 24 32 40 48 --ab-batch 8 --ab-commands 8 --json docs/results/fleet.json --plot docs/figures --report docs/results-fleet.md
 
 # Real robots (UTIAS MRCLAM): the noise was tuned on run 6 (docs/results-real-run6.md), the
 # figures are reported on run 7. MRCLAM is where the run folders are (README, "Real robots").
