@@ -42,7 +42,6 @@ from services.security.signing import OPERATOR, Rejected, Signer, Verifier, robo
 __all__ = ["RobotNode"]
 
 log = logging.getLogger("pcsa_link.robot")
-HANDSHAKE_EVERY = 1.0  # wall s between repeats of the session key's handshake
 COMMAND_KEYS = 8  # command keys a robot holds: two (a rotation's) for each of four operators
 
 
@@ -81,7 +80,6 @@ class RobotNode:
         # the estimators' telemetry.pub, else signed message by message
         self.recipient = None
         self.sealer: SessionSealer | None = None
-        self._handshake_sent = -math.inf
         if settings.keys is not None:
             self.commands = SessionKeys(
                 Verifier.load(settings.keys, OPERATOR),
@@ -227,8 +225,8 @@ class RobotNode:
         return out
 
     def _handshake(self, now: float) -> bytes | None:
-        """The signed handshake of the session key, when due: at the first period, on each
-        rotation and once every HANDSHAKE_EVERY wall s."""
+        """The signed handshake of the session key, when due (``SessionSealer.due``): at the
+        first period, on each rotation and once a wall second."""
         if self.recipient is None or self.signer is None:
             return None
         if self.sealer is None:
@@ -237,12 +235,7 @@ class RobotNode:
                 self.settings.key_lifetime,
             )  # fmt: skip
             log.info("robot %s: telemetry under session key %s", self.robot_id, self.sealer.key_id)
-        elif self.sealer.rotate_if_due(now):
-            log.info("robot %s: session key rotated to %s", self.robot_id, self.sealer.key_id)
-        elif now - self._handshake_sent < HANDSHAKE_EVERY:
-            return None
-        self._handshake_sent = now
-        return self.sealer.handshake
+        return self.sealer.due(now)
 
     def _authenticate(self, payload: bytes) -> bytes:
         if self.sealer is not None:

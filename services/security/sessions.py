@@ -34,6 +34,8 @@ from __future__ import annotations
 
 import base64
 import hmac
+import logging
+import math
 import secrets
 from collections import OrderedDict
 from pathlib import Path
@@ -66,6 +68,8 @@ TELEMETRY, COMMANDS = "telemetry", "commands"  # what a key is for: bound into i
 SUITE = hpke.Suite(hpke.KEM.X25519, hpke.KDF.HKDF_SHA256, hpke.AEAD.CHACHA20_POLY1305)
 KEY_BYTES = 32
 KEEP = 2  # telemetry keys held per robot (the one in use and the one before a rotation)
+REPEAT = 1.0  # s between repeats of a handshake (a lossy link; a receiver that starts late)
+log = logging.getLogger("pcsa_link.security")
 
 
 def _info(purpose: str, robot_id: str, session: int, key_id: str) -> bytes:
@@ -137,6 +141,7 @@ class SessionSealer:
         self.key_id = ""
         self._key = b""
         self._made = now
+        self._sent = -math.inf
         self.rotate(now)
 
     def rotate(self, now: float) -> None:
@@ -163,6 +168,18 @@ class SessionSealer:
             return False
         self.rotate(now)
         return True
+
+    def due(self, wall: float, now: float | None = None) -> bytes | None:
+        """The handshake when it is to be sent, else None: the first time asked, after a
+        rotation (made here once due at wall time ``wall``), and once every ``REPEAT`` s of
+        ``now`` (a monotonic clock; the wall clock if not given)."""
+        now = wall if now is None else now
+        if self.rotate_if_due(wall):
+            log.info("%s key of %s rotated to %s", self.purpose, self.robot_id, self.key_id)
+        elif now - self._sent < REPEAT:
+            return None
+        self._sent = now
+        return self.handshake
 
     def seal(self, message: bytes) -> bytes:
         tag = hmac.digest(self._key, message, "sha256")

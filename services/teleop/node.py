@@ -6,7 +6,6 @@ robot's status and clock as seen here, and the commands and progress it makes
 from __future__ import annotations
 
 import logging
-import math
 import threading
 from collections import deque
 
@@ -32,7 +31,6 @@ from services.teleop.settings import TeleopSettings
 __all__ = ["DROP_CAUSES", "LinkQuality", "TeleopNode"]
 
 log = logging.getLogger("pcsa_link.teleop")
-HANDSHAKE_EVERY = 1.0  # s between repeats of a command key's handshake
 
 
 DROP_CAUSES = (
@@ -135,7 +133,6 @@ class TeleopNode:
         if settings.keys is not None and not settings.signed_commands:
             self.recipient = load_recipient(settings.keys, command_keys_name(self._robot_id))
         self.sealer: SessionSealer | None = None
-        self._handshake_sent = -math.inf
         self.clock = PeerClock(
             log, f"robot {self._robot_id}", here_is_robot=False, prior=settings.clock_offset_bound
         )
@@ -218,8 +215,9 @@ class TeleopNode:
         return out
 
     def _handshake(self, now: float, wall: float) -> bytes | None:
-        """The signed handshake of the command key, when due: with the first command, on each
-        rotation, and once every HANDSHAKE_EVERY s (a robot that restarted holds no key)."""
+        """The signed handshake of the command key, when due (``SessionSealer.due``): with
+        the first command, on each rotation, and once a second (a robot that restarted holds
+        no key)."""
         if self.recipient is None or self.signer is None:
             return None
         if self.sealer is None:
@@ -228,12 +226,7 @@ class TeleopNode:
                 self.settings.key_lifetime, COMMANDS,
             )  # fmt: skip
             log.info("robot %s: commands under key %s", self._robot_id, self.sealer.key_id)
-        elif self.sealer.rotate_if_due(wall):
-            log.info("robot %s: command key rotated to %s", self._robot_id, self.sealer.key_id)
-        elif now - self._handshake_sent < HANDSHAKE_EVERY:
-            return None
-        self._handshake_sent = now
-        return self.sealer.handshake
+        return self.sealer.due(wall, now)
 
     def _authenticate(self, payload: bytes) -> bytes:
         assert self.signer is not None
