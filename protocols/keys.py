@@ -130,7 +130,7 @@ def parse_robot_key(key: str) -> tuple[str, str] | None:
 
 
 def is_telemetry(key: str) -> bool:
-    """A robot's own telemetry (``pcsa/{id}/robot/{odom,scan,status,key}``)."""
+    """A robot's own telemetry (``pcsa/{id}/robot/{odom,scan,status,key,frame}``)."""
     parsed = parse_robot_key(key)
     return parsed is not None and parsed[1] in DOWNLINK_KINDS
 

@@ -271,11 +271,8 @@ def _ab_section(
 
 
 def _grouped_threads(fleet: dict[str, Any], group: str, kind: str) -> float:
-    return sum(
-        by_kind[kind]
-        for name, by_kind in fleet["cpu_threads"].items()
-        if (name.startswith("estimator") and group == "estimators") or name == group
-    )
+    """One thread class's cores of a service group (``_grouped``'s)."""
+    return _grouped({name: by_kind[kind] for name, by_kind in fleet["cpu_threads"].items()})[group]
 
 
 def _filter_alone_section(data: dict[str, Any], keeping: list[int]) -> list[str]:

@@ -31,9 +31,14 @@ def stack_processes(root: int) -> dict[int, str]:
     return out
 
 
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def _stat_seconds(stat: Path) -> float:
+    """User and system CPU seconds of a ``/proc/…/stat`` file (a process's or a thread's)."""
+    fields = stat.read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def cpu_seconds(pid: int) -> float:
+    return _stat_seconds(Path(f"/proc/{pid}/stat"))
 
 
 # the Zenoh runtime's own threads (tokio pools, by name): the rest of a process's threads run
@@ -53,14 +58,14 @@ def thread_seconds(pid: int) -> dict[str, float]:
     for task in tasks:
         try:
             name = (task / "comm").read_text().strip()
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            seconds = _stat_seconds(task / "stat")
         except OSError:
             continue  # a thread that ended
         kind = (
             "main" if task.name == str(pid) else "zenoh" if name.startswith(ZENOH_THREADS)
             else "callbacks"
         )  # fmt: skip
-        out[kind] += (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+        out[kind] += seconds
     return out
 
 

@@ -27,7 +27,14 @@ from pcsa_link.seeding import rng_for
 from pcsa_link.slam.interface import SLAMFilter
 from pcsa_link.world.scenario import Scenario
 from protocols.codec import DecodeError, decode, encode
-from protocols.keys import estimate_key, parse_robot_key, robot_id_of, robot_key, truth_key
+from protocols.keys import (
+    DOWNLINK_KINDS,
+    estimate_key,
+    parse_robot_key,
+    robot_id_of,
+    robot_key,
+    truth_key,
+)
 from protocols.messages import (
     GroundTruth,
     LandmarkScan,
@@ -204,8 +211,9 @@ class EstimatorCore:
 
     # -- the loop ---------------------------------------------------------------------------
     def process(self, key: str, payload: bytes, backlog: bool = False) -> None:
-        """One message from ``pcsa/{id}/robot/{odom,scan,status,key}`` (a key: a robot's session
-        key handshake, ``trust.py``); malformed and unauthenticated ones are counted.
+        """One message from ``pcsa/{id}/robot/{odom,scan,status,key,frame}`` (a key: a
+        robot's session key handshake, ``trust.py``; a frame: a batched period's telemetry);
+        malformed and unauthenticated ones are counted.
         ``backlog``: a message kept by a shard for a robot it did not serve; skipped if the
         filter has applied it or a later one (its checkpoint came after)."""
         parsed = parse_robot_key(key)
@@ -213,7 +221,7 @@ class EstimatorCore:
         if truth_of is not None and key == truth_key(truth_of):
             self._truth(truth_of, payload)
             return
-        if parsed is None or parsed[1] not in ("odom", "scan", "status", "key", "frame"):
+        if parsed is None or parsed[1] not in DOWNLINK_KINDS:
             return
         robot_id, kind = parsed
         if self.trust is None:  # unsigned or signed, read as it is (a replay, --insecure)

@@ -56,16 +56,14 @@ def _robot(keys, session=5):
     return RobotNode(RobotSettings(scenario="yard-loop", keys=keys), session_id=session)
 
 
-def _drive(teleop, robot, seconds, start=0.0, deliver=lambda key, payload: True):
-    """Both nodes over ``seconds`` with no delay: every command and key the teleop sends that
-    ``deliver`` lets through reaches the robot, a status every eighth period reaches the
-    teleop. The commands sent: (tagged?, the robot's verdict)."""
+def _drive(teleop, robot, seconds, start=0.0):
+    """Both nodes over ``seconds`` with no delay: every command and key the teleop sends
+    reaches the robot, a status every eighth period reaches the teleop. The commands sent:
+    (tagged?, the robot's verdict)."""
     period, sent = robot.period, []
     for k in range(int(seconds / period)):
         t = start + k * period
         for key, payload in teleop.tick(t, START + t):
-            if not deliver(key, payload):
-                continue
             if key == CMDKEY:
                 robot.on_command_key(payload)
             elif key == CMD:
@@ -168,6 +166,6 @@ def test_the_robot_refuses_command_keys_and_tags_it_cannot_trust(keys, stranger)
     ]
     for cause, payload in refused:
         assert _cause(robot, lambda p=payload: robot.on_command_key(p)) == cause
-    assert decode(robot.status(START + 1.0), RobotStatus).command_keys == [teleop.sealer.key_id]
     status = decode(robot.status(START + 1.0), RobotStatus)
+    assert status.command_keys == [teleop.sealer.key_id]
     assert status.dropped_unauthenticated == sum(robot.rejected.values()) == 2 + len(refused)
