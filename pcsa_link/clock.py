@@ -89,7 +89,8 @@ class ClockSync:
     _upper: float = math.inf
     _upper_at: float = 0.0
     _contradicted_since: float | None = None
-    _delays: deque[tuple[float, float]] = field(default_factory=deque)
+    _delay_times: deque[float] = field(default_factory=deque)  # when each delay was noted
+    _delays: deque[float] = field(default_factory=deque)  # the one-way delays, in that order
     _history: deque[tuple[float, float]] = field(default_factory=deque)  # (t, offset), 1 Hz
     # drift() of the history as it was: it changes once a second, drift() is asked per message
     _drift: tuple[tuple[int, float, float], float | None] | None = None
@@ -188,6 +189,7 @@ class ClockSync:
         self._lower, self._lower_at = -math.inf, 0.0
         self._upper, self._upper_at = math.inf, 0.0
         self._contradicted_since = None
+        self._delay_times.clear()
         self._delays.clear()
         self._history.clear()
 
@@ -195,9 +197,12 @@ class ClockSync:
         offset = self.offset(now)
         if offset is None:
             return
-        self._delays.append((now, max(0.0, transit - offset)))
-        while self._delays and (self._delays[0][0] < now - self.window or len(self._delays) > 4096):
-            self._delays.popleft()
+        times, delays = self._delay_times, self._delays
+        times.append(now)
+        delays.append(max(0.0, transit - offset))
+        while times and (times[0] < now - self.window or len(times) > 4096):
+            times.popleft()
+            delays.popleft()
         if not self._history or now - self._history[-1][0] >= 1.0:
             self._history.append((now, offset))
             while self._history and self._history[0][0] < now - 60.0:
@@ -218,7 +223,8 @@ class ClockSync:
         """(p50, p99) of the one-way delays (estimated) of the last ``window`` s of arrivals."""
         if not self._delays:
             return None
-        p50, p99 = np.percentile([d for _, d in self._delays], [50.0, 99.0])
+        delays = np.fromiter(self._delays, float, len(self._delays))
+        p50, p99 = np.percentile(delays, [50.0, 99.0])
         return float(p50), float(p99)
 
     def drift(self) -> float | None:

@@ -208,15 +208,16 @@ class ParticleMaps:
     # -- the map ----------------------------------------------------------------------------
     def known_estimates(self, weights: FloatArray) -> list[LandmarkEstimate]:
         """The particles' mixture per landmark id, moment-matched."""
-        result = []
-        for landmark_id, slot in sorted(self.known_slots.items()):
-            means = self.means[:, slot]
-            mean = weights @ means
-            delta = means - mean
-            cov = np.einsum("n,nij->ij", weights, self.covariances[:, slot])
-            cov = cov + np.einsum("n,ni,nj->ij", weights, delta, delta)
-            result.append(LandmarkEstimate(landmark_id, mean, 0.5 * (cov + cov.T)))
-        return result
+        if not self.known_slots:
+            return []
+        ids, slots = zip(*sorted(self.known_slots.items()), strict=True)
+        means = self.means[:, list(slots)]  # (N, L, 2): every landmark at once
+        mean = np.einsum("n,nlk->lk", weights, means)
+        delta = means - mean
+        cov = np.einsum("n,nlij->lij", weights, self.covariances[:, list(slots)])
+        cov = cov + np.einsum("n,nli,nlj->lij", weights, delta, delta)
+        cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+        return [LandmarkEstimate(landmark_id, mean[k], cov[k]) for k, landmark_id in enumerate(ids)]
 
     def confirmed_estimates(self, particle: int, confirm: float) -> list[LandmarkEstimate]:
         """The landmarks of one particle with existence log-odds ≥ ``confirm``, ids by slot."""

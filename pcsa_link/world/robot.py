@@ -123,7 +123,8 @@ class CommandGate:
     last_valid: float | None = None  # wall clock of the last valid command's stamp
     last_stamp: float | None = None
     last_received: float | None = None  # wall clock at which the last valid one arrived
-    _seen: deque[int] = field(default_factory=deque)
+    _seen: deque[int] = field(default_factory=deque)  # the last ``history`` numbers, in order
+    _seen_set: set[int] = field(default_factory=set)  # the same, for a test in constant time
     _arrivals: deque[float] = field(default_factory=deque)
     holder: str | None = None  # the operator whose commands the robot obeys (signed runs)
     guard: SessionGuard = field(init=False)  # sessions and far jumps (pcsa_link.guard)
@@ -163,7 +164,7 @@ class CommandGate:
         self._arrivals.append(now)
         age = Age.exact(now - stamp) if age is None else age
         if estop:
-            replayed = session == self.session and seq in self._seen
+            replayed = session == self.session and seq in self._seen_set
             if operator is not None and (replayed or age.low > max_age):
                 # signed runs: a replayed or stale e-stop is not an operator's, now
                 self.counts.stale += 1
@@ -192,6 +193,7 @@ class CommandGate:
         if admission is Admission.RESTART:
             self.last_seq = None
             self._seen.clear()
+            self._seen_set.clear()
         if admission is Admission.CONFIRMED:  # the held one first: it came first
             arrived, h_seq, h_stamp, h_speed, h_steer, h_rearm, h_age = held
             self._judge(
@@ -217,7 +219,7 @@ class CommandGate:
     ) -> Verdict:
         """A command of the current session the guard believes: a duplicate, late, stale,
         unsynced, latched, or applied."""
-        if seq in self._seen:
+        if seq in self._seen_set:
             self.counts.duplicate += 1
             return Verdict.DUPLICATE
         if self.last_seq is not None and seq < self.last_seq:
@@ -264,9 +266,12 @@ class CommandGate:
         return True
 
     def _remember(self, seq: int) -> None:
+        if seq in self._seen_set:
+            return  # an e-stop seen again: already remembered
         self._seen.append(seq)
+        self._seen_set.add(seq)
         if len(self._seen) > self.config.history:
-            self._seen.popleft()
+            self._seen_set.discard(self._seen.popleft())
 
     def target(self, now: float) -> tuple[float, float] | None:
         """The (speed, steer) to drive at wall time ``now``, or None: brake to a stop."""

@@ -319,7 +319,8 @@ class EstimatorCore:
         updated = estimator.updates != updates
         if updated:
             track.update_seconds.append(elapsed)
-            latencies = np.array(track.update_seconds) * 1e3
+            seconds = track.update_seconds
+            latencies = np.fromiter(seconds, float, len(seconds)) * 1e3
             p50, p99 = np.percentile(latencies, [50, 99])
             track.latency = LatencySummary(p50=float(p50), p99=float(p99), count=latencies.size)
         since = None if track.pose is None else estimator.stamp - track.pose.stamp
