@@ -31,7 +31,7 @@ from services.recording.settings import FoxgloveSettings, RecorderSettings
 from services.robot.settings import RobotSettings
 from services.teleop.settings import TeleopSettings
 
-__all__ = ["RESTARTABLE", "children", "restartable", "service_commands", "shard_port"]
+__all__ = ["RESTARTABLE", "children", "restartable", "service_commands"]
 
 
 # the robot and the operator do not depend on them (a shard is "estimator-K", a front "api…")
@@ -43,11 +43,6 @@ ROS2_CLOCK_BOUND = 0.1
 
 def restartable(name: str) -> bool:
     return name.split("-")[0] in RESTARTABLE
-
-
-def shard_port(settings: UpSettings, index: int) -> int:
-    """The HTTP port of estimator shard ``index`` (from 0) when the fleet is sharded."""
-    return settings.api_port + 10 + index
 
 
 def service_commands(
@@ -197,7 +192,7 @@ def _link(settings: UpSettings, sides: dict[str, Any]) -> BaseSettings:
 
 
 def _estimator_port(settings: UpSettings) -> int:
-    return settings.api_port if settings.shards == 1 else shard_port(settings, 0)
+    return settings.api_port if settings.shards == 1 else settings.shard_port(0)
 
 
 def _estimators(settings: UpSettings, extra: dict[str, Any]) -> list[tuple[str, str, BaseSettings]]:
@@ -214,7 +209,7 @@ def _estimators(settings: UpSettings, extra: dict[str, Any]) -> list[tuple[str, 
         own = dict(extra)
         if own.get("state_dir") is not None:  # no disk shared: checkpoints go over Zenoh
             own["state_dir"] = Path(own["state_dir"]) / name
-        shard = _estimator(settings, shard_port(settings, i), {**fleet, "shard": name, **own})
+        shard = _estimator(settings, settings.shard_port(i), {**fleet, "shard": name, **own})
         out.append((name, "estimator", shard))
     return out
 

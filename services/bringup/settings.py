@@ -138,6 +138,39 @@ class UpSettings(ServiceSettings):
             )
         return self
 
+    def shard_port(self, index: int) -> int:
+        """The HTTP port of estimator shard ``index`` (from 0) when the fleet is sharded."""
+        return self.api_port + 10 + index
+
+    def listening_ports(self) -> dict[str, int]:
+        """Every TCP port the stack listens on, by the service that listens there."""
+        sharded = {f"estimator-{i + 1}": self.shard_port(i) for i in range(self.shards)}
+        return {
+            "hub": self.hub_port,
+            "robot-hub": self.robot_hub_port,
+            "link": self.link_port,
+            "api" if self.shards > 1 else "estimator": self.api_port,
+            **({"foxglove": self.foxglove_port} if self.foxglove_port else {}),
+            **(sharded if self.shards > 1 else {}),
+        }
+
+    @model_validator(mode="after")
+    def _ports_distinct(self) -> UpSettings:
+        """Two services on one port: the second could never start, so the stack stops here."""
+        fields = {"hub": "hub_port", "robot-hub": "robot_hub_port", "link": "link_port"}
+        fields |= {"api": "api_port", "estimator": "api_port", "foxglove": "foxglove_port"}
+        taken: dict[int, str] = {}
+        for service, port in self.listening_ports().items():
+            name = fields.get(service, f"api_port (+{port - self.api_port}: {service})")
+            if port in taken:
+                raise ValueError(
+                    f"{name}: port {port} is {taken[port]}'s too; every service of the stack "
+                    f"needs a port of its own (with --shards K the shards take api_port + 10 "
+                    f"to api_port + 9 + K)"
+                )
+            taken[port] = name
+        return self
+
     @model_validator(mode="after")
     def _profile_fits(self) -> UpSettings:
         """A profile the simulator cannot feed (a differential-drive robot's) stops here."""

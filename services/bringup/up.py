@@ -44,7 +44,7 @@ from typing import IO
 
 from pcsa_link.world.fleet import fleet_ids
 from protocols.keys import shard_names
-from services.bringup.commands import restartable, service_commands, shard_port
+from services.bringup.commands import restartable, service_commands
 from services.bringup.play import played_recordings
 from services.bringup.settings import UpSettings
 from services.common.cli import add_settings_arguments, settings_from_args
@@ -189,15 +189,7 @@ class _Stack:
         """Every service in order, each ready before the next starts: the robot's first
         message finds the link, the estimator and the recorder listening."""
         s, launched = self.settings, time.time()
-        ports = {
-            "hub": s.hub_port,
-            "robot-hub": s.robot_hub_port,
-            "link": s.link_port,
-            "estimator": s.api_port,
-            "api": s.api_port,
-            "foxglove": s.foxglove_port,
-            **{f"estimator-{i + 1}": shard_port(s, i) for i in range(s.shards)},
-        }
+        ports = s.listening_ports()
         for name in self.commands:
             child = self.launch(name)
             self.children.append(child)
@@ -277,7 +269,7 @@ class _Stack:
         s = self.settings
         base = f"http://{s.host}:{s.api_port}"
         rid = robot_ids(s)[0]
-        pages = [f"http://{s.host}:{shard_port(s, i)}/" for i in range(s.shards)]
+        pages = [f"http://{s.host}:{s.shard_port(i)}/" for i in range(s.shards)]
         fleet = f" ({s.robots} robots: curl {base}/robots)" if s.robots > 1 else ""
         with self.lock:
             print(

@@ -31,6 +31,13 @@ TWO = ["link", "--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/12
         ([*TWO, "--route", "uplink"], {}, "route.0", "DIRECTION[:PROFILE]=KEYEXPR"),
         (["link", "--robot-config", "/nowhere.json5"], {}, "robot_config", "is not a file"),
         (["up", "--teleop", "none", "--exit-when-done"], {}, "exit_when_done", "never done"),
+        (["up", "--link-port", "7448"], {}, "link_port", "port 7448 is robot_hub_port's"),
+        (
+            ["up", "--shards", "2", "--api-port", "9000", "--link-port", "9011"],
+            {},
+            "api_port (+11: estimator-2)",
+            "port 9011 is link_port's",
+        ),
         (["record", "--protocol", "ros2", "--compression", "lz4"], {}, "compression", "rosbag2"),
         (["robot", "--protocol", "ros2", "--insecure"], {}, "clock_offset_bound", "no echo"),
         (
