@@ -327,6 +327,15 @@ def _load_section(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _chosen(data: dict[str, Any]) -> str:
+    """Why the failover ran at its size, when the bench chose it."""
+    if not data["config"].get("failover_robots_chosen"):
+        return ""
+    size = data["config"]["failover_robots"]
+    kept = any(f["keeps_up"] and f["robots"] == size for f in data["fleets"])
+    return " (the largest fleet that kept up)" if kept else " (no fleet kept up: the smallest)"
+
+
 def _failover_section(data: dict[str, Any]) -> list[str]:
     cfg = data["config"]
     lines: list[str] = []
@@ -335,7 +344,8 @@ def _failover_section(data: dict[str, Any]) -> list[str]:
     lines += ["", "## Failover", ""]
     if times:
         lines.append(
-            f"At {cfg['failover_robots']} robots, estimator-2 SIGKILLed {cfg['failovers']} times; "
+            f"At {cfg['failover_robots']} robots{_chosen(data)}, estimator-2 SIGKILLed "
+            f"{cfg['failovers']} times; "
             f"time from the kill to each of its robots' next estimate at the front, taken over "
             f"by the other shard ({len(times)} robot takeovers): median "
             f"{statistics.median(times):.2f} s, max {max(times):.2f} s."

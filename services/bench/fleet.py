@@ -14,9 +14,11 @@ measures for ``--seconds`` s:
 - the pose API under load: Debian's ``wrk`` (``-t1 -c8 --latency``) on
   ``/robots/r1/pose`` of the front for ``--wrk-seconds`` while the fleet drives.
 
-Then, at ``--failover-robots`` robots, ``--failovers`` times: SIGKILL estimator-2 and time
-each of its robots until the front serves an estimate made by the shard that took it over
-(``up`` restarts the dead shard; it reclaims its robots before the next kill).
+Then, at ``--failover-robots`` robots (by default the largest fleet that kept up: a fleet
+falling behind would time its own lag, not the takeover), ``--failovers`` times: SIGKILL
+estimator-2 and time each of its robots until the front serves an estimate made by the shard
+that took it over (``up`` restarts the dead shard; it reclaims its robots before the next
+kill).
 """
 
 from __future__ import annotations
@@ -330,6 +332,10 @@ def run_bench_fleet(args: argparse.Namespace) -> int:
         )
         results.append(result)
     failover: list[dict[str, Any]] = []
+    args.failover_robots_chosen = not args.failover_robots
+    if not args.failover_robots:
+        kept = [r["robots"] for r in results if r["keeps_up"]]
+        args.failover_robots = max(kept, default=sizes[0])
     if args.failovers:
         with running_up(
             _fleet_args(args, args.failover_robots), robots=args.failover_robots
@@ -402,7 +408,13 @@ def add_fleet_bench_parser(kinds: argparse._SubParsersAction[argparse.ArgumentPa
     )
     parser.add_argument("--ab-repeats", type=int, default=3)
     parser.add_argument("--failovers", type=int, default=3)
-    parser.add_argument("--failover-robots", type=int, default=16)
+    parser.add_argument(
+        "--failover-robots",
+        type=int,
+        default=0,
+        help="the fleet whose shard is killed; default (0): the largest fleet that kept up, "
+        "or the smallest tried if none did",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--plot", type=Path, metavar="DIR")
     parser.add_argument("--report", type=Path, metavar="FILE")

@@ -375,6 +375,14 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     assert "Largest fleet estimated in real time: 16 robots" in page
     assert "| 32 | no | 0.60× / 1.00× |" in page and "| 16 | yes | 0.99× / 1.00× |" in page
     assert "median 1.50 s, max 2.00 s" in page
+    assert "At 16 robots, estimator-2" in page  # a size given: no reason printed
+    chosen = {**data, "config": {**data["config"], "failover_robots_chosen": True}}
+    chosen_page = fleet_markdown(chosen, figures, "pcsa-link bench fleet", "a machine")
+    assert "At 16 robots (the largest fleet that kept up), " in chosen_page
+    chosen["config"]["failover_robots"] = 8
+    chosen["fleets"] = [{**f, "keeps_up": False} for f in data["fleets"]]
+    chosen_page = fleet_markdown(chosen, figures, "pcsa-link bench fleet", "a machine")
+    assert "At 8 robots (no fleet kept up: the smallest), " in chosen_page
     assert "| 1 | 2 | 2 | 1.50 | 0 |" in page and "| 2 | 1 | 0 | — | — |" in page
     assert "Median over the kills: 1.50 s." in page
     # the slope between the fleets that kept up (8 and 16; 32 did not): +0.4 cores, +16 MB
