@@ -53,7 +53,7 @@ from services.estimator.tracks import (
     already_applied,
     effective_sample_size,
     landmark_map,
-    robot_stats,
+    stats_fields,
     within_caps,
 )
 from services.estimator.trust import TelemetryTrust
@@ -397,7 +397,7 @@ class EstimatorCore:
             pose=track.pose,
             landmarks=track.landmarks,
             trajectory=track.trajectory.view(),
-            stats=robot_stats(track, self.settings),
+            stats_fields=stats_fields(track, self.settings),
             update_p99_seconds=None if track.latency.p99 is None else track.latency.p99 / 1e3,
             smoothed=track.smoothed,
             truth=None if track.truth is None else track.truth.view(),

@@ -10,9 +10,10 @@ the newest chunk with the one before it (no copy of 200,000 poses per message).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 from pydantic import BaseModel, Field
 
@@ -159,12 +160,23 @@ class RobotSnapshot:
     pose: PoseEstimate | None
     landmarks: LandmarkMap | None
     trajectory: TrajectoryView
-    stats: RobotStats
+    stats_fields: Mapping[str, Any]  # RobotStats's, as plain values (``tracks.stats_fields``)
     update_p99_seconds: float | None  # for the metrics
     # the smoother's whole trajectory as of its last refresh (None: the algorithm has none)
     smoothed: tuple[TrajectoryPoint, ...] | None = None
     truth: TrajectoryView | None = None  # a simulated robot's true path (None: none seen)
     particles: tuple[tuple[float, float, float, float], ...] | None = None  # x, y, φ, weight
+
+    @cached_property
+    def stats(self) -> RobotStats:
+        """Built at the first read, without validation (``model_construct``): every field is
+        ours and typed."""
+        fields = dict(self.stats_fields)
+        fields["messages"] = {
+            kind: StreamCountsModel.model_construct(None, **counts)
+            for kind, counts in fields["messages"].items()
+        }
+        return RobotStats.model_construct(**fields)
 
     @cached_property
     def pose_json(self) -> bytes | None:

@@ -27,8 +27,6 @@ from services.common.shell import MalformedLog
 from services.estimator.settings import EstimatorSettings
 from services.estimator.snapshot import (
     LatencySummary,
-    RobotStats,
-    StreamCountsModel,
     TrajectoryBuffer,
     TrajectoryPoint,
 )
@@ -39,7 +37,7 @@ __all__ = [
     "effective_sample_size",
     "gate_summary",
     "landmark_map",
-    "robot_stats",
+    "stats_fields",
     "within_caps",
 ]
 
@@ -83,11 +81,12 @@ class RobotTrack:
             self.truth.append((truth.stamp, truth.x, truth.y, truth.heading))
 
 
-def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
-    """Built without validation (``model_construct``): every field is ours and typed, and
-    the worker makes one per message."""
+def stats_fields(track: RobotTrack, settings: EstimatorSettings) -> dict[str, Any]:
+    """The fields of the robot's ``RobotStats`` as of now, as plain values: the worker takes
+    them at every estimate (20 a second per robot), the snapshot builds the model only when
+    someone reads it (``RobotSnapshot.stats``)."""
     estimator, pose, status = track.estimator, track.pose, track.status
-    return RobotStats.model_construct(
+    return dict(
         robot_id=track.robot_id,
         algorithm=str(settings.algorithm),
         particles=estimator.slam.n_particles,  # 1 for the Gaussian estimators
@@ -102,7 +101,7 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
             track.simulated_seconds / track.filter_cpu_seconds if track.filter_cpu_seconds else None
         ),
         messages={
-            kind: _counts({**counts.to_dict(), "zenoh_missed": track.zenoh_missed.get(kind, 0)})
+            kind: {**counts.to_dict(), "zenoh_missed": track.zenoh_missed.get(kind, 0)}
             for kind, counts in (
                 ("odom", estimator.odometry.counts),
                 ("scan", estimator.scans.counts),
@@ -127,10 +126,6 @@ def robot_stats(track: RobotTrack, settings: EstimatorSettings) -> RobotStats:
         took_over_from=track.took_over_from,
         backlog_replayed=track.backlog_replayed,
     )
-
-
-def _counts(counts: dict[str, Any]) -> StreamCountsModel:
-    return StreamCountsModel.model_construct(None, **counts)
 
 
 def effective_sample_size(track: RobotTrack) -> float:
