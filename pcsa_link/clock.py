@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
+import statistics
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -221,11 +222,11 @@ class ClockSync:
 
     def delays(self) -> tuple[float, float] | None:
         """(p50, p99) of the one-way delays (estimated) of the last ``window`` s of arrivals."""
-        if not self._delays:
-            return None
-        delays = np.fromiter(self._delays, float, len(self._delays))
-        p50, p99 = np.percentile(delays, [50.0, 99.0])
-        return float(p50), float(p99)
+        if len(self._delays) < 2:
+            return None if not self._delays else (self._delays[0], self._delays[0])
+        # numpy's default (linear) percentiles, at half numpy's cost for a few hundred delays
+        cuts = statistics.quantiles(self._delays, n=100, method="inclusive")
+        return cuts[49], cuts[98]
 
     def drift(self) -> float | None:
         """The offset's drift (s/s, a least-squares slope over up to a minute of once-a-second
