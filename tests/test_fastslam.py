@@ -312,3 +312,30 @@ def test_position_diversity_counts_distinct_particle_positions():
     assert slam.position_diversity() == 1 / 40  # every particle starts at the known pose
     slam.predict(3.0, 0.1, 0.025)  # FastSLAM 1.0 samples a control per particle
     assert slam.position_diversity() == 1.0
+
+
+def test_the_map_is_each_landmarks_moment_matched_mixture_in_id_order():
+    """known_estimates takes every landmark at once: each must still be its own mixture."""
+    from pcsa_link.slam.landmarks import ParticleMaps
+
+    rng = np.random.default_rng(7)
+    maps = ParticleMaps(n=50, capacity=12)
+    maps.means[:] = rng.normal(size=maps.means.shape) * 10.0
+    roots = rng.normal(size=maps.covariances.shape)
+    maps.covariances[:] = roots @ roots.transpose(0, 1, 3, 2)
+    maps.known_slots = {31: 4, 2: 9, 17: 0}
+    weights = rng.random(50)
+    weights /= weights.sum()
+    estimates = maps.known_estimates(weights)
+    assert [e.landmark_id for e in estimates] == [2, 17, 31]
+    for estimate, slot in zip(estimates, (9, 0, 4), strict=True):
+        points = maps.means[:, slot]
+        mean = (weights[:, None] * points).sum(axis=0)
+        spread = sum(
+            w * (np.outer(p - mean, p - mean) + c)
+            for w, p, c in zip(weights, points, maps.covariances[:, slot], strict=True)
+        )
+        assert np.allclose(estimate.mean, mean, rtol=1e-12, atol=1e-12)
+        assert np.allclose(estimate.covariance, spread, rtol=1e-12, atol=1e-12)
+        assert np.array_equal(estimate.covariance, estimate.covariance.T)
+    assert ParticleMaps(n=3, capacity=2).known_estimates(np.full(3, 1 / 3)) == []

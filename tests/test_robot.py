@@ -32,6 +32,19 @@ def test_commands_apply_in_order_and_duplicates_and_late_ones_are_dropped():
     assert gate.last_seq == 3
 
 
+def test_duplicates_are_told_apart_over_the_last_history_numbers_only():
+    gate = CommandGate(SafetyConfig(history=4))
+    for seq in range(6):
+        assert offer(gate, 0.01 * seq, seq) is Verdict.APPLIED
+    assert offer(gate, 0.1, 5) is Verdict.DUPLICATE  # among the last 4: 2, 3, 4, 5
+    assert offer(gate, 0.1, 1) is Verdict.OUT_OF_ORDER  # forgotten: not a duplicate any more
+    assert offer(gate, 0.1, 1) is Verdict.DUPLICATE  # remembered again (2 forgotten)
+    assert offer(gate, 0.1, 2) is Verdict.OUT_OF_ORDER  # the last 4 now: 4, 5, 1, 2
+    assert offer(gate, 0.1, 6, estop=True) is Verdict.ESTOP  # 5, 1, 2, 6
+    assert offer(gate, 0.1, 6, estop=True) is Verdict.ESTOP  # unsigned: obeyed, kept once
+    assert offer(gate, 0.1, 5) is Verdict.DUPLICATE  # so 5 is still among the last 4
+
+
 def test_stale_command_is_dropped():
     gate = CommandGate()
     assert offer(gate, 10.0, 0, stamp=9.4, max_age=0.5) is Verdict.STALE
