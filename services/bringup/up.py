@@ -119,22 +119,26 @@ def _stop(children: list[_Child]) -> None:
         child.reader.join(timeout=10)
 
 
+_LISTENERS = {  # service → (what listens, the option that moves it)
+    "hub": ("the ground network's Zenoh hub", "--hub-port"),
+    "robot-hub": ("the robot network's Zenoh hub", "--robot-hub-port"),
+    "link": ("the link control API", "--link-port"),
+    "estimator": ("the estimator API", "--api-port"),
+    "api": ("the pose API front", "--api-port"),
+    "foxglove": ("the Foxglove server", "--foxglove-port"),
+}
+
+
 def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
     """(port, host, what, option) of each port the stack would listen on that something else
     already listens on. Checked before anything starts, so that ``up`` never joins a foreign
     hub or mistakes another program's port for its own service being ready."""
-    wanted = [
-        (settings.hub_port, "127.0.0.1", "the ground network's Zenoh hub", "--hub-port"),
-        (settings.robot_hub_port, "127.0.0.1", "the robot network's Zenoh hub", "--robot-hub-port"),
-        (settings.link_port, settings.host, "the link control API", "--link-port"),
-        (settings.api_port, settings.host, "the estimator API", "--api-port"),
-    ]
-    if settings.foxglove_port:
-        wanted.append(
-            (settings.foxglove_port, settings.host, "the Foxglove server", "--foxglove-port")
-        )
     busy = []
-    for port, host, what, option in wanted:
+    for service, port in settings.listening_ports().items():
+        what, option = _LISTENERS.get(
+            service, (f"{service}'s API (api_port + {port - settings.api_port})", "--api-port")
+        )
+        host = "127.0.0.1" if service in ("hub", "robot-hub") else settings.host
         with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
             # as the servers do: a port in TIME_WAIT is free, one with a listener is not
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
