@@ -1,5 +1,6 @@
 """Real processes over real Zenoh on loopback, on free ports."""
 
+import atexit
 import json
 import os
 import shutil
@@ -24,10 +25,9 @@ from services.security.provisioning import init_keys
 
 KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-keys-"))  # one key set for the whole run
 init_keys(KEYS, ["r1"])
-
-
-def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(KEYS, ignore_errors=True)  # the run's keys go with it
+# the run's keys go with the process, however this module came in: as the conftest, or
+# imported by a test elsewhere for its helpers (no pytest hook of a plain import is called)
+atexit.register(shutil.rmtree, KEYS, ignore_errors=True)
 
 
 @contextmanager

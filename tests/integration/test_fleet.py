@@ -6,6 +6,7 @@ or with the ground network on two meshed sites (the link on one's hub, the groun
 the other's: every message also crosses the router-to-router hop), with mutual TLS and access
 control as deployed (the configs ``keys init`` writes)."""
 
+import atexit
 import json
 import math
 import os
@@ -34,13 +35,8 @@ from tests.integration.conftest import Observer, Service, wait_for
 FLEET = 8
 KEYS = Path(tempfile.mkdtemp(prefix="pcsa-test-fleet-keys-"))
 init_keys(KEYS, fleet_ids(FLEET))
+atexit.register(shutil.rmtree, KEYS, ignore_errors=True)  # also when no test here is selected
 SHARDS = ["estimator-1", "estimator-2"]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _remove_fleet_keys():
-    yield
-    shutil.rmtree(KEYS, ignore_errors=True)
 
 
 COURSE_WALL_SECONDS = 49.0 / 2.0  # yard-loop at 2×

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -207,7 +208,8 @@ def test_no_service_outlives_up_killed_with_sigkill():
         # hub, robot-hub, link, estimator, foxglove, robot, teleop
         wait_for(lambda: len(children_of(process.pid)) == 7, 30.0, "all seven services")
         services = children_of(process.pid)
-        process.kill()  # SIGKILL: up gets no chance to stop anything
+        run_dir = _run_dir(services)
+        process.kill()  # SIGKILL: up gets no chance to stop anything, its run directory included
         process.wait(timeout=10)
         try:  # each has its SIGTERM at once; 30 s covers a slow stop on a loaded machine
             wait_for(lambda: not any(alive(pid) for pid in services), 30.0, "every service to exit")
@@ -218,8 +220,19 @@ def test_no_service_outlives_up_killed_with_sigkill():
             with socket.socket() as probe:
                 probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server would
                 probe.bind(("127.0.0.1", ports[hub]))
+        assert run_dir.is_dir()  # with the run's private keys: removed here, as up could not
+        shutil.rmtree(run_dir)
     finally:
         stop_up(process, log)  # reaped here, not left to a later test's garbage collector
+
+
+def _run_dir(pids):
+    """``up``'s private run directory, from its services' command lines (``DIR/keys/…``)."""
+    args = [a for p in pids for a in Path(f"/proc/{p}/cmdline").read_bytes().decode().split("\0")]
+    path = Path(next(a for a in args if "/pcsa-link-up-" in a))
+    while not path.name.startswith("pcsa-link-up-"):
+        path = path.parent
+    return path
 
 
 def _child_pid(parent, service):
