@@ -26,7 +26,23 @@ from services.recording.settings import FoxgloveSettings
 from services.robot.settings import RobotSettings
 from services.teleop.settings import TeleopSettings
 
-__all__ = ["UpSettings"]
+__all__ = ["PORT_FIELDS", "UpSettings", "port_field"]
+
+
+# the setting that places each service's port; an estimator shard's is api_port + 10 + i
+PORT_FIELDS = {
+    "hub": "hub_port",
+    "robot-hub": "robot_hub_port",
+    "link": "link_port",
+    "estimator": "api_port",
+    "api": "api_port",
+    "foxglove": "foxglove_port",
+}
+
+
+def port_field(service: str) -> str:
+    """The setting that moves ``service``'s port (a shard's: ``api_port``)."""
+    return PORT_FIELDS.get(service, "api_port")
 
 
 class UpSettings(ServiceSettings):
@@ -157,11 +173,11 @@ class UpSettings(ServiceSettings):
     @model_validator(mode="after")
     def _ports_distinct(self) -> UpSettings:
         """Two services on one port: the second could never start, so the stack stops here."""
-        fields = {"hub": "hub_port", "robot-hub": "robot_hub_port", "link": "link_port"}
-        fields |= {"api": "api_port", "estimator": "api_port", "foxglove": "foxglove_port"}
         taken: dict[int, str] = {}
         for service, port in self.listening_ports().items():
-            name = fields.get(service, f"api_port (+{port - self.api_port}: {service})")
+            name = port_field(service)
+            if service not in PORT_FIELDS:  # a shard
+                name += f" (+{port - self.api_port}: {service})"
             if port in taken:
                 raise ValueError(
                     f"{name}: port {port} is {taken[port]}'s too; every service of the stack "

@@ -46,7 +46,7 @@ from pcsa_link.world.fleet import fleet_ids
 from protocols.keys import shard_names
 from services.bringup.commands import restartable, service_commands
 from services.bringup.play import played_recordings
-from services.bringup.settings import UpSettings
+from services.bringup.settings import UpSettings, port_field
 from services.common.cli import add_settings_arguments, settings_from_args
 from services.common.processes import listening, stop_processes, wait_until
 from services.common.shell import stop_event
@@ -119,13 +119,13 @@ def _stop(children: list[_Child]) -> None:
         child.reader.join(timeout=10)
 
 
-_LISTENERS = {  # service → (what listens, the option that moves it)
-    "hub": ("the ground network's Zenoh hub", "--hub-port"),
-    "robot-hub": ("the robot network's Zenoh hub", "--robot-hub-port"),
-    "link": ("the link control API", "--link-port"),
-    "estimator": ("the estimator API", "--api-port"),
-    "api": ("the pose API front", "--api-port"),
-    "foxglove": ("the Foxglove server", "--foxglove-port"),
+_LISTENERS = {  # service → what listens there
+    "hub": "the ground network's Zenoh hub",
+    "robot-hub": "the robot network's Zenoh hub",
+    "link": "the link control API",
+    "estimator": "the estimator API",
+    "api": "the pose API front",
+    "foxglove": "the Foxglove server",
 }
 
 
@@ -135,9 +135,8 @@ def busy_ports(settings: UpSettings) -> list[tuple[int, str, str, str]]:
     hub or mistakes another program's port for its own service being ready."""
     busy = []
     for service, port in settings.listening_ports().items():
-        what, option = _LISTENERS.get(
-            service, (f"{service}'s API (api_port + {port - settings.api_port})", "--api-port")
-        )
+        what = _LISTENERS.get(service, f"{service}'s API (api_port + {port - settings.api_port})")
+        option = "--" + port_field(service).replace("_", "-")
         host = "127.0.0.1" if service in ("hub", "robot-hub") else settings.host
         with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
             # as the servers do: a port in TIME_WAIT is free, one with a listener is not
