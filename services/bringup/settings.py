@@ -178,6 +178,8 @@ class UpSettings(ServiceSettings):
             name = port_field(service)
             if service not in PORT_FIELDS:  # a shard
                 name += f" (+{port - self.api_port}: {service})"
+            if port > 65535:
+                raise ValueError(f"{name}: port {port} is past 65535; choose a lower api_port")
             if port in taken:
                 raise ValueError(
                     f"{name}: port {port} is {taken[port]}'s too; every service of the stack "

@@ -33,6 +33,12 @@ TWO = ["link", "--ground-connect", "tcp/127.0.0.1:9", "--robot-connect", "tcp/12
         (["up", "--teleop", "none", "--exit-when-done"], {}, "exit_when_done", "never done"),
         (["up", "--link-port", "7448"], {}, "link_port", "port 7448 is robot_hub_port's"),
         (
+            ["up", "--shards", "3", "--api-port", "65525"],
+            {},
+            "api_port (+11: estimator-2)",
+            "port 65536 is past 65535",
+        ),
+        (
             ["up", "--shards", "2", "--api-port", "9000", "--link-port", "9011"],
             {},
             "api_port (+11: estimator-2)",
