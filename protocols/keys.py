@@ -9,6 +9,7 @@ a key is one key on both (``services/link/routes.py``'s default routes).
 | ``pcsa/{id}/robot/cmdkey`` | teleop: its command key for the robot, sealed and signed | uplink |
 | ``pcsa/{id}/robot/{odom,scan,status}`` | robot | downlink, to the ground |
 | ``pcsa/{id}/robot/key`` | robot: its telemetry key, sealed and signed | downlink |
+| ``pcsa/{id}/robot/{kind}/@adv/**`` | zenoh.ext: a publisher's token, heartbeat, cache | both |
 | ``pcsa/{id}/truth/pose`` | robot simulator | downlink, simulation-only: never impaired |
 | ``pcsa/{id}/teleop/status`` | teleop | never (ground only, as every key below) |
 | ``pcsa/{id}/estimate/{pose,map}`` | estimator | never |
@@ -33,10 +34,12 @@ __all__ = [
     "checkpoint_key",
     "estimate_key",
     "estimate_query_key",
+    "history_key",
     "is_telemetry",
     "link_stats_key",
     "parse_robot_key",
     "parse_truth_key",
+    "publisher_tokens_key",
     "robot_id_of",
     "robot_id_of_checkpoint",
     "robot_key",
@@ -74,6 +77,23 @@ def robot_key(robot_id: str, kind: str) -> str:
 
 def truth_key(robot_id: str) -> str:
     return f"pcsa/{_check(robot_id)}/truth/pose"
+
+
+# zenoh.ext's advanced publisher keeps its own keys under its topic's, in a verbatim chunk
+# (one that no wildcard matches): its liveliness token, last-sample heartbeat and cache
+ADVANCED = "@adv"
+
+
+def history_key(robot_id: str, kind: str) -> str:
+    """Where a robot's telemetry publisher of ``kind`` (``*``: each) answers for its cache
+    (zenoh.ext's history). Its replies come on the topic's own key: ask accepting any key."""
+    return f"{robot_key(robot_id, kind)}/{ADVANCED}/**"
+
+
+def publisher_tokens_key(robot_id: str) -> str:
+    """The liveliness tokens of a robot's telemetry publishers (zenoh.ext's publisher
+    detection; ``*``: every robot's), ``pcsa/{id}/robot/{kind}/@adv/pub/{zid}/{eid}/…``."""
+    return f"{robot_key(robot_id, '*')}/{ADVANCED}/pub/**"
 
 
 def teleop_key(robot_id: str) -> str:

@@ -33,7 +33,8 @@ The package, one responsibility per module:
     tracks.py      one robot on the worker's side, and its stats
     checkpoint.py  each robot's filter written to ``state_dir`` and read back
     exchange.py    a shard's checkpoints to and from the other shards over Zenoh, signed
-    shard.py       the shards' split of the fleet (liveliness), backlogs, takeover
+    shard.py       the shards' split of the fleet (liveliness), takeover
+    feeds.py       a shard's subscribers, one per robot it serves; the history at a takeover
     queries.py     the Zenoh queryable answering for the robots served here
     worker.py      the queue and the supervised worker thread behind Zenoh's callbacks
     api.py         the routers, their typed dependencies, and the lifespan owning the worker

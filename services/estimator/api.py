@@ -91,7 +91,8 @@ class ServiceStats(BaseModel):
     link_url: str | None = None  # the link's API, where the live map's controls go
     shard: str | None = None  # this estimator's shard name (None: not sharded)
     shards: list[str] = []  # the shards alive that split the fleet, this one included
-    backlog_dropped: int = 0  # other shards' robots' telemetry past the backlog's bounds
+    subscribed: list[str] = []  # a shard's robots whose telemetry it receives (its own only)
+    history_replies: int = 0  # samples the robots' publishers' caches sent it at takeovers
     checkpoints: CheckpointStats | None = None  # a shard's: sent to, kept from the others
 
 
@@ -327,7 +328,8 @@ def stats(service: Service, snapshots: Snapshots) -> ServiceStats:
         link_url=core.settings.link_url,
         shard=core.settings.shard,
         shards=[] if service.router is None else sorted(service.router.live()),
-        backlog_dropped=0 if service.router is None else service.router.backlog_dropped,
+        subscribed=[] if service.feeds is None else sorted(service.feeds.open),
+        history_replies=0 if service.feeds is None else service.feeds.history_replies,
         checkpoints=(
             None
             if service.exchange is None

@@ -66,6 +66,7 @@ log = logging.getLogger("pcsa_link.estimator")
 _MODELS: dict[str, type[Odometry | LandmarkScan | RobotStatus | TelemetryFrame]] = {
     "odom": Odometry, "scan": LandmarkScan, "status": RobotStatus, "frame": TelemetryFrame,
 }  # fmt: skip
+Telemetry = Odometry | LandmarkScan | RobotStatus  # what the filter and the page take
 
 
 class EstimatorCore:
@@ -187,22 +188,28 @@ class EstimatorCore:
     def replay(
         self,
         robot_id: str,
-        backlog: Iterable[tuple[str, bytes]],
+        history: Iterable[tuple[str, bytes]],
         taken_from: str | None = None,
     ) -> int:
-        """Apply the telemetry kept while another shard (``taken_from``) served ``robot_id``
-        that its filter has not seen yet (after its checkpoint); the number applied."""
+        """Take ``robot_id`` over (from shard ``taken_from``): its track resumed from its
+        checkpoint, then what its publishers still hold (``history``: their caches, each
+        oldest first) that the filter has not seen yet, in telemetry-time order, the order the
+        filter would have had it live on a link that keeps order; the number applied. Live
+        messages that arrive meanwhile and repeat one of these are skipped, not counted."""
         track = self.track(robot_id)
         if track is None:
             return 0
         if taken_from is not None:
             track.took_over_from = taken_from
-        before = track.backlog_replayed
-        for key, payload in backlog:
-            self.process(key, payload, backlog=True)
-        applied = track.backlog_replayed - before
+        mine = [(key, payload) for key, payload in history if robot_id_of(key) == robot_id]
+        parts = [part for key, payload in mine for _, part in self._parts(key, payload)]
+        parts.sort(key=lambda part: part.stamp)  # stable: a period's odometry before its scan
+        before = track.history_replayed
+        for part in parts:
+            self._take(robot_id, part, replay=True)
+        applied = track.history_replayed - before
         if applied:
-            log.info("robot %s: %d messages of its backlog applied", robot_id, applied)
+            log.info("robot %s: %d messages of its publishers' history applied", robot_id, applied)
         self._publish_snapshot(track)
         return applied
 
@@ -210,28 +217,34 @@ class EstimatorCore:
         return sorted(self.snapshots)
 
     # -- the loop ---------------------------------------------------------------------------
-    def process(self, key: str, payload: bytes, backlog: bool = False) -> None:
+    def process(self, key: str, payload: bytes) -> None:
         """One message from ``pcsa/{id}/robot/{odom,scan,status,key,frame}`` (a key: a
-        robot's session key handshake, ``trust.py``; a frame: a batched period's telemetry);
-        malformed and unauthenticated ones are counted.
-        ``backlog``: a message kept by a shard for a robot it did not serve; skipped if the
-        filter has applied it or a later one (its checkpoint came after)."""
-        parsed = parse_robot_key(key)
-        truth_of = robot_id_of(key) if parsed is None else None
+        robot's session key handshake, ``trust.py``; a frame: a batched period's telemetry)
+        or ``pcsa/{id}/truth/pose``; malformed and unauthenticated ones are counted."""
+        truth_of = robot_id_of(key) if parse_robot_key(key) is None else None
         if truth_of is not None and key == truth_key(truth_of):
             self._truth(truth_of, payload)
             return
+        for robot_id, part in self._parts(key, payload):
+            self._take(robot_id, part)
+
+    def _parts(self, key: str, payload: bytes) -> list[tuple[str, Telemetry]]:
+        """The telemetry a message carries once authenticated and decoded, as (robot id,
+        message): a frame's parts, or the message (none if refused, or a key's handshake;
+        with it, the messages held back for that key)."""
+        parsed = parse_robot_key(key)
         if parsed is None or parsed[1] not in DOWNLINK_KINDS:
-            return
+            return []
         robot_id, kind = parsed
         if self.trust is None:  # unsigned or signed, read as it is (a replay, --insecure)
-            if kind != "key":
-                self._handle(robot_id, kind, payload, backlog)
-            return
-        for trusted_kind, message in self.trust.admit(robot_id, kind, payload):
-            self._handle(robot_id, trusted_kind, message, backlog)
+            return [] if kind == "key" else self._decoded(robot_id, kind, payload)
+        return [
+            part
+            for trusted_kind, message in self.trust.admit(robot_id, kind, payload)
+            for part in self._decoded(robot_id, trusted_kind, message)
+        ]
 
-    def _handle(self, robot_id: str, kind: str, payload: bytes, backlog: bool) -> None:
+    def _decoded(self, robot_id: str, kind: str, payload: bytes) -> list[tuple[str, Telemetry]]:
         """One message by its kind; a frame (``TelemetryFrame``) as each of its parts."""
         key = robot_key(robot_id, kind)
         try:
@@ -244,13 +257,10 @@ class EstimatorCore:
                 raise DecodeError("a differential-drive robot's odometry needs turn_rate")
         except DecodeError as error:
             self.malformed.drop(kind, str(error))
-            return
-        for _, part in parts:
-            self._take(robot_id, part, backlog)
+            return []
+        return [(robot_id, part) for _, part in parts]
 
-    def _take(
-        self, robot_id: str, message: Odometry | LandmarkScan | RobotStatus, backlog: bool
-    ) -> None:
+    def _take(self, robot_id: str, message: Telemetry, replay: bool = False) -> None:
         if isinstance(message, RobotStatus):  # what the robot says of itself, for the page
             known = self.robots.get(robot_id)
             if known is not None:
@@ -260,10 +270,15 @@ class EstimatorCore:
         track = self.track(robot_id)
         if track is None:
             return
-        if backlog:
-            if already_applied(track.estimator, message):
+        seen, stream = already_applied(track.estimator, message), type(message).__name__
+        through = track.replayed_through.get(stream, -1)
+        if replay:
+            track.replayed_through[stream] = max(through, message.seq)
+            if seen:
                 return
-            track.backlog_replayed += 1
+            track.history_replayed += 1
+        elif seen and message.seq <= through:
+            return  # a live copy of what the takeover's history gave
         self._apply(track, message)
 
     def _truth(self, robot_id: str, payload: bytes) -> None:

@@ -17,6 +17,7 @@ from services.common.shell import MalformedLog, Publishers, stop_event
 from services.estimator.api import create_app
 from services.estimator.core import EstimatorCore
 from services.estimator.exchange import CheckpointExchange
+from services.estimator.feeds import RobotFeeds
 from services.estimator.queries import serve_queries
 from services.estimator.ros2 import RosEstimator
 from services.estimator.settings import EstimatorSettings
@@ -39,21 +40,14 @@ def main(settings: EstimatorSettings) -> int:
         publishers = Publishers(session)
         router = None
         if settings.shard is not None:
-            router = ShardRouter(
-                settings.shard,
-                settings.backlog_seconds,
-                max_robots=settings.max_robots,
-                max_bytes=settings.queue_bytes,
-            )
+            router = ShardRouter(settings.shard, max_robots=settings.max_robots)
         ros = _ros_face(settings, session, publishers, lambda: service)
         core = EstimatorCore(settings, publish=publishers.put if ros is None else ros.publish)
         if ros is not None:
             ros.malformed = core.malformed  # one count of what was dropped
         service = EstimatorService(core, router)
         exchange = service.exchange = None if router is None else _exchange(session, settings, core)
-        membership = (
-            None if router is None else FleetMembership(session, router, settings.shard_warmup)
-        )
+        membership = None if router is None else FleetMembership(session, router)
         queryable = serve_queries(session, lambda: service.core.snapshots)
 
         subscribers = _subscribe(session, settings, service, ros)
@@ -76,6 +70,8 @@ def main(settings: EstimatorSettings) -> int:
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
+            if service.feeds is not None:
+                service.feeds.close()
             queryable.undeclare()
             if ros is not None:
                 ros.close()
@@ -135,9 +131,11 @@ def _ros_face(
 def _subscribe(
     session: Any, settings: EstimatorSettings, service: EstimatorService, ros: RosEstimator | None
 ) -> list[Any]:
-    """The telemetry subscribers: ours, or ROS 2's translated; and the simulator's truth."""
+    """The telemetry subscribers: ours, or ROS 2's translated; and the simulator's truth. A
+    shard of ours subscribes to each robot it serves apart (``services.estimator.feeds``), and
+    to every robot's session keys (it may take any over)."""
 
-    # one subscriber for both kinds keeps the order in which they arrive (a recorder
+    # one subscriber for a robot's kinds keeps the order in which they arrive (a recorder
     # subscribed to pcsa/** sees the same order, so a replay reproduces the estimates)
     def telemetry(sample: Any) -> None:
         key = str(sample.key_expr)
@@ -151,16 +149,38 @@ def _subscribe(
         if ours is not None:
             service.submit(*ours)
 
-    ours = (
-        _advanced_telemetry(session, service, telemetry)
-        if settings.miss_detection
-        else session.declare_subscriber(robot_key("*", "*"), telemetry)
-    )
-    made = [ours] if ros is None else [
-        session.declare_subscriber(key, ros_telemetry) for key in ros.listen_keys]  # fmt: skip
-    if settings.show_truth:
-        made.append(session.declare_subscriber(truth_key("*"), telemetry))
-    return made
+    def robot(robot_id: str, keys: bool = True) -> list[Any]:
+        """``robot_id``'s telemetry (``*``: every robot's), its truth with ``show_truth``."""
+        key_expr = robot_key(robot_id, "*")
+        feed = telemetry if keys else _without_keys(telemetry)
+        made = [
+            _advanced_telemetry(session, service, feed, key_expr)
+            if settings.miss_detection
+            else session.declare_subscriber(key_expr, feed)
+        ]
+        if settings.show_truth:
+            made.append(session.declare_subscriber(truth_key(robot_id), telemetry))
+        return made
+
+    if ros is not None:
+        made = [session.declare_subscriber(key, ros_telemetry) for key in ros.listen_keys]
+        if settings.show_truth:
+            made.append(session.declare_subscriber(truth_key("*"), telemetry))
+        return made
+    if service.router is None:
+        return robot("*")
+    service.feeds = RobotFeeds(session, service.router, lambda robot_id: robot(robot_id, False))
+    return [session.declare_subscriber(robot_key("*", "key"), telemetry)]
+
+
+def _without_keys(telemetry: Callable[[Any], None]) -> Callable[[Any], None]:
+    """A robot's feed: its handshakes come on the shard's subscriber to every robot's."""
+
+    def feed(sample: Any) -> None:
+        if not str(sample.key_expr).endswith("/key"):
+            telemetry(sample)
+
+    return feed
 
 
 class _MissCounts:
@@ -189,7 +209,7 @@ class _MissCounts:
 
 
 def _advanced_telemetry(
-    session: Any, service: EstimatorService, telemetry: Callable[[Any], None]
+    session: Any, service: EstimatorService, telemetry: Callable[[Any], None], key_expr: str
 ) -> Any:
     """The telemetry subscriber: zenoh.ext's, whose sample-miss detection reports the samples
     each robot publisher's numbers say were lost (the link passes them on), counted per robot
@@ -198,9 +218,7 @@ def _advanced_telemetry(
     import zenoh.ext
 
     counts = _MissCounts(service, telemetry)  # kept alive by the subscriber's callback
-    subscriber = zenoh.ext.declare_advanced_subscriber(
-        session, robot_key("*", "*"), counts.on_sample
-    )
+    subscriber = zenoh.ext.declare_advanced_subscriber(session, key_expr, counts.on_sample)
     counts.listener = subscriber.sample_miss_listener(counts.on_miss)
     return subscriber
 

@@ -94,15 +94,6 @@ class EstimatorSettings(ProtocolSettings, SignedSettings, TokenSettings, HTTPSet
         "robots among them (Zenoh liveliness), exchange signed checkpoints over Zenoh and "
         "take over a dead one's robots from them",
     )
-    shard_warmup: float = Field(
-        3.0,
-        ge=0.0,
-        description="s a new shard keeps every robot's telemetry before it announces itself "
-        "(a robot it takes over then resumes from its checkpoint with no gap)",
-    )
-    backlog_seconds: float = Field(
-        20.0, gt=0.0, description="s of telemetry a shard keeps of the robots it does not serve"
-    )
 
     # what decides the estimates: a replay needs these, a checkpoint must match them
     IDENTITY_FIELDS: ClassVar[tuple[str, ...]] = (

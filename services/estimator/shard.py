@@ -7,15 +7,17 @@ every shard computes alike from the same set of live shards; so when a shard die
 goes with its session, at once for a killed process) only its robots move, each to the shard
 ranking next for it.
 
-Every shard receives the whole fleet's telemetry. A robot's messages go to the filter worker
-when the shard serves it, and otherwise into a bounded backlog (the last ``backlog_seconds``).
-On taking a robot over, the worker resumes its filter from the checkpoint the previous owner
-wrote and sent over Zenoh (``services.estimator.exchange``; kept in this shard's
-``state_dir/robots/{id}.ckpt``, at most ``checkpoint_every`` old), applies the backlog's
-messages that came after it, then goes on live: no telemetry is lost to a failover. A new
-shard that finds others alive keeps backlogs for ``shard_warmup`` seconds before it announces
-itself, so that the robots it then takes over from them resume with no gap either. A robot
-handed to another shard is checkpointed at once and dropped.
+A shard receives the telemetry of the robots it serves only: one subscriber per robot
+(``services.estimator.feeds``), opened when the robot becomes its own and closed when it moves
+on, so the hub routes none of the others' samples to it. It learns of robots from their
+telemetry publishers' liveliness tokens (``zenoh.ext``'s publisher detection) and from the
+session-key handshakes every shard receives. On taking a robot over, the worker resumes its
+filter from the checkpoint the previous owner wrote and sent over Zenoh
+(``services.estimator.exchange``; kept in this shard's ``state_dir/robots/{id}.ckpt``, at most
+``checkpoint_every`` old), asks the robot's publishers for their history (``zenoh.ext``'s
+publisher caches, across the link), applies what came after the checkpoint in telemetry-time
+order, then goes on live: no telemetry is lost to a failover. A robot handed to another shard
+is checkpointed at once and dropped.
 
 Each shard also answers ``pcsa/{id}/estimate/api/{what}`` queries for the robots it serves
 (``services.estimator.queries``): the pose API front (``services.front.main``) asks there.
@@ -25,8 +27,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -39,32 +39,25 @@ log = logging.getLogger("pcsa_link.estimator")
 
 
 class ShardRouter:
-    """Which robots this shard serves, and the backlog of the others' telemetry. Thread-safe:
-    Zenoh's callbacks route, the worker takes backlogs."""
+    """Which robots this shard serves. Thread-safe: Zenoh's callbacks route and learn, the
+    worker asks what it serves."""
 
     def __init__(
         self,
         name: str,
-        backlog_seconds: float,
-        clock: Callable[[], float] = time.monotonic,
         on_change: Callable[[], None] | None = None,
         max_robots: int = 1024,
-        max_bytes: int = 256 * 2**20,
     ) -> None:
         self.name = name
-        self.backlog_seconds = backlog_seconds
-        # a flood of invented robot ids cannot grow the backlogs, or the ownership cache,
-        # without bound: past these, messages are dropped and counted
-        self.max_robots, self.max_bytes = max_robots, max_bytes
-        self.backlog_bytes = 0
-        self.backlog_dropped = 0
+        # a flood of invented robot ids cannot grow what it knows without bound: past this,
+        # a robot is neither learnt nor cached
+        self.max_robots = max_robots
         self.others: set[str] = set()
         self.announced = False
         self.previous: set[str] = set()  # the shards alive before the last change
-        self._clock = clock
         self.on_change = on_change  # told when the split may have changed (the worker's)
+        self.robots: set[str] = set()  # the robots heard of (tokens, handshakes, telemetry)
         self._owned: dict[str, bool] = {}  # robot → served here, for the current membership
-        self._backlog: dict[str, deque[tuple[float, str, bytes]]] = {}
         self._lock = threading.Lock()
 
     def live(self) -> set[str]:
@@ -82,33 +75,30 @@ class ShardRouter:
                     self._owned[robot_id] = owned
             return owned
 
-    def route(self, key: str, payload: bytes) -> bool:
-        """True: give the message to the filter; False: kept in the robot's backlog."""
-        robot_id = robot_id_of(key)
-        if robot_id is None or key.endswith("/robot/key") or self.owns(robot_id):
-            return True  # every shard learns every robot's session keys: it may take one over
-        if "/truth/" in key:
-            return False  # a simulated robot's truth: for the live map of its owner only
-        now = self._clock()
+    def learn(self, robot_id: str) -> None:
+        """A robot heard of; the worker is told of a new one (it may be this shard's)."""
         with self._lock:
-            backlog = self._backlog.get(robot_id)
-            full = self.backlog_bytes + len(payload) > self.max_bytes
-            if full or (backlog is None and len(self._backlog) >= self.max_robots):
-                self.backlog_dropped += 1
-                return False
-            if backlog is None:
-                backlog = self._backlog[robot_id] = deque()
-            backlog.append((now, key, payload))
-            self.backlog_bytes += len(payload)
-            while backlog and now - backlog[0][0] > self.backlog_seconds:
-                self.backlog_bytes -= len(backlog.popleft()[2])
-        return False
+            if robot_id in self.robots or len(self.robots) >= self.max_robots:
+                return
+            self.robots.add(robot_id)
+        if self.on_change is not None:
+            self.on_change()
 
-    def take_backlog(self, robot_id: str) -> list[tuple[str, bytes]]:
+    def served(self) -> set[str]:
+        """The robots heard of that this shard serves now."""
         with self._lock:
-            backlog = self._backlog.pop(robot_id, deque())
-            self.backlog_bytes -= sum(len(payload) for _, _, payload in backlog)
-        return [(key, payload) for _, key, payload in backlog]
+            robots = set(self.robots)
+        return {robot_id for robot_id in robots if self.owns(robot_id)}
+
+    def route(self, key: str) -> bool:
+        """True: give the message to the filter; False: another shard's robot (a sample
+        still in flight from before a handover, or a ROS 2 robot's, whose topics reach every
+        shard), dropped."""
+        robot_id = robot_id_of(key)
+        if robot_id is None:
+            return True
+        self.learn(robot_id)
+        return key.endswith("/robot/key") or self.owns(robot_id)  # any robot's session keys
 
     def change(self, joined: str | None = None, left: str | None = None) -> None:
         """A shard's token appeared or went (this shard's own is not counted as another)."""
@@ -143,10 +133,10 @@ class ShardRouter:
 
 class FleetMembership:
     """This shard in the fleet over Zenoh: the others' tokens watched (those alive now read
-    first, so the split is right from the first message), its own declared after ``warmup``
-    seconds. ``close`` leaves."""
+    first, so the split is right from the first message), then its own declared. ``close``
+    leaves."""
 
-    def __init__(self, session: Any, router: ShardRouter, warmup: float) -> None:
+    def __init__(self, session: Any, router: ShardRouter) -> None:
         self.router = router
         self.token: Any = None
         self._session = session
@@ -156,10 +146,7 @@ class FleetMembership:
         self._subscriber = session.liveliness().declare_subscriber(
             shard_key("*"), self._on_token, history=True
         )
-        # alone, there is no robot to take over from anyone: no backlog to wait for
-        self._timer = threading.Timer(warmup if router.others else 0.0, self._announce)
-        self._timer.daemon = True
-        self._timer.start()
+        self._announce()
 
     def _on_token(self, sample: Any) -> None:
         import zenoh
@@ -177,7 +164,6 @@ class FleetMembership:
         log.info("shard %s announced on %s", self.router.name, shard_key(self.router.name))
 
     def close(self) -> None:
-        self._timer.cancel()
         if self.token is not None:
             self.token.undeclare()
         self._subscriber.undeclare()

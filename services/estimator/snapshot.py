@@ -146,8 +146,10 @@ class RobotStats(BaseModel):
         description="the shard that served the robot before this one took it over (that "
         "shard died or left, or this one joined); None: never taken over",
     )
-    backlog_replayed: int = Field(
-        0, description="telemetry kept while another shard served the robot, applied on takeover"
+    history_replayed: int = Field(
+        0,
+        description="telemetry the robot's publishers still held (zenoh.ext's caches) applied "
+        "when this shard took the robot over",
     )
 
 

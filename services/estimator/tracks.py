@@ -60,7 +60,10 @@ class RobotTrack:
     last_published: float = -math.inf
     restored: bool = False  # resumed from a checkpoint
     took_over_from: str | None = None  # the shard whose checkpoint it resumed from
-    backlog_replayed: int = 0  # messages kept while another shard served it, applied since
+    history_replayed: int = 0  # messages of its publishers' history applied at takeover
+    # per stream (message type), the last number the takeover's history gave: a live copy of
+    # one of those, queued meanwhile, is skipped
+    replayed_through: dict[str, int] = field(default_factory=dict)
     # samples zenoh.ext's sample-miss detection reported lost, by kind (the library's count,
     # from its publishers' sequence numbers, beside ours from the messages' own)
     zenoh_missed: dict[str, int] = field(default_factory=dict)
@@ -124,7 +127,7 @@ def stats_fields(track: RobotTrack, settings: EstimatorSettings) -> dict[str, An
         has_truth=track.truth is not None,
         shard=settings.shard,
         took_over_from=track.took_over_from,
-        backlog_replayed=track.backlog_replayed,
+        history_replayed=track.history_replayed,
     )
 
 
@@ -169,7 +172,7 @@ def gate_summary(landmarks: LandmarkMap) -> dict[str, Any]:
 
 
 def already_applied(estimator: RobotEstimator, message: Odometry | LandmarkScan) -> bool:
-    """Whether the filter has had this message (a shard's backlog replays only what it has not)."""
+    """Whether the filter has had this message (a takeover replays only what it has not)."""
     stream = estimator.odometry if isinstance(message, Odometry) else estimator.scans
     same_session = estimator.session == message.session
     return same_session and stream.last is not None and message.seq <= stream.last

@@ -17,6 +17,7 @@ import time
 from protocols.keys import parse_robot_key
 from services.estimator.core import EstimatorCore
 from services.estimator.exchange import CheckpointExchange
+from services.estimator.feeds import RobotFeeds
 from services.estimator.shard import ShardRouter
 
 __all__ = ["EstimatorService", "WorkerState"]
@@ -31,17 +32,25 @@ class WorkerState(enum.StrEnum):
     DIED = "died"
 
 
-REBALANCE = ("", b"")  # on the queue: the shards alive changed, hand over what is not ours
+REBALANCE = ("", b"")  # on the queue: the shards alive, or the robots known, changed
 MISSED = "@missed/"  # on the queue: MISSED + "{robot}/{kind}", the count zenoh.ext reported
 
 
 class EstimatorService:
     """``router``: a shard's (``services.estimator.shard``): only the robots it serves reach
-    the worker; one taken over resumes from its checkpoint and its backlog first."""
+    the worker; one taken over resumes from its checkpoint and its publishers' history first.
+    ``feeds``: the shard's subscribers, one per robot it serves (``services.estimator.feeds``;
+    None: one subscriber reaches every robot, as ROS 2 mode's does)."""
 
-    def __init__(self, core: EstimatorCore, router: ShardRouter | None = None) -> None:
+    def __init__(
+        self,
+        core: EstimatorCore,
+        router: ShardRouter | None = None,
+        feeds: RobotFeeds | None = None,
+    ) -> None:
         self.core = core
         self.router = router
+        self.feeds = feeds
         if router is not None:
             router.on_change = lambda: self.queue.put(REBALANCE)
         self.queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(core.settings.queue_limit)
@@ -72,8 +81,8 @@ class EstimatorService:
     def submit(self, key: str, payload: bytes) -> None:
         """Queue one message for the worker; dropped (counted) past either bound of the queue,
         so a flood of large messages cannot take more than ``queue_bytes`` of memory."""
-        if self.router is not None and not self.router.route(key, payload):
-            return  # another shard's robot: kept in its backlog
+        if self.router is not None and not self.router.route(key):
+            return  # another shard's robot
         with self._bytes_lock:
             if self.queued_bytes + len(payload) > self.core.settings.queue_bytes:
                 self.overflow += 1
@@ -108,7 +117,7 @@ class EstimatorService:
     def _step(self, key: str, payload: bytes) -> None:
         try:
             if (key, payload) == REBALANCE:
-                self._hand_over()
+                self._rebalance()
                 return
             if key.startswith(MISSED):
                 robot_id, kind = key.removeprefix(MISSED).split("/")
@@ -128,7 +137,7 @@ class EstimatorService:
 
     def _take_over(self, key: str) -> None:
         """A robot this shard serves but has no track of yet: resumed from its checkpoint,
-        then the backlog kept while another shard served it."""
+        then from what its publishers still hold."""
         if self.router is None:
             return
         parsed = parse_robot_key(key)
@@ -137,13 +146,18 @@ class EstimatorService:
         robot_id = parsed[0]
         previous = self.router.previous_owner(robot_id)
         taken_from = previous if previous not in (None, self.router.name) else None
-        self.core.replay(robot_id, self.router.take_backlog(robot_id), taken_from)
+        history = [] if self.feeds is None else self.feeds.history(robot_id)
+        self.core.replay(robot_id, history, taken_from)
 
-    def _hand_over(self) -> None:
+    def _rebalance(self) -> None:
+        """The robots that are no longer this shard's handed over; a feed opened for each
+        robot that has become its own (its first message then takes it over)."""
         assert self.router is not None
         for robot_id in list(self.core.robots):
             if not self.router.owns(robot_id):
                 self.core.release(robot_id)
+        if self.feeds is not None:
+            self.feeds.sync(self.router.served())
 
     def wait_idle(self, timeout: float) -> bool:
         """True once every queued message has been processed (for tests and replay)."""

@@ -14,11 +14,10 @@ import enum
 from dataclasses import dataclass
 
 from pcsa_link.radio.profile import preset
-from protocols.keys import DOWNLINK_KINDS, UPLINK_KINDS, robot_key, truth_key
+from protocols.keys import DOWNLINK_KINDS, UPLINK_KINDS, history_key, robot_key, truth_key
 from protocols.ros2 import graph_key, topic_pattern
 
 __all__ = [
-    "ADVANCED",
     "DEFAULT_ROUTES",
     "ROS2_DOWNLINK",
     "ROS2_UPLINK",
@@ -38,17 +37,13 @@ class Direction(enum.StrEnum):
     DOWNLINK = "downlink"  # robot → ground: telemetry
 
 
-# zenoh.ext's advanced publish/subscribe keeps its own keys under a topic's: the publisher's
-# liveliness token and last-sample heartbeat, and the queryable of its cache
-ADVANCED = "@adv/**"
-
 # our own stack's keys (protocols.keys), one key on both sides; for the telemetry, also its
 # publishers' history and heartbeats down, and a subscriber's queries for them up
 DEFAULT_ROUTES = (
     *(f"uplink={robot_key('*', kind)}" for kind in UPLINK_KINDS),
     *(f"downlink={robot_key('*', kind)}" for kind in DOWNLINK_KINDS),
-    *(f"downlink={robot_key('*', kind)}/{ADVANCED}" for kind in DOWNLINK_KINDS),
-    *(f"uplink={robot_key('*', kind)}/{ADVANCED}" for kind in DOWNLINK_KINDS),
+    *(f"downlink={history_key('*', kind)}" for kind in DOWNLINK_KINDS),
+    *(f"uplink={history_key('*', kind)}" for kind in DOWNLINK_KINDS),
     f"downlink:{SIMULATION}={truth_key('*')}",
 )
 

@@ -45,8 +45,10 @@ class RobotSettings(ClockSettings, ProtocolSettings, SignedSettings):
         200,  # 5 s of odometry at 1×: about 2 MB per robot held in the robot's process
         ge=0,
         le=100_000,
-        description="samples of each telemetry key kept for a late subscriber (zenoh.ext's "
-        "advanced publisher, with sample-miss detection; 0: plain publishers)",
+        description="samples of each telemetry key kept for a late subscriber and for an "
+        "estimator shard taking the robot over (zenoh.ext's advanced publisher, with "
+        "sample-miss detection and publisher detection; 0: plain publishers, which shards "
+        "cannot find or take over from)",
     )
     batch: bool = Field(
         False,

@@ -44,6 +44,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
+from protocols.keys import history_key
 from protocols.ros2 import TOPICS, graph_key, topic_pattern
 from services.security.files import write_file
 
@@ -85,7 +86,7 @@ def _ros(robot: str, *roles: str) -> list[str]:
 ROS_TOPICS = _ros("*", *TOPICS)
 ROS_GRAPH = graph_key()
 # zenoh.ext's keys under the telemetry's: publishers' tokens, heartbeats and caches
-ADVANCED = "pcsa/*/robot/*/@adv/**"
+ADVANCED = history_key("*", "*")
 # what the link carries: its default routes, and ROS 2 mode's
 ROUTED = [
     "pcsa/*/robot/*",

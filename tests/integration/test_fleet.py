@@ -302,6 +302,8 @@ def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
             and f.served_by("estimator-1") == set(f.robots) - victims
         )
         wait_for(settled, 15.0, "the split settled")
+        for shard in SHARDS:  # each shard receives its own robots' telemetry only
+            assert f.get("/stats", shard).json()["subscribed"] == sorted(f.served_by(shard))
         survivor = tmp_path / "estimator-1"
         wait_for(
             lambda: all(
@@ -336,10 +338,11 @@ def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
         for robot_id in victims:
             stats = f.get(f"/robots/{robot_id}/stats").json()
             assert stats["restored"] and stats["took_over_from"] == "estimator-2"
-            # resumed from the checkpoint, then the telemetry kept meanwhile: nothing lost
-            assert stats["backlog_replayed"] > 0, stats
+            # resumed from the checkpoint, then the robot's publishers' history: nothing lost
+            assert stats["history_replayed"] > 0, stats
             assert stats["messages"]["odom"]["lost"] == 0, stats
         assert f.get("/shards").json() == ["estimator-1"]
+        assert f.get("/stats", "estimator-1").json()["subscribed"] == sorted(f.robots)
         exchanged = f.get("/stats", "estimator-1").json()["checkpoints"]
         assert exchanged["accepted"] >= len(victims) and exchanged["sent"] > 0, exchanged
         assert set(exchanged["refused"]) <= {"older"}, exchanged  # nothing forged here

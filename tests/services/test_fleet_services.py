@@ -26,7 +26,7 @@ def _robot_of(shard, candidates=("r1", "r2", "r3", "r4", "r5", "r6")):
 
 
 def test_a_lone_shard_serves_everything_and_a_new_one_only_once_announced():
-    router = ShardRouter("estimator-1", backlog_seconds=10.0)
+    router = ShardRouter("estimator-1")
     assert router.owns("r1") and router.owns("r2")  # nobody else is alive
     router.change(joined="estimator-2")
     assert router.live() == {"estimator-2"}  # not announced yet: the other serves all
@@ -38,25 +38,46 @@ def test_a_lone_shard_serves_everything_and_a_new_one_only_once_announced():
     assert router.owns("r1") and router.owns("r2")
 
 
-def test_a_shard_keeps_the_others_telemetry_for_a_while_only():
-    now = [0.0]
-    router = ShardRouter("estimator-1", backlog_seconds=5.0, clock=lambda: now[0])
+def test_a_shard_passes_on_its_robots_telemetry_and_every_robots_keys_only():
+    changes = []
+    router = ShardRouter("estimator-1", on_change=lambda: changes.append(1))
     router.announce()
     router.change(joined="estimator-2")
     theirs, ours = _robot_of("estimator-2"), _robot_of("estimator-1")
-    assert router.route(f"pcsa/{ours}/robot/odom", b"a")  # ours: to the filter
-    for t in range(10):
-        now[0] = float(t)
-        assert not router.route(f"pcsa/{theirs}/robot/odom", b"%d" % t)
-    assert not router.route(f"pcsa/{theirs}/truth/pose", b"t")  # truth never kept
-    kept = router.take_backlog(theirs)
-    assert [p for _, p in kept] == [b"4", b"5", b"6", b"7", b"8", b"9"]  # the last 5 s
-    assert router.take_backlog(theirs) == []
+    changes.clear()
+    assert router.route(f"pcsa/{ours}/robot/odom")  # ours: to the filter
+    assert not router.route(f"pcsa/{theirs}/robot/odom")  # in flight from before a handover
+    assert not router.route(f"pcsa/{theirs}/truth/pose")
+    assert router.route(f"pcsa/{theirs}/robot/key")  # it may take any robot over
+    assert router.robots == {ours, theirs} and router.served() == {ours}
+    assert len(changes) == 2  # each new robot once: the worker may open its feed
+    router.change(left="estimator-2")
+    assert router.served() == {ours, theirs}
 
 
-def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_backlog(tmp_path):
-    """Shard 2 served a robot and checkpointed it; shard 1 kept the telemetry meanwhile; when
-    shard 2 goes, shard 1 ends exactly where one filter over the whole stream would be."""
+class _Feeds:
+    """RobotFeeds without Zenoh: each publisher's cache, its last ``depth`` samples."""
+
+    def __init__(self, messages, depth):
+        self.caches = {}
+        for key, payload in messages:
+            self.caches.setdefault(key, []).append((key, payload))
+        self.depth, self.synced, self.asked = depth, [], []
+
+    def history(self, robot_id):
+        self.asked.append(robot_id)
+        return [m for key, kept in self.caches.items() if f"/{robot_id}/" in key
+                for m in kept[-self.depth:]]  # fmt: skip
+
+    def sync(self, served):
+        self.synced.append(set(served))
+
+
+def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_publishers_history(tmp_path):
+    """Shard 2 served a robot and checkpointed it; when shard 2 goes, shard 1 asks the
+    robot's publishers for their caches (per publisher, oldest first: every odometry message,
+    then every scan) and ends exactly where one filter over the whole stream would be, with
+    the live messages that repeat the history skipped, not counted."""
     _, messages = telemetry(400)
     robot = "r1"
     whole = EstimatorCore(settings())
@@ -66,37 +87,62 @@ def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_backlog(tmp_path
     for key, payload in messages[:250]:
         second.process(key, payload)
     second.checkpoint(force=True)
-    router = ShardRouter("estimator-1", backlog_seconds=1e9)
+    router = ShardRouter("estimator-1")
     router.change(joined="estimator-2")
     router.announce()
+    feeds = _Feeds(messages[:300], depth=80)  # what the caches hold at the takeover
     first = EstimatorService(
-        EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1")), router
+        EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1")), router, feeds
     )
-    owned_by_second = owner(robot, SHARDS) == "estimator-2"
-    if not owned_by_second:  # make the premise hold whatever the hash: only 2 alive, then 1
+    if owner(robot, SHARDS) != "estimator-2":  # make the premise hold whatever the hash
         router.others, router.announced = {"estimator-2"}, False
         router._owned.clear()
-    for key, payload in messages[:300]:  # 50 more than the checkpoint: the backlog's part
-        first.submit(key, payload)
-    assert first.queue.qsize() == 0  # all kept, none filtered
+    assert not router.route(f"pcsa/{robot}/robot/odom")  # shard 2's: not for this one
     router.change(left="estimator-2")
     first.start()
-    for key, payload in messages[300:]:
+    for key, payload in messages[280:]:  # live from before the history's end: 20 repeats
         first.submit(key, payload)
     assert first.wait_idle(30.0)
     first.stop()
+    assert feeds.asked == [robot] and {robot} in feeds.synced
     track = first.core.robots[robot]
     assert track.restored and track.took_over_from == "estimator-2"
-    assert track.backlog_replayed == sum(1 for k, _ in messages[250:300] if "/robot/" in k)
+    assert track.history_replayed == sum(1 for k, _ in messages[250:300] if "/robot/" in k)
     stats = first.core.snapshots[robot].stats
-    assert stats.messages["odom"].lost == 0 and stats.messages["odom"].duplicate == 0
+    for kind in ("odom", "scan"):
+        assert stats.messages[kind].lost == 0 and stats.messages[kind].duplicate == 0
     assert stats.stamp == whole.snapshots[robot].stats.stamp
     assert first.core.snapshots[robot].pose.x == whole.snapshots[robot].pose.x
+    assert stats.history_replayed == track.history_replayed
+
+
+def test_a_takeover_whose_history_falls_short_bridges_the_gap_and_counts_it_lost(tmp_path):
+    """Caches too short for the time since the checkpoint: what they no longer hold is lost,
+    counted and bridged, as for any gap."""
+    _, messages = telemetry(400)
+    odometry = [m for m in messages if m[0].endswith("/odom")]
+    second = EstimatorCore(settings(state_dir=tmp_path, shard="estimator-2"))
+    for key, payload in odometry[:250]:
+        second.process(key, payload)
+    second.checkpoint(force=True)
+    router = ShardRouter("estimator-1")  # alone: it serves every robot
+    first = EstimatorService(
+        EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1")),
+        router,
+        _Feeds(odometry[:300], depth=10),
+    )
+    first.start()
+    first.submit(*odometry[300])
+    assert first.wait_idle(30.0)
+    first.stop()
+    counts = first.core.snapshots["r1"].stats.messages["odom"]
+    assert first.core.robots["r1"].history_replayed == 10
+    assert counts.lost == 300 - 10 - 250 and counts.duplicate == 0
 
 
 def test_a_shard_hands_over_a_robot_with_its_checkpoint_when_it_is_no_longer_its(tmp_path):
     core = EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1"))
-    router = ShardRouter("estimator-1", backlog_seconds=10.0)
+    router = ShardRouter("estimator-1")
     service = EstimatorService(core, router)
     service.start()
     for key, payload in telemetry(100)[1]:
@@ -400,20 +446,15 @@ def test_the_fleet_page_reports_what_was_measured(tmp_path):
     assert "| 1.00 | 1.00 | 1.00 | 0.375 / 0.750 | 1 of 3, 1 of 3 |" in page
 
 
-def test_a_flood_of_invented_robots_cannot_grow_a_shards_backlogs_without_bound():
-    router = ShardRouter("estimator-1", backlog_seconds=1e9, max_robots=4, max_bytes=1000)
+def test_a_flood_of_invented_robots_cannot_grow_what_a_shard_knows_without_bound():
+    router = ShardRouter("estimator-1", max_robots=4)
     router.announce()
     router.change(joined="estimator-2")
-    theirs = [r for r in (f"x{i}" for i in range(200)) if owner(r, SHARDS) == "estimator-2"]
-    for robot_id in theirs:
-        router.route(f"pcsa/{robot_id}/robot/odom", b"p" * 100)
-    assert len(router._backlog) == 4 and router.backlog_bytes == 400
-    assert router.backlog_dropped == len(theirs) - 4
-    for _ in range(20):  # one robot's backlog stops at the byte bound
-        router.route(f"pcsa/{theirs[0]}/robot/odom", b"p" * 100)
-    assert router.backlog_bytes <= 1000 and len(router._owned) <= 4
-    router.take_backlog(theirs[0])
-    assert router.backlog_bytes == 300
+    invented = [f"x{i}" for i in range(200)]
+    for robot_id in invented:
+        router.route(f"pcsa/{robot_id}/robot/odom")
+    assert router.robots == set(invented[:4]) and len(router._owned) <= 4
+    assert router.served() <= set(invented[:4])
 
 
 def test_the_front_answers_a_malformed_shard_error_with_a_502():
