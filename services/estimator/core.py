@@ -193,23 +193,25 @@ class EstimatorCore:
     ) -> int:
         """Take ``robot_id`` over (from shard ``taken_from``): its track resumed from its
         checkpoint, then what its publishers still hold (``history``: their caches, each
-        oldest first) that the filter has not seen yet, in telemetry-time order, the order the
-        filter would have had it live on a link that keeps order; the number applied. Live
-        messages that arrive meanwhile and repeat one of these are skipped, not counted."""
+        oldest first; the keys' handshakes read first) that the filter has not had, in
+        telemetry-time order (a live filter's order on a link that keeps order); the number
+        applied. Live copies of these that arrive meanwhile are skipped, not counted."""
         track = self.track(robot_id)
         if track is None:
             return 0
         if taken_from is not None:
             track.took_over_from = taken_from
         mine = [(key, payload) for key, payload in history if robot_id_of(key) == robot_id]
+        mine.sort(key=lambda message: not message[0].endswith("/key"))  # its keys first
         parts = [part for key, payload in mine for _, part in self._parts(key, payload)]
         parts.sort(key=lambda part: part.stamp)  # stable: a period's odometry before its scan
         before = track.history_replayed
         for part in parts:
             self._take(robot_id, part, replay=True)
         applied = track.history_replayed - before
-        if applied:
-            log.info("robot %s: %d messages of its publishers' history applied", robot_id, applied)
+        log.info("robot %s: %d messages of its publishers' history applied", robot_id, applied)
+        if track.pose is None and track.estimator.stamp is not None:
+            self._estimate(track, map_changed=True)  # the checkpoint's, until the next message
         self._publish_snapshot(track)
         return applied
 

@@ -30,7 +30,8 @@ __all__ = ["HISTORY_KINDS", "RobotFeeds"]
 
 log = logging.getLogger("pcsa_link.estimator")
 
-HISTORY_KINDS = ("odom", "scan", "status", "frame")  # the keys' handshakes reach every shard
+# the session keys' handshakes too: a shard that has just started has heard none yet
+HISTORY_KINDS = ("key", "odom", "scan", "status", "frame")
 
 
 class RobotFeeds:
@@ -42,7 +43,7 @@ class RobotFeeds:
         session: Any,
         router: ShardRouter,
         subscribe: Callable[[str], list[Any]],
-        timeout: float = 2.0,
+        timeout: float = 1.0,
     ) -> None:
         import zenoh
 
@@ -63,38 +64,48 @@ class RobotFeeds:
             if robot_id is not None:
                 self._router.learn(robot_id)
 
-    def sync(self, served: set[str]) -> None:
-        """A feed for each robot in ``served``, none for any other."""
-        for robot_id in sorted(served - self.open.keys()):
+    def sync(self, served: set[str]) -> list[str]:
+        """A feed for each robot in ``served``, none for any other; the robots whose feeds
+        were opened now."""
+        opened = sorted(served - self.open.keys())
+        for robot_id in opened:
             self.open[robot_id] = self._subscribe(robot_id)
             log.info("robot %s: its telemetry subscribed to (this shard serves it)", robot_id)
         for robot_id in sorted(self.open.keys() - served):
             for subscriber in self.open.pop(robot_id):
                 subscriber.undeclare()
+        return opened
 
-    def history(self, robot_id: str) -> list[tuple[str, bytes]]:
-        """What the robot's telemetry publishers still hold, as (key, payload), each
-        publisher's oldest first; the queries are asked together, each waits ``timeout`` at
-        most. A reply on another robot's key is dropped."""
+    def history(self, robots: list[str]) -> dict[str, list[tuple[str, bytes]]]:
+        """What each robot's telemetry publishers still hold, as (key, payload), each
+        publisher's oldest first. Asked after the robot's feed is open (the feed then brings
+        whatever the caches did not hold yet) and all at once: each query waits ``timeout``
+        at most, a lost one (the link loses queries as it loses samples) costs that once per
+        takeover, and what it would have brought is counted lost. A reply on another robot's
+        key is dropped."""
         pending = [
-            self._session.get(
-                history_key(robot_id, kind),
-                accept_replies=self._zenoh.ReplyKeyExpr.ANY,  # replies come on the topic's key
-                consolidation=self._zenoh.ConsolidationMode.NONE,  # every sample, in order
-                timeout=self.timeout,
+            (
+                robot_id,
+                self._session.get(
+                    history_key(robot_id, kind),
+                    accept_replies=self._zenoh.ReplyKeyExpr.ANY,  # replies on the topic's key
+                    consolidation=self._zenoh.ConsolidationMode.NONE,  # every sample, in order
+                    timeout=self.timeout,
+                ),
             )
+            for robot_id in robots
             for kind in HISTORY_KINDS
         ]
-        held = []
-        for replies in pending:
+        held: dict[str, list[tuple[str, bytes]]] = {robot_id: [] for robot_id in robots}
+        for robot_id, replies in pending:
             for reply in replies:
                 sample = reply.ok
                 if sample is None or sample.kind != self._zenoh.SampleKind.PUT:
                     continue
                 key = str(sample.key_expr)
                 if robot_id_of(key) == robot_id:
-                    held.append((key, sample.payload.to_bytes()))
-        self.history_replies += len(held)
+                    held[robot_id].append((key, sample.payload.to_bytes()))
+        self.history_replies += sum(len(kept) for kept in held.values())
         return held
 
     def close(self) -> None:

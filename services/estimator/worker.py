@@ -136,28 +136,35 @@ class EstimatorService:
             )
 
     def _take_over(self, key: str) -> None:
-        """A robot this shard serves but has no track of yet: resumed from its checkpoint,
-        then from what its publishers still hold."""
+        """A robot this shard serves but has no track of yet, whose telemetry reaches every
+        shard (ROS 2 mode: no feeds, no publisher caches): resumed from its checkpoint, the
+        gap since bridged."""
         if self.router is None:
             return
         parsed = parse_robot_key(key)
         if parsed is None or parsed[0] in self.core.robots or parsed[1] == "key":
             return  # a session key's handshake reaches every shard, for any robot
-        robot_id = parsed[0]
+        self.core.replay(parsed[0], [], self._taken_from(parsed[0]))
+
+    def _taken_from(self, robot_id: str) -> str | None:
+        assert self.router is not None
         previous = self.router.previous_owner(robot_id)
-        taken_from = previous if previous not in (None, self.router.name) else None
-        history = [] if self.feeds is None else self.feeds.history(robot_id)
-        self.core.replay(robot_id, history, taken_from)
+        return previous if previous not in (None, self.router.name) else None
 
     def _rebalance(self) -> None:
-        """The robots that are no longer this shard's handed over; a feed opened for each
-        robot that has become its own (its first message then takes it over)."""
+        """The robots that are no longer this shard's handed over; each one that has become
+        its own taken over: its feed opened, then resumed from its checkpoint and from what
+        its publishers still hold."""
         assert self.router is not None
         for robot_id in list(self.core.robots):
             if not self.router.owns(robot_id):
                 self.core.release(robot_id)
-        if self.feeds is not None:
-            self.feeds.sync(self.router.served())
+        if self.feeds is None:
+            return
+        opened = self.feeds.sync(self.router.served())
+        for robot_id, history in self.feeds.history(opened).items():
+            if robot_id not in self.core.robots:
+                self.core.replay(robot_id, history, self._taken_from(robot_id))
 
     def wait_idle(self, timeout: float) -> bool:
         """True once every queued message has been processed (for tests and replay)."""

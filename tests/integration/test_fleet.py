@@ -361,7 +361,8 @@ def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
         assert fetched["accepted"] >= len(f.robots) - len(victims), fetched
         for robot_id in victims:
             stats = f.get(f"/robots/{robot_id}/stats").json()
-            assert stats["shard"] == "estimator-2" and stats["restored"], stats
+            assert stats.get("shard") == "estimator-2" and stats["restored"], stats
+            assert stats["history_replayed"] > 0, stats  # its keys and telemetry from history
             assert stats["messages"]["odom"]["lost"] == 0, stats
 
 

@@ -64,13 +64,15 @@ class _Feeds:
             self.caches.setdefault(key, []).append((key, payload))
         self.depth, self.synced, self.asked = depth, [], []
 
-    def history(self, robot_id):
-        self.asked.append(robot_id)
-        return [m for key, kept in self.caches.items() if f"/{robot_id}/" in key
-                for m in kept[-self.depth:]]  # fmt: skip
+    def history(self, robots):
+        self.asked.extend(robots)
+        return {r: [m for key, kept in self.caches.items() if f"/{r}/" in key
+                    for m in kept[-self.depth:]] for r in robots}  # fmt: skip
 
     def sync(self, served):
+        opened = sorted(set(served) - set().union(*self.synced))
         self.synced.append(set(served))
+        return opened
 
 
 def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_publishers_history(tmp_path):
