@@ -120,7 +120,9 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             *_ros("{id}", "cmd", "estop"),
             "pcsa/{id}/robot/*/@adv/**",
         ],
-        ["pcsa/{id}/robot/*/@adv/**"],  # their caches, for a late subscriber
+        # their caches, for a late subscriber and a shard taking the robot over: a cache
+        # replies on the topic's own key
+        ["pcsa/{id}/robot/*/@adv/**", "pcsa/{id}/robot/*"],
         [],
         # its own node's and topics' tokens in the ROS graph; its publishers'
         [graph_key("*", "{id}"), "pcsa/{id}/robot/*/@adv/**"],
@@ -155,7 +157,9 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
             ADVANCED,  # the telemetry publishers' heartbeats: misses at the end of a burst
         ],
         [ESTIMATE_QUERIES, CHECKPOINTS],
-        [CHECKPOINTS, ADVANCED],  # a shard starting asks the others; a publisher's cache
+        # a shard starting asks the others; a publisher's cache, which replies on the topic's
+        # own key
+        [CHECKPOINTS, ADVANCED, "pcsa/*/robot/*"],
         [SHARD_TOKENS, ROS_GRAPH, ADVANCED],
     ),
     "api": ([], ["pcsa/*/estimate/pose"], [], [ESTIMATE_QUERIES], [SHARD_TOKENS]),

@@ -181,13 +181,28 @@ def topology(request):
         with _two_networks() as (robot_side, ground_side, session):
             yield robot_side, ground_side, session, None, ground_side
         return
+    with _mtls_networks(two_sites=True) as sides:
+        yield sides
+
+
+@contextmanager
+def _mtls_networks(two_sites):
+    """Hubs on mutual TLS with access control, as ``up`` runs them: (robot side, ground side,
+    an observer's session on the ground side, TLS directory, the ground hub the link joins);
+    with ``two_sites`` the ground's on two meshed hubs, the link joining the first."""
     robot_side, link_ground, ground_side = (f"tls/127.0.0.1:{free_port()}" for _ in range(3))
+    if not two_sites:
+        ground_side = link_ground
     port = robot_side.rsplit(":", 1)[1]
     names = [f"{site}-{port}.json5" for site in ("robot", "link-ground", "ground-site")]
     write_router_config(KEYS, robot_side, name=names[0], network="robot")
     write_router_config(KEYS, link_ground, name=names[1])
-    write_router_config(KEYS, ground_side, connect=link_ground, name=names[2])
-    hubs = [Service(["hub", "--zenoh-config", str(KEYS / name)], None) for name in names]
+    if two_sites:
+        write_router_config(KEYS, ground_side, connect=link_ground, name=names[2])
+    hubs = [
+        Service(["hub", "--zenoh-config", str(KEYS / name)], None)
+        for name in names[: 3 if two_sites else 2]
+    ]
     try:
         session = None
         deadline = time.monotonic() + 20
@@ -266,11 +281,17 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
 
 @contextmanager
 def _placed(placement):
-    """The ground network, and where each shard runs: all on this host's loopback, or each
-    in a network namespace of its own, reaching the ground hub over its own veth pair only."""
+    """The two networks (robot side, ground side, an observer's session, TLS directory), and
+    where each shard runs: all on this host's loopback (plain hubs, or on mutual TLS with
+    access control, as ``up`` runs them), or each in a network namespace of its own, reaching
+    the ground hub over its own veth pair only."""
     if placement == "loopback":
         with _two_networks() as sides:
-            yield sides, None
+            yield (*sides, None), None
+        return
+    if placement == "loopback, mTLS and access control":
+        with _mtls_networks(two_sites=False) as (*sides, tls, _):
+            yield (*sides, tls), None
         return
     why = netns.unavailable()
     if why is not None:
@@ -279,7 +300,7 @@ def _placed(placement):
         port = free_port()
         hubs = [f"tcp/{space.host_ip}:{port}" for space in spaces]
         with _two_networks(also=hubs) as sides:
-            yield sides, dict(zip(SHARDS, zip(spaces, hubs, strict=True), strict=True))
+            yield (*sides, None), dict(zip(SHARDS, zip(spaces, hubs, strict=True), strict=True))
 
 
 def _held_checkpoint(directory, robot_id):
@@ -287,14 +308,16 @@ def _held_checkpoint(directory, robot_id):
     return read_header(path.read_bytes()) if path.exists() else None
 
 
-@pytest.mark.parametrize("placement", ["loopback", "network namespaces"])
+@pytest.mark.parametrize(
+    "placement", ["loopback", "loopback, mTLS and access control", "network namespaces"]
+)
 def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
     fleet, tmp_path, placement
 ):
     """Each shard keeps its own directory; the survivor holds the dead one's checkpoints only
     because they came over Zenoh, signed; a replacement with an empty directory fetches them."""
-    with _placed(placement) as ((robot_side, ground_side, session), places):
-        f = fleet(robot_side, ground_side, session, robots=4, places=places)
+    with _placed(placement) as ((robot_side, ground_side, session, tls), places):
+        f = fleet(robot_side, ground_side, session, robots=4, tls=tls, places=places)
         victims = {r for r in f.robots if owner(r, SHARDS) == "estimator-2"}
         assert victims and victims != set(f.robots)  # both shards serve some robots
         settled = lambda: (  # noqa: E731
