@@ -355,9 +355,10 @@ def _failover_section(data: dict[str, Any]) -> list[str]:
         lines += [
             "",
             "Each shard has a state directory of its own: the survivor resumes the dead "
-            "shard's robots from the checkpoints it received over Zenoh, signed by that shard. "
-            "Per kill, until the last of its robots was estimated again (aim: median ≤ 2 s, "
-            "no odometry lost):",
+            "shard's robots from the checkpoints it received over Zenoh, signed by that shard, "
+            "then applies what the robots' publishers' caches (zenoh.ext's history) hold "
+            "after them. Per kill, until the last of its robots was estimated again (aim: "
+            "median ≤ 2 s, no odometry lost):",
             "",
             "| kill | robots | taken over | seconds | odometry lost |",
             "|---|---|---|---|---|",
