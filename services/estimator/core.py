@@ -1,12 +1,11 @@
 """The decode-and-filter loop: telemetry in, one filter per robot, snapshots out.
 
-``EstimatorCore.process(key, payload)`` decodes one message from
-``pcsa/{id}/robot/{odom,scan,status}`` as the link delivered it to the ground network
-(malformed ones are counted and dropped), feeds the robot's ``RobotEstimator``
-(``pcsa_link.live``: sequence numbers, gaps, sessions) and publishes the robot's new
-``RobotSnapshot``. Single-threaded: the live service runs it on one worker thread, replay and
-``bench record`` call it directly. ``clock`` times the filter (latency, real-time factor),
-``wall`` stamps the estimates.
+``EstimatorCore.process(key, payload)`` decodes one message of a robot's telemetry
+(``protocols.keys.DOWNLINK_KINDS``) as the link delivered it to the ground network (malformed
+and unauthenticated ones are counted and dropped), feeds the robot's ``RobotEstimator``
+(``pcsa_link.live``: sequence numbers, gaps, sessions) and publishes its new ``RobotSnapshot``.
+Single-threaded: the live service runs it on one worker thread, replay and ``bench record``
+call it directly. ``clock`` times the filter (latency, pace), ``wall`` stamps the estimates.
 """
 
 from __future__ import annotations
@@ -212,7 +211,8 @@ class EstimatorCore:
         log.info("robot %s: %d messages of its publishers' history applied", robot_id, applied)
         if track.pose is None and track.estimator.stamp is not None:
             self._estimate(track, map_changed=True)  # the checkpoint's, until the next message
-        self._publish_snapshot(track)
+        else:
+            self._publish_snapshot(track)
         return applied
 
     def robot_ids(self) -> list[str]:

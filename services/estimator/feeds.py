@@ -23,15 +23,12 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
-from protocols.keys import history_key, publisher_tokens_key, robot_id_of
+from protocols.keys import DOWNLINK_KINDS, history_key, publisher_tokens_key, robot_id_of
 from services.estimator.shard import ShardRouter
 
-__all__ = ["HISTORY_KINDS", "RobotFeeds"]
+__all__ = ["RobotFeeds"]
 
 log = logging.getLogger("pcsa_link.estimator")
-
-# the session keys' handshakes too: a shard that has just started has heard none yet
-HISTORY_KINDS = ("key", "odom", "scan", "status", "frame")
 
 
 class RobotFeeds:
@@ -81,8 +78,9 @@ class RobotFeeds:
         publisher's oldest first. Asked after the robot's feed is open (the feed then brings
         whatever the caches did not hold yet) and all at once: each query waits ``timeout``
         at most, a lost one (the link loses queries as it loses samples) costs that once per
-        takeover, and what it would have brought is counted lost. A reply on another robot's
-        key is dropped."""
+        takeover, and what it would have brought is counted lost. Every telemetry kind's,
+        the session keys' handshakes too (a shard that has just started has heard none yet);
+        a reply on another robot's key is the core's to drop (``EstimatorCore.replay``)."""
         pending = [
             (
                 robot_id,
@@ -94,7 +92,7 @@ class RobotFeeds:
                 ),
             )
             for robot_id in robots
-            for kind in HISTORY_KINDS
+            for kind in DOWNLINK_KINDS
         ]
         held: dict[str, list[tuple[str, bytes]]] = {robot_id: [] for robot_id in robots}
         for robot_id, replies in pending:
@@ -102,9 +100,7 @@ class RobotFeeds:
                 sample = reply.ok
                 if sample is None or sample.kind != self._zenoh.SampleKind.PUT:
                     continue
-                key = str(sample.key_expr)
-                if robot_id_of(key) == robot_id:
-                    held[robot_id].append((key, sample.payload.to_bytes()))
+                held[robot_id].append((str(sample.key_expr), sample.payload.to_bytes()))
         self.history_replies += sum(len(kept) for kept in held.values())
         return held
 

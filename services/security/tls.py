@@ -44,7 +44,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from protocols.keys import history_key
+from protocols.keys import DOWNLINK_KINDS, history_key
 from protocols.ros2 import TOPICS, graph_key, topic_pattern
 from services.security.files import write_file
 
@@ -87,6 +87,13 @@ ROS_TOPICS = _ros("*", *TOPICS)
 ROS_GRAPH = graph_key()
 # zenoh.ext's keys under the telemetry's: publishers' tokens, heartbeats and caches
 ADVANCED = history_key("*", "*")
+
+
+def _telemetry(robot: str) -> list[str]:
+    """A robot's telemetry keys, where its publishers' caches reply (never its commands')."""
+    return [f"pcsa/{robot}/robot/{kind}" for kind in DOWNLINK_KINDS]
+
+
 # what the link carries: its default routes, and ROS 2 mode's
 ROUTED = [
     "pcsa/*/robot/*",
@@ -122,7 +129,7 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
         ],
         # their caches, for a late subscriber and a shard taking the robot over: a cache
         # replies on the topic's own key
-        ["pcsa/{id}/robot/*/@adv/**", "pcsa/{id}/robot/*"],
+        ["pcsa/{id}/robot/*/@adv/**", *_telemetry("{id}")],
         [],
         # its own node's and topics' tokens in the ROS graph; its publishers'
         [graph_key("*", "{id}"), "pcsa/{id}/robot/*/@adv/**"],
@@ -159,7 +166,7 @@ ACCESS: dict[str, tuple[list[str], list[str], list[str], list[str], list[str]]] 
         [ESTIMATE_QUERIES, CHECKPOINTS],
         # a shard starting asks the others; a publisher's cache, which replies on the topic's
         # own key
-        [CHECKPOINTS, ADVANCED, "pcsa/*/robot/*"],
+        [CHECKPOINTS, ADVANCED, *_telemetry("*")],
         [SHARD_TOKENS, ROS_GRAPH, ADVANCED],
     ),
     "api": ([], ["pcsa/*/estimate/pose"], [], [ESTIMATE_QUERIES], [SHARD_TOKENS]),

@@ -123,3 +123,26 @@ def test_each_identity_publishes_only_its_own_keys_on_its_own_network(tls_hubs):
         wait_for(lambda: on_ground.count("pcsa/r1/robot/cmd") == 2, 10.0, "the operator's last")
     assert sorted(on_robot) == ["pcsa/r1/robot/odom"] * 2
     assert sorted(on_ground) == ["pcsa/r1/robot/cmd"] * 2
+
+
+def test_a_robot_answers_from_its_caches_on_its_telemetry_keys_and_never_on_its_commands(
+    tls_hubs,
+):
+    _, robot_hub, tls = tls_hubs
+    # the link asks on the robot's hub for a shard on the ground's (an "@adv" chunk is
+    # verbatim: an observer's pcsa/** takes in none of those keys)
+    with _open(robot_hub, tls, "robot-r1") as robot, _open(robot_hub, tls, "link") as asker:
+        # declared first: once the cache below answers, this declaration has reached the hub
+        robot.declare_queryable("pcsa/r1/robot/cmd", lambda q: q.reply(q.key_expr, b"forged"))
+        cache = robot.declare_queryable(  # as zenoh.ext's cache does: on the topic's own key
+            "pcsa/r1/robot/odom/@adv/pub/cache", lambda q: q.reply("pcsa/r1/robot/odom", b"1")
+        )
+
+        def replies(key):
+            got = asker.get(key, accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=2.0)
+            return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in got if r.ok]
+
+        wait_for(lambda: replies("pcsa/r1/robot/odom/@adv/**"), 10.0, "the cache's answer")
+        assert replies("pcsa/r1/robot/odom/@adv/**") == [("pcsa/r1/robot/odom", b"1")]
+        assert replies("pcsa/r1/robot/cmd") == []  # a forged answer on its command key: denied
+        cache.undeclare()

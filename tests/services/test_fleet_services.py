@@ -56,18 +56,19 @@ def test_a_shard_passes_on_its_robots_telemetry_and_every_robots_keys_only():
 
 
 class _Feeds:
-    """RobotFeeds without Zenoh: each publisher's cache, its last ``depth`` samples."""
+    """RobotFeeds without Zenoh: each publisher's cache, its last ``depth`` samples; and
+    ``stray`` replies on other keys in every answer (a cache's reply may come on any key)."""
 
-    def __init__(self, messages, depth):
+    def __init__(self, messages, depth, stray=()):
         self.caches = {}
         for key, payload in messages:
             self.caches.setdefault(key, []).append((key, payload))
-        self.depth, self.synced, self.asked = depth, [], []
+        self.depth, self.stray, self.synced, self.asked = depth, list(stray), [], []
 
     def history(self, robots):
         self.asked.extend(robots)
         return {r: [m for key, kept in self.caches.items() if f"/{r}/" in key
-                    for m in kept[-self.depth:]] for r in robots}  # fmt: skip
+                    for m in kept[-self.depth:]] + self.stray for r in robots}  # fmt: skip
 
     def sync(self, served):
         opened = sorted(set(served) - set().union(*self.synced))
@@ -92,7 +93,10 @@ def test_a_taken_over_robot_resumes_from_the_checkpoint_and_its_publishers_histo
     router = ShardRouter("estimator-1")
     router.change(joined="estimator-2")
     router.announce()
-    feeds = _Feeds(messages[:300], depth=80)  # what the caches hold at the takeover
+    # what the caches hold at the takeover; and another robot's telemetry (a session the
+    # checkpoint has not seen), replying too: applied, it would move r1's filter off the whole's
+    _, stray = telemetry(60, robot_id="r9", session=7)
+    feeds = _Feeds(messages[:300], depth=80, stray=stray)
     first = EstimatorService(
         EstimatorCore(settings(state_dir=tmp_path, shard="estimator-1")), router, feeds
     )
