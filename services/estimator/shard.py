@@ -77,6 +77,8 @@ class ShardRouter:
 
     def learn(self, robot_id: str) -> None:
         """A robot heard of; the worker is told of a new one (it may be this shard's)."""
+        if robot_id in self.robots:  # every message's robot: no lock (the set only grows)
+            return
         with self._lock:
             if robot_id in self.robots or len(self.robots) >= self.max_robots:
                 return
