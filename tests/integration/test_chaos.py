@@ -14,12 +14,21 @@ pytestmark = pytest.mark.integration
 
 
 def pose_error(stack):
-    """The served pose against the true pose of the same simulated instant, m."""
-    pose = stack.get("/robots/r1/pose").json()
-    truths = {round(m.stamp, 6): m for _, m in stack.observer.get(truth_key("r1"))}
-    truth = truths.get(round(pose["stamp"], 6))
-    assert truth is not None, "no true pose at the estimate's stamp"
-    return math.hypot(pose["x"] - truth.x, pose["y"] - truth.y)
+    """A served pose against the true pose of the same simulated instant, m: the first pose
+    served whose instant's truth the observer has (that truth may come after the estimate,
+    or not at all: under the fuzz's flood the hub may drop a sample to the observer)."""
+    found = []
+
+    def matched():
+        pose = stack.get("/robots/r1/pose").json()
+        truths = {round(m.stamp, 6): m for _, m in stack.observer.get(truth_key("r1"))}
+        truth = truths.get(round(pose["stamp"], 6))
+        if truth is not None:
+            found.append(math.hypot(pose["x"] - truth.x, pose["y"] - truth.y))
+        return bool(found)
+
+    wait_for(matched, 10.0, "a served pose whose instant's truth has been received")
+    return found[0]
 
 
 def test_every_key_fuzzed_leaves_every_service_alive_truthful_and_obeying_the_real_teleop(

@@ -286,7 +286,10 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
     assert served == [{r for r in f.robots if owner(r, SHARDS) == s} for s in SHARDS]
     assert sorted(f.get("/shards").json()) == SHARDS
     stats = f.get("/robots/r3/stats").json()
-    assert stats["shard"] == owner("r3", SHARDS) and stats["messages"]["odom"]["lost"] == 0
+    # what its shard said of it: if one is lost, when (its feed's opening, or mid-run)
+    said = [line for s in SHARDS for line in f.services[s].output().splitlines() if " r3" in line]
+    assert stats["shard"] == owner("r3", SHARDS)
+    assert stats["messages"]["odom"]["lost"] == 0, (stats["messages"], said)
 
 
 @contextmanager
