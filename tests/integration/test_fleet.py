@@ -379,8 +379,12 @@ def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
             assert stats["messages"]["odom"]["lost"] == 0, stats
         assert f.get("/shards").json() == ["estimator-1"]
         assert f.get("/stats", "estimator-1").json()["subscribed"] == sorted(f.robots)
-        exchanged = f.get("/stats", "estimator-1").json()["checkpoints"]
-        assert exchanged["accepted"] >= len(victims) and exchanged["sent"] > 0, exchanged
+        survivor_stats = f.get("/stats", "estimator-1").json()
+        exchanged = survivor_stats["checkpoints"]
+        # its own robots' checkpoints sent (CI once saw none sent: what it said comes along)
+        said = [s for s in f.services["estimator-1"].output().splitlines() if "checkpoint" in s]
+        why = (exchanged, survivor_stats["robots"], survivor_stats["worker_errors"], said[-20:])
+        assert exchanged["accepted"] >= len(victims) and exchanged["sent"] > 0, why
         assert set(exchanged["refused"]) <= {"older"}, exchanged  # nothing forged here
         # and the estimates stay good after the takeover
         wait_for(
