@@ -425,12 +425,11 @@ class EstimatorCore:
     # -- checkpoints ------------------------------------------------------------------------
     def checkpoint(self, force: bool = False) -> bool:
         """Write every robot's filter to ``state_dir`` (atomically), at most every
-        ``checkpoint_every`` seconds unless forced; True when written."""
+        ``checkpoint_every`` s unless forced; True if written (none yet spends no period)."""
         directory = self.settings.state_dir
         now = self._clock()
-        if directory is None or (
-            not force and now - self._last_checkpoint < self.settings.checkpoint_every
-        ):
+        due = force or now - self._last_checkpoint >= self.settings.checkpoint_every
+        if directory is None or not self.robots or not due:
             return False
         self._last_checkpoint = now
         for robot_id, track in list(self.robots.items()):

@@ -140,6 +140,12 @@ class Fleet:
         host = self.hosts.get(service, "127.0.0.1")
         return httpx2.get(f"http://{host}:{self.ports[service]}{path}", timeout=5.0)
 
+    def logged(self, shards, word):
+        """The lines these shards logged that contain ``word``, for an assertion's message."""
+        return [
+            line for s in shards for line in self.services[s].output().splitlines() if word in line
+        ]
+
     def served_by(self, shard):
         return set(self.get("/stats", shard).json()["robots"])
 
@@ -287,7 +293,7 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
     assert sorted(f.get("/shards").json()) == SHARDS
     stats = f.get("/robots/r3/stats").json()
     # what its shard said of it: if one is lost, when (its feed's opening, or mid-run)
-    said = [line for s in SHARDS for line in f.services[s].output().splitlines() if " r3" in line]
+    said = f.logged(SHARDS, " r3")
     assert stats["shard"] == owner("r3", SHARDS)
     assert stats["messages"]["odom"]["lost"] == 0, (stats["messages"], said)
 
@@ -340,18 +346,19 @@ def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
         wait_for(settled, 15.0, "the split settled")
         for shard in SHARDS:  # each shard receives its own robots' telemetry only
             assert f.get("/stats", shard).json()["subscribed"] == sorted(f.served_by(shard))
-        survivor = tmp_path / "estimator-1"
+        # each shard holds the other's checkpoints, and only because they came over Zenoh
+        writer = {r: owner(r, SHARDS) for r in f.robots}
+        holder = {"estimator-1": "estimator-2", "estimator-2": "estimator-1"}
         wait_for(
             lambda: all(
-                (h := _held_checkpoint(survivor, r)) is not None and h.shard == "estimator-2"
-                for r in victims
+                (h := _held_checkpoint(tmp_path / holder[w], r)) is not None and h.shard == w
+                for r, w in writer.items()
             ),
             10.0,
-            "estimator-2's checkpoints held by estimator-1",
+            "each shard's checkpoints held by the other",
         )
-        for robot_id in set(f.robots) - victims:  # and the other way round
-            held = _held_checkpoint(tmp_path / "estimator-2", robot_id)
-            assert held is None or held.shard == "estimator-1", held
+        sent = f.get("/stats", "estimator-1").json()["checkpoints"]["sent"]
+        survivor = tmp_path / "estimator-1"
         before = {r: f.get(f"/robots/{r}/pose").json()["stamp"] for r in victims}
         os.kill(f.services["estimator-2"].process.pid, signal.SIGKILL)
         killed = time.monotonic()
@@ -379,12 +386,18 @@ def test_a_killed_shards_robots_are_taken_over_with_no_shared_disk_within_5_s(
             assert stats["messages"]["odom"]["lost"] == 0, stats
         assert f.get("/shards").json() == ["estimator-1"]
         assert f.get("/stats", "estimator-1").json()["subscribed"] == sorted(f.robots)
-        survivor_stats = f.get("/stats", "estimator-1").json()
-        exchanged = survivor_stats["checkpoints"]
-        # its own robots' checkpoints sent (CI once saw none sent: what it said comes along)
-        said = [s for s in f.services["estimator-1"].output().splitlines() if "checkpoint" in s]
-        why = (exchanged, survivor_stats["robots"], survivor_stats["worker_errors"], said[-20:])
-        assert exchanged["accepted"] >= len(victims) and exchanged["sent"] > 0, why
+        # the survivor goes on sending checkpoints, now of the robots it took over too
+        exchange = lambda: f.get("/stats", "estimator-1").json()["checkpoints"]  # noqa: E731
+        wait_for(
+            lambda: (
+                exchange()["sent"] > sent
+                and all(_held_checkpoint(survivor, r).shard == "estimator-1" for r in victims)
+            ),
+            5.0,
+            "the survivor's own checkpoints of the robots it took over",
+        )
+        exchanged = exchange()
+        assert exchanged["accepted"] >= len(victims), exchanged
         assert set(exchanged["refused"]) <= {"older"}, exchanged  # nothing forged here
         # and the estimates stay good after the takeover
         wait_for(

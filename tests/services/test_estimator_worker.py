@@ -9,6 +9,7 @@ from fastapi.testclient import TestClient
 from protocols.codec import encode
 from protocols.messages import LandmarkScan, Observation
 from services.estimator.api import create_app
+from services.estimator.checkpoint import checkpoint_path
 from services.estimator.core import EstimatorCore
 from services.estimator.snapshot import TrajectoryBuffer
 from services.estimator.worker import EstimatorService
@@ -208,6 +209,25 @@ def test_a_checkpoint_that_cannot_be_written_is_counted_and_the_estimator_goes_o
         assert health["status"] == "ok" and health["worker_errors"] >= 1
         assert "No space left on device" in health["last_error"]
         assert client.get("/robots/r1/stats").json()["messages"]["odom"]["applied"] > 40
+
+
+def test_a_checkpoint_due_with_no_robot_yet_waits_for_the_first_robot_not_a_period(tmp_path):
+    """Regression: a shard's first message was often a key or a truth, tracking no robot; the
+    checkpoint due then spent its period writing nothing, and the first robot's checkpoint
+    came a whole period late (a fleet test killed the other shard inside that period)."""
+    now = [0.0]
+    core = EstimatorCore(settings(state_dir=tmp_path, checkpoint_every=1.0), clock=lambda: now[0])
+    now[0] = 1.5
+    assert not core.checkpoint()  # due, but nothing to write
+    steps = telemetry(5)[1]
+    core.process(*steps[0])
+    now[0] = 1.6
+    assert core.checkpoint() and checkpoint_path(tmp_path, "r1").exists()
+    now[0] = 2.0
+    core.process(*steps[1])
+    assert not core.checkpoint()  # within the period that write began
+    now[0] = 2.7
+    assert core.checkpoint()
 
 
 def test_with_a_read_token_the_api_needs_it_and_health_stays_open(monkeypatch):
