@@ -7,6 +7,7 @@ the other's: every message also crosses the router-to-router hop), with mutual T
 control as deployed (the configs ``keys init`` writes)."""
 
 import atexit
+import itertools
 import json
 import math
 import os
@@ -107,15 +108,19 @@ class Fleet:
             + [(estimate_key(r, "pose"), PoseEstimate) for r in self.robots],
         )
         url = f"http://127.0.0.1:{self.ports['link']}/healthz"
-        self.services["link"] = Service(["link", "--port", str(self.ports["link"]), *link], url)
-        for shard in SHARDS:
-            self.start_shard(shard, common)
-        self._start("api", "ground", ["api", "--port", str(self.ports["api"])], "/healthz")
-        fleet = ["--robots", str(robots), "--time-scale", str(time_scale), *common]
-        self._start("robot", "robot", ["robot", *fleet], None)
-        teleop = ["teleop", *fleet, "--loops", "1", "--auto-rearm"]
-        self._start("teleop", "ground", teleop, None)
-        wait_for(lambda: len(self.get("/robots").json()) == robots, 30.0, "every robot served")
+        try:  # one that does not start stops those started before it
+            self.services["link"] = Service(["link", "--port", str(self.ports["link"]), *link], url)
+            for shard in SHARDS:
+                self.start_shard(shard, common)
+            self._start("api", "ground", ["api", "--port", str(self.ports["api"])], "/healthz")
+            fleet = ["--robots", str(robots), "--time-scale", str(time_scale), *common]
+            self._start("robot", "robot", ["robot", *fleet], None)
+            teleop = ["teleop", *fleet, "--loops", "1", "--auto-rearm"]
+            self._start("teleop", "ground", teleop, None)
+            wait_for(lambda: len(self.get("/robots").json()) == robots, 30.0, "every robot served")
+        except BaseException:
+            self.stop()
+            raise
 
     def _start(self, name, side, args, health):
         url = f"http://127.0.0.1:{self.ports[name]}{health}" if health else None
@@ -149,13 +154,16 @@ class Fleet:
     def served_by(self, shard):
         return set(self.get("/stats", shard).json()["robots"])
 
-    def position_error(self, robot_id):
-        """The front's pose of the robot against the simulator's truth at the same stamp."""
+    def position_error(self, robot_id, within=1e-6):
+        """The front's pose of the robot against the simulator's truth at the same stamp (or
+        the nearest within ``within`` s of it); None if no such truth was received (yet)."""
         pose = self.get(f"/robots/{robot_id}/pose").json()
-        for _, truth in reversed(self.observer.get(truth_key(robot_id))):
-            if abs(truth.stamp - pose["stamp"]) < 1e-6:
-                return math.hypot(truth.x - pose["x"], truth.y - pose["y"])
-        return None  # that truth not received (yet)
+        near = [
+            (abs(truth.stamp - pose["stamp"]), math.hypot(truth.x - pose["x"], truth.y - pose["y"]))
+            for _, truth in self.observer.get(truth_key(robot_id))
+            if abs(truth.stamp - pose["stamp"]) < within
+        ]
+        return min(near)[1] if near else None
 
     def estimate_errors(self, robot_id):
         """Every estimate the shards published for the robot (what the front serves) against
@@ -243,10 +251,31 @@ def fleet(tmp_path):
         f.stop()
 
 
+class _Numbered:
+    """The numbers zenoh.ext's publishers gave the samples a session saw on ``key``, per
+    publisher: a gap here was lost before the ground network handed them to its subscribers."""
+
+    def __init__(self, session, key):
+        self.numbers = {}
+        self.subscriber = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample):
+        info = sample.source_info
+        if info is not None:
+            self.numbers.setdefault(str(info.source_id), []).append(info.source_sn)
+
+    def gaps(self):
+        return {
+            source: [(a, b) for a, b in itertools.pairwise(sn) if b != a + 1]
+            for source, sn in dict(self.numbers).items()
+        }
+
+
 def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_error(
     topology, fleet
 ):
     robot_side, ground_side, session, tls, link_ground = topology
+    witness = _Numbered(session, robot_key("r3", "odom"))  # where a lost one went missing
     # at 1×: eight robots' filters on two shards keep up on a slow machine of 2 cores too
     f = fleet(robot_side, ground_side, session, tls=tls, time_scale=1.0, link_ground=link_ground)
 
@@ -267,8 +296,11 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
         published = {p.stamp: p.x for _, p in f.observer.get(estimate_key(robot_id, "pose"))}
         assert published.get(served["stamp"]) == served["x"], robot_id
         assert served["stamp"] >= before - 1.0, (robot_id, served["stamp"], before)
-        error = f.position_error(robot_id)
-        assert error is not None and error <= 1.5, (robot_id, error)
+        # the truth of its stamp, or of the period beside it: the robot stopped between its last
+        # odometry and truth, or a hub dropped that truth to this observer (it goes best-effort)
+        error = f.position_error(robot_id, within=1.5 / 40)
+        truths = [m.stamp for _, m in f.observer.get(truth_key(robot_id))[-3:]]
+        assert error is not None and error <= 1.5, (robot_id, error, served["stamp"], truths)
     # every robot drove its own course from its own start, and was estimated all along
     starts = {
         (round(m[1].x), round(m[1].y)) for r in f.robots for m in f.observer.get(truth_key(r))[:1]
@@ -292,10 +324,13 @@ def test_eight_robots_drive_their_courses_and_every_pose_is_served_within_its_er
     assert served == [{r for r in f.robots if owner(r, SHARDS) == s} for s in SHARDS]
     assert sorted(f.get("/shards").json()) == SHARDS
     stats = f.get("/robots/r3/stats").json()
-    # what its shard said of it: if one is lost, when (its feed's opening, or mid-run)
+    # what its shard said of it: if one is lost, when (its feed's opening, or mid-run), and
+    # whether the ground network's other subscriber (this test's) saw it
     said = f.logged(SHARDS, " r3")
     assert stats["shard"] == owner("r3", SHARDS)
-    assert stats["messages"]["odom"]["lost"] == 0, (stats["messages"], said)
+    seen = (witness.gaps(), {s: len(n) for s, n in witness.numbers.items()})
+    assert sum(map(len, witness.numbers.values())) > 100, seen  # the link kept their numbers
+    assert stats["messages"]["odom"]["lost"] == 0, (stats["messages"], seen, said)
 
 
 @contextmanager
