@@ -1,4 +1,5 @@
 import math
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -339,3 +340,31 @@ def test_the_map_is_each_landmarks_moment_matched_mixture_in_id_order():
         assert np.allclose(estimate.covariance, spread, rtol=1e-12, atol=1e-12)
         assert np.array_equal(estimate.covariance, estimate.covariance.T)
     assert ParticleMaps(n=3, capacity=2).known_estimates(np.full(3, 1 / 3)) == []
+
+
+@pytest.mark.parametrize("association", ["known", "unknown"])
+def test_a_pickled_map_leaves_out_the_slots_never_touched_and_comes_back_bit_for_bit(association):
+    """A checkpoint pickles the filter: the capacity's trailing slots still at their initial
+    fill are left out (most of it: 64 slots are allocated at once) and put back on loading,
+    so the resumed filter's arrays equal the original's, bit for bit."""
+    scenario = load_scenario("paper-table4")
+    run = simulate_run(scenario.model_copy(update={"max_duration": 20.0}), np.random.default_rng(4))
+    slam = make_slam("fastslam2", scenario, 30, np.random.default_rng(9), association)
+    filter_run(slam, run, scenario, clock)
+    maps = slam.maps
+    maps.means[3, maps._touched(), 1] = -0.0  # a sign bit alone is a touched slot too
+    used = maps._touched()
+    assert 0 < used < maps.means.shape[1]
+    whole = sum(getattr(maps, name).nbytes for name in ("means", "covariances", "log_odds"))
+    data = pickle.dumps(slam)
+    assert len(data) < whole * used / maps.means.shape[1] + 50_000  # the slots used, about
+    back = pickle.loads(data)
+    for name in ("means", "covariances", "valid", "log_odds", "count"):
+        ours, theirs = getattr(maps, name), getattr(back.maps, name)
+        assert ours.shape == theirs.shape and ours.tobytes() == theirs.tobytes(), name
+    assert back.maps.known_slots == maps.known_slots
+    # a pickle of the whole arrays (a checkpoint written before this) still loads as it was
+    state = dict(maps.__dict__)
+    old = object.__new__(type(maps))
+    old.__setstate__(state)
+    assert old.means.tobytes() == maps.means.tobytes()

@@ -52,6 +52,20 @@ class ScanAssociation:
         )
 
 
+_SLOTTED = ("means", "covariances", "valid", "log_odds")  # the (N, C, …) arrays
+_WIDTH = "_pickled_capacity"
+
+
+def _initial_fill(n: int, slots: int) -> dict[str, NDArray[np.generic]]:
+    """What ``ParticleMaps`` puts in slots no landmark has used yet."""
+    return {
+        "means": np.zeros((n, slots, 2)),
+        "covariances": np.tile(np.eye(2), (n, slots, 1, 1)),
+        "valid": np.zeros((n, slots), dtype=bool),
+        "log_odds": np.zeros((n, slots)),
+    }
+
+
 @dataclass
 class ParticleMaps:
     n: int
@@ -64,24 +78,54 @@ class ParticleMaps:
     known_slots: dict[int, int] = field(default_factory=dict)  # id → slot (known association)
 
     def __post_init__(self) -> None:
-        n, c = self.n, self.capacity
-        self.means = np.zeros((n, c, 2))
-        self.covariances = np.tile(np.eye(2), (n, c, 1, 1))
-        self.valid = np.zeros((n, c), dtype=bool)
-        self.log_odds = np.zeros((n, c))
-        self.count = np.zeros(n, dtype=np.intp)
+        for name, initial in _initial_fill(self.n, self.capacity).items():
+            setattr(self, name, initial)
+        self.count = np.zeros(self.n, dtype=np.intp)
+
+    # -- pickling (a checkpoint): slots no particle has touched are left out -----------------
+    def __getstate__(self) -> dict[str, object]:
+        """The state without the trailing slots that still hold the initial fill in every
+        particle (most of the capacity, after it doubled); ``__setstate__`` puts them back,
+        so the arrays come back bit for bit."""
+        state = dict(self.__dict__)
+        width, kept = self.means.shape[1], self._touched()
+        for name in _SLOTTED:
+            state[name] = np.ascontiguousarray(state[name][:, :kept])
+        state[_WIDTH] = width
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        state = dict(state)
+        width = state.pop(_WIDTH, None)  # absent: pickled whole (a checkpoint from before)
+        self.__dict__.update(state)
+        if isinstance(width, int):
+            n, kept = self.n, self.means.shape[1]
+            fill = _initial_fill(n, width - kept)
+            for name in _SLOTTED:
+                setattr(self, name, np.concatenate([getattr(self, name), fill[name]], 1))
+
+    def _touched(self) -> int:
+        """One past the last slot any particle has written (exactly: by the bits, so −0.0 is
+        not taken for the fill's 0.0)."""
+        fill = _initial_fill(1, 1)
+        untouched = (
+            ~self.means.view(np.uint64).any(axis=(0, 2))
+            & (self.covariances.view(np.uint64) == fill["covariances"].view(np.uint64)).all(
+                axis=(0, 2, 3)
+            )
+            & ~self.valid.any(axis=0)
+            & ~self.log_odds.view(np.uint64).any(axis=0)
+        )
+        written = np.flatnonzero(~untouched)
+        return int(written[-1]) + 1 if written.size else 0
 
     def ensure_capacity(self, needed: int) -> None:
         capacity = self.means.shape[1]
         if needed <= capacity:
             return
-        n, extra = self.n, max(needed, 2 * capacity) - capacity
-        self.means = np.concatenate([self.means, np.zeros((n, extra, 2))], 1)
-        self.covariances = np.concatenate(
-            [self.covariances, np.tile(np.eye(2), (n, extra, 1, 1))], 1
-        )
-        self.valid = np.concatenate([self.valid, np.zeros((n, extra), dtype=bool)], 1)
-        self.log_odds = np.concatenate([self.log_odds, np.zeros((n, extra))], 1)
+        fill = _initial_fill(self.n, max(needed, 2 * capacity) - capacity)
+        for name in _SLOTTED:
+            setattr(self, name, np.concatenate([getattr(self, name), fill[name]], 1))
 
     def resample(self, ancestors: IntArray) -> None:
         self.means = self.means[ancestors]
