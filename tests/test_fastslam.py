@@ -363,6 +363,11 @@ def test_a_pickled_map_leaves_out_the_slots_never_touched_and_comes_back_bit_for
         ours, theirs = getattr(maps, name), getattr(back.maps, name)
         assert ours.shape == theirs.shape and ours.tobytes() == theirs.tobytes(), name
     assert back.maps.known_slots == maps.known_slots
+    # one whose slots do not add up is refused, not padded to what it claims
+    for width, means in ((1, maps.means[:, :used]), (used + 5, maps.means[:, : used - 1])):
+        bad = maps.__getstate__() | {"_pickled_capacity": width, "means": means}
+        with pytest.raises(ValueError, match="inconsistently"):
+            object.__new__(type(maps)).__setstate__(bad)
     # a pickle of the whole arrays (a checkpoint written before this) still loads as it was
     state = dict(maps.__dict__)
     old = object.__new__(type(maps))

@@ -98,11 +98,19 @@ class ParticleMaps:
         state = dict(state)
         width = state.pop(_WIDTH, None)  # absent: pickled whole (a checkpoint from before)
         self.__dict__.update(state)
-        if isinstance(width, int):
-            n, kept = self.n, self.means.shape[1]
-            fill = _initial_fill(n, width - kept)
-            for name in _SLOTTED:
-                setattr(self, name, np.concatenate([getattr(self, name), fill[name]], 1))
+        if width is None:
+            return
+        rows, kept = self.means.shape[:2]
+        shapes = {name: getattr(self, name).shape[:2] for name in _SLOTTED}
+        if (
+            not isinstance(width, int)
+            or not kept <= width
+            or set(shapes.values()) != {(rows, kept)}
+        ):
+            raise ValueError(f"a landmark map pickled inconsistently: {width!r} slots, {shapes}")
+        fill = _initial_fill(rows, width - kept)
+        for name in _SLOTTED:
+            setattr(self, name, np.concatenate([getattr(self, name), fill[name]], 1))
 
     def _touched(self) -> int:
         """One past the last slot any particle has written (exactly: by the bits, so −0.0 is
