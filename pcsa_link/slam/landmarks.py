@@ -108,9 +108,7 @@ class ParticleMaps:
             or set(shapes.values()) != {(rows, kept)}
         ):
             raise ValueError(f"a landmark map pickled inconsistently: {width!r} slots, {shapes}")
-        fill = _initial_fill(rows, width - kept)
-        for name in _SLOTTED:
-            setattr(self, name, np.concatenate([getattr(self, name), fill[name]], 1))
+        self._widen(width - kept)
 
     def _touched(self) -> int:
         """One past the last slot any particle has written (exactly: by the bits, so −0.0 is
@@ -131,7 +129,11 @@ class ParticleMaps:
         capacity = self.means.shape[1]
         if needed <= capacity:
             return
-        fill = _initial_fill(self.n, max(needed, 2 * capacity) - capacity)
+        self._widen(max(needed, 2 * capacity) - capacity)
+
+    def _widen(self, extra: int) -> None:
+        """``extra`` more slots at the end of every particle's map, holding the initial fill."""
+        fill = _initial_fill(self.means.shape[0], extra)
         for name in _SLOTTED:
             setattr(self, name, np.concatenate([getattr(self, name), fill[name]], 1))
 
